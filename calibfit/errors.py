@@ -1,0 +1,94 @@
+"""Errors and warnings of calibfit.
+
+Every problem with a user's input is a :class:`CalibfitError` (or one of its
+subclasses). Its message names the file, the recording and the field, so the
+command line can print it as one line, ``calibfit: error: ...``, and exit with
+status 2. Problems that do not stop a fit are :class:`CalibfitWarning`.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "CalibfitError",
+    "CalibfitWarning",
+    "CoefficientFileError",
+    "ExtrapolationWarning",
+    "FitQualityWarning",
+    "IdentifiabilityError",
+    "RecordingError",
+    "where",
+]
+
+
+def where(file: object = None, recording: object = None, field: object = None) -> str:
+    """Format a location ``file: recording 'name': field 'x'`` for messages.
+
+    Parameters
+    ----------
+    file, recording, field
+        Any of them may be None and is then left out.
+
+    Returns
+    -------
+    str
+        The location, or an empty string when all three are None.
+    """
+    parts = []
+    if file is not None:
+        parts.append(str(file))
+    if recording is not None:
+        parts.append(f"recording '{recording}'")
+    if field is not None:
+        parts.append(f"field '{field}'")
+    return ": ".join(parts)
+
+
+class CalibfitError(Exception):
+    """Base class of every error calibfit reports about its input.
+
+    Parameters
+    ----------
+    message
+        What is wrong, in one line.
+    file, recording, field
+        Where it is wrong; prepended to the message when given.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        file: object = None,
+        recording: object = None,
+        field: object = None,
+    ) -> None:
+        self.file = None if file is None else str(file)
+        self.recording = recording
+        self.field = field
+        self.reason = message
+        loc = where(file, recording, field)
+        super().__init__(f"{loc}: {message}" if loc else message)
+
+
+class RecordingError(CalibfitError):
+    """A recording file (HDF5 or CSV) is malformed or inconsistent."""
+
+
+class CoefficientFileError(CalibfitError):
+    """A coefficient file is malformed, of another format or of a newer version."""
+
+
+class IdentifiabilityError(CalibfitError):
+    """The design (poses, temperatures) cannot determine the asked coefficients."""
+
+
+class CalibfitWarning(UserWarning):
+    """A problem that does not stop the work; also recorded in diagnostics."""
+
+
+class ExtrapolationWarning(CalibfitWarning):
+    """Coefficients evaluated outside the temperature range the fit saw."""
+
+
+class FitQualityWarning(CalibfitWarning):
+    """Residuals above the noise, outliers dropped, chains poorly converged."""

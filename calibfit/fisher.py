@@ -1,0 +1,183 @@
+"""Jacobians and Fisher information of the window-mean model.
+
+Known orientation: each window mean obeys ``v = B_D + B − S∘(M⁻¹·g·r) + e``
+with ``e ~ N(0, Σ)`` (three equations per window). Unknown orientation: each
+window gives the one equation ``|K·(B_D + B − v)| = g``; its residual has
+variance ``uᵀ·K·Σ·Kᵀ·u`` with ``u`` the unit specific force (first order; this
+is the Schur complement of the full model with two nuisance angles per
+window, so it is also the Cramér–Rao bound of that model).
+
+Parameters are the 12 coefficient values in :data:`calibfit.model.COEFF_NAMES`
+order; in the ``sensor-x-xy`` gauge the columns of ``M_XY, M_XZ, M_YZ`` are
+zero and dropped with :data:`FREE_UNKNOWN`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibfit import model
+
+__all__ = [
+    "FREE_KNOWN",
+    "FREE_UNKNOWN",
+    "fisher",
+    "jacobian_known",
+    "jacobian_norm",
+    "undetermined",
+]
+
+#: Indices of the fitted coefficients with known orientation (all 12).
+FREE_KNOWN = tuple(range(12))
+#: Indices of the fitted coefficients in the sensor-x-xy gauge (9).
+FREE_UNKNOWN = tuple(i for i, n in enumerate(model.COEFF_NAMES) if n not in model.GAUGE_FIXED)
+_M_INDEX = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
+
+
+def jacobian_known(
+    values: NDArray[np.float64], g_ref: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Predicted window means and their Jacobian, known orientation.
+
+    Parameters
+    ----------
+    values : ndarray, shape (12,)
+        Coefficient values.
+    g_ref : ndarray, shape (W, 3)
+        ``g_local · reference`` of each window, m/s².
+
+    Returns
+    -------
+    pred : ndarray, shape (W, 3)
+        ``B + B_D`` is not included: ``pred = B − S∘(M⁻¹·g·r)``.
+    jac : ndarray, shape (W, 3, 12)
+        Derivative of ``pred`` with respect to ``values``.
+    """
+    M, S, B = model.unpack(values)
+    Minv = np.linalg.inv(M)
+    u = g_ref @ Minv.T  # (W,3) = M⁻¹ g r
+    pred = B - S * u
+    W = g_ref.shape[0]
+    jac = np.zeros((W, 3, 12))
+    SMinv = S[:, None] * Minv  # diag(S) M⁻¹
+    for k, (a, b) in enumerate(_M_INDEX):
+        # d(M⁻¹)/dM_ab = −M⁻¹ E_ab M⁻¹  →  d pred = diag(S) M⁻¹ e_a u_b
+        jac[:, :, k] = SMinv[:, a][None, :] * u[:, b][:, None]
+    for j in range(3):
+        jac[:, j, 6 + j] = -u[:, j]
+        jac[:, j, 9 + j] = 1.0
+    return pred, jac
+
+
+def jacobian_norm(
+    values: NDArray[np.float64], means: NDArray[np.float64], b_d: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Specific-force norm of each window and its Jacobian, unknown orientation.
+
+    Parameters
+    ----------
+    values : ndarray, shape (12,)
+    means : ndarray, shape (W, 3)
+        Window mean raw output.
+    b_d : ndarray, shape (W, 3) or (3,)
+
+    Returns
+    -------
+    norm : ndarray, shape (W,)
+        ``|A|`` with ``A = K·(B_D + B − v)``.
+    jac : ndarray, shape (W, 12)
+        Derivative of ``norm`` with respect to ``values``.
+    dnorm_dv : ndarray, shape (W, 3)
+        Derivative of ``norm`` with respect to the window mean (for its variance).
+    """
+    M, S, B = model.unpack(values)
+    K = model.k_from_ms(M, S)
+    w = b_d + B - means  # (W,3)
+    a = w @ K.T
+    norm = np.linalg.norm(a, axis=1)
+    u = a / norm[:, None]
+    jac = np.zeros((means.shape[0], 12))
+    for k, (i, j) in enumerate(_M_INDEX):
+        jac[:, k] = u[:, i] * w[:, j] / S[j]
+    for j in range(3):
+        jac[:, 6 + j] = -(u @ M[:, j]) * w[:, j] / S[j] ** 2
+    uK = u @ K  # (W,3)
+    jac[:, 9:12] = uK
+    return norm, jac, -uK
+
+
+def fisher(
+    values: NDArray[np.float64],
+    means: NDArray[np.float64],
+    covs: NDArray[np.float64],
+    *,
+    g_ref: NDArray[np.float64] | None = None,
+    b_d: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """Fisher information of the window means about the 12 coefficient values.
+
+    Parameters
+    ----------
+    values : ndarray, shape (12,)
+        Where to evaluate (the truth for a Cramér–Rao bound, the estimate for
+        a Laplace covariance).
+    means : ndarray, shape (W, 3)
+        Window means (used only with unknown orientation).
+    covs : ndarray, shape (W, 3, 3)
+        Covariance of each window mean.
+    g_ref : ndarray, shape (W, 3), optional
+        Known orientation: ``g·reference`` per window. None: unknown orientation.
+    b_d : ndarray, shape (W, 3) or (3,), optional
+        Device offsets (unknown orientation).
+
+    Returns
+    -------
+    ndarray, shape (12, 12)
+        In the unknown case the gauge-fixed rows and columns are zero.
+    """
+    if g_ref is not None:
+        _, jac = jacobian_known(values, g_ref)
+        winv = np.linalg.inv(covs)
+        return np.einsum("wip,wij,wjq->pq", jac, winv, jac)
+    _, jac, dv = jacobian_norm(values, means, np.zeros(3) if b_d is None else b_d)
+    var = np.einsum("wi,wij,wj->w", dv, covs, dv)
+    F = (jac / var[:, None]).T @ jac
+    mask = np.zeros(12, bool)
+    mask[list(FREE_UNKNOWN)] = True
+    F[~mask, :] = 0.0
+    F[:, ~mask] = 0.0
+    return F
+
+
+def undetermined(
+    F: NDArray[np.float64], free: Sequence[int], scale: NDArray[np.float64], rtol: float = 1e-9
+) -> list[str]:
+    """Names of the coefficients that a (near-)singular Fisher matrix leaves open.
+
+    Parameters
+    ----------
+    F : ndarray, shape (12, 12)
+    free : sequence of int
+        Indices of the fitted coefficients.
+    scale : ndarray, shape (12,)
+        Typical magnitude of each coefficient (to compare unlike units).
+    rtol : float
+        Eigenvalues below ``rtol`` times the largest count as zero.
+
+    Returns
+    -------
+    list of str
+        Empty when the design determines every free coefficient.
+    """
+    idx = np.asarray(free)
+    D = scale[idx]
+    Fs = F[np.ix_(idx, idx)] * np.outer(D, D)
+    w, V = np.linalg.eigh(Fs)
+    null = V[:, w < rtol * max(w.max(), 1e-300)]
+    if null.size == 0:
+        return []
+    weight = np.sqrt(np.sum(null**2, axis=1))
+    return [model.COEFF_NAMES[i] for i, wt in zip(idx, weight, strict=True) if wt > 0.1]

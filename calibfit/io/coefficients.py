@@ -1,0 +1,319 @@
+"""The contract's coefficient file (JSON, ``format_version`` 1).
+
+The reader is strict: it refuses another ``format``, a newer
+``format_version``, a missing or misshapen coefficient, non-finite values, a
+zero scale factor and an unknown frame, with a :class:`CoefficientFileError`
+that names the file and the field. The writer is atomic.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibfit import model
+from calibfit.calibration import FRAMES, Calibration
+from calibfit.errors import CoefficientFileError
+from calibfit.io.atomic import atomic_write_text
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "calibration_from_dict",
+    "calibration_to_dict",
+    "read_coefficients",
+    "write_coefficients",
+]
+
+FORMAT = "calibfit.coefficients"
+FORMAT_VERSION = 1
+
+
+def _jsonable(obj: Any) -> Any:
+    """Numpy scalars and arrays to plain JSON values; NaN/inf to None."""
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.bool_ | bool):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating | float):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return obj
+
+
+def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
+    """The contract's JSON object for ``cal``.
+
+    Parameters
+    ----------
+    cal : Calibration
+
+    Returns
+    -------
+    dict
+        JSON-serialisable.
+    """
+    names = model.COEFF_NAMES
+    unc: dict[str, Any] = {
+        "method": cal.uncertainty_method,
+        "std": {n: cal.std[i].tolist() for i, n in enumerate(names)},
+    }
+    if cal.covariance is not None:
+        unc["covariance"] = {"names": list(model.TERM_NAMES), "matrix": cal.covariance.tolist()}
+    out = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "sensor_id": cal.sensor_id,
+        "sensor_type": cal.sensor_type,
+        "raw_units": cal.raw_units,
+        "units_out": cal.units_out,
+        "model": cal.model_name,
+        "frame": cal.frame,
+        "B_D": cal.b_d.tolist(),
+        "reference_temperature_c": cal.reference_temperature_c,
+        "valid_temperature_c": (
+            None if cal.valid_temperature_c is None else list(cal.valid_temperature_c)
+        ),
+        "coefficients": {n: cal.terms[i].tolist() for i, n in enumerate(names)},
+        "uncertainty": unc,
+        "fit": _jsonable(cal.fit),
+        "provenance": _jsonable(cal.provenance),
+    }
+    return out
+
+
+def _finite(x: float) -> bool:
+    """``math.isfinite`` that also says False for integers too large for a float."""
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
+def _fail(file: object, field: str, msg: str) -> CoefficientFileError:
+    return CoefficientFileError(msg, file=file, field=field)
+
+
+def _terms(obj: Any, file: object, where_: str, allow_missing: bool = False) -> np.ndarray:
+    if not isinstance(obj, Mapping):
+        raise _fail(file, where_, "must be an object with the 12 coefficient names")
+    unknown = sorted(set(obj) - set(model.COEFF_NAMES))
+    if unknown:
+        raise _fail(file, where_, f"unknown coefficient name(s) {', '.join(unknown)}")
+    out = np.zeros((len(model.COEFF_NAMES), model.N_TERMS))
+    for i, name in enumerate(model.COEFF_NAMES):
+        if name not in obj:
+            if allow_missing:
+                continue
+            raise _fail(file, f"{where_}.{name}", "is missing")
+        val = obj[name]
+        if (
+            not isinstance(val, list)
+            or len(val) != model.N_TERMS
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in val)
+        ):
+            raise _fail(file, f"{where_}.{name}", "must be a list of 4 numbers [C0, C1, C2, C3]")
+        if not all(_finite(x) for x in val):
+            raise _fail(file, f"{where_}.{name}", "has a non-finite value")
+        out[i] = val
+    return out
+
+
+def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
+    """Build a :class:`Calibration` from a contract JSON object, strictly.
+
+    Parameters
+    ----------
+    doc : object
+        The parsed JSON.
+    file : path-like, optional
+        Named in error messages.
+
+    Returns
+    -------
+    Calibration
+
+    Raises
+    ------
+    CoefficientFileError
+        Another format, a newer version, or anything malformed.
+    """
+    if not isinstance(doc, Mapping):
+        raise CoefficientFileError("is not a JSON object", file=file)
+    fmt = doc.get("format")
+    if fmt != FORMAT:
+        raise _fail(file, "format", f"is {fmt!r}, expected {FORMAT!r}")
+    ver = doc.get("format_version")
+    if not isinstance(ver, int) or isinstance(ver, bool) or ver < 1:
+        raise _fail(file, "format_version", f"must be a positive integer, got {ver!r}")
+    if ver > FORMAT_VERSION:
+        raise _fail(
+            file,
+            "format_version",
+            f"is {ver}, newer than this calibfit reads ({FORMAT_VERSION}); upgrade calibfit",
+        )
+    for key, expected in (
+        ("sensor_type", "accelerometer"),
+        ("model", "linear-misalignment-scale-bias"),
+        ("units_out", "m/s^2"),
+    ):
+        if key in doc and doc[key] != expected:
+            raise _fail(file, key, f"is {doc[key]!r}; this calibfit reads only {expected!r}")
+    for key in ("sensor_id", "raw_units"):
+        if not isinstance(doc.get(key), str):
+            raise _fail(file, key, "must be a string")
+    frame = doc.get("frame")
+    if frame not in FRAMES:
+        raise _fail(file, "frame", f"must be one of {', '.join(FRAMES)}, got {frame!r}")
+    ref_t = doc.get("reference_temperature_c", model.REFERENCE_TEMPERATURE_C)
+    if ref_t != model.REFERENCE_TEMPERATURE_C:
+        raise _fail(
+            file, "reference_temperature_c", f"must be 25.0 (ΔT = T − 25 °C), got {ref_t!r}"
+        )
+    bd = doc.get("B_D", 0.0)
+    try:
+        bd_arr = np.asarray(bd, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise _fail(file, "B_D", "must be a number or a list of 3 numbers") from None
+    if bd_arr.shape not in ((), (3,)) or not np.all(np.isfinite(bd_arr)):
+        raise _fail(file, "B_D", "must be a finite number or a list of 3 finite numbers")
+    valid = doc.get("valid_temperature_c")
+    if valid is not None:
+        if (
+            not isinstance(valid, list)
+            or len(valid) != 2
+            or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) and _finite(x)
+                for x in valid
+            )
+            or valid[0] > valid[1]
+        ):
+            raise _fail(file, "valid_temperature_c", "must be [low, high] in °C")
+        valid = (float(valid[0]), float(valid[1]))
+    terms = _terms(doc.get("coefficients"), file, "coefficients")
+    if np.any(terms[6:9, 0] == 0):
+        bad = [n for n, s in zip(("S_X", "S_Y", "S_Z"), terms[6:9, 0], strict=True) if s == 0]
+        raise _fail(file, f"coefficients.{bad[0]}", "scale factor C0 is zero")
+    if frame == "sensor-x-xy":
+        for name in model.GAUGE_FIXED:
+            if np.any(terms[model.COEFF_NAMES.index(name)] != 0):
+                raise _fail(
+                    file, f"coefficients.{name}", "must be exactly 0 in frame 'sensor-x-xy'"
+                )
+    unc = doc.get("uncertainty")
+    if not isinstance(unc, Mapping):
+        raise _fail(file, "uncertainty", "is missing or not an object")
+    method = unc.get("method")
+    if not isinstance(method, str):
+        raise _fail(file, "uncertainty.method", "must be a string")
+    std = _terms(unc.get("std"), file, "uncertainty.std")
+    if np.any(std < 0):
+        bad = model.COEFF_NAMES[int(np.argmax(np.any(std < 0, axis=1)))]
+        raise _fail(file, f"uncertainty.std.{bad}", "has a negative standard deviation")
+    if frame == "sensor-x-xy":
+        for name in model.GAUGE_FIXED:
+            if np.any(std[model.COEFF_NAMES.index(name)] != 0):
+                raise _fail(
+                    file, f"uncertainty.std.{name}", "must be exactly 0 in frame 'sensor-x-xy'"
+                )
+    cov = None
+    if unc.get("covariance") is not None:
+        cov_doc = unc["covariance"]
+        k = len(model.TERM_NAMES)
+        if not isinstance(cov_doc, Mapping) or cov_doc.get("names") != list(model.TERM_NAMES):
+            raise _fail(file, "uncertainty.covariance.names", "must list the 48 NAME.k terms")
+        try:
+            cov = np.asarray(cov_doc.get("matrix"), dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            raise _fail(file, "uncertainty.covariance.matrix", "must be a 48×48 matrix") from None
+        if cov.shape != (k, k) or not np.all(np.isfinite(cov)):
+            raise _fail(file, "uncertainty.covariance.matrix", "must be a finite 48×48 matrix")
+        scale = float(np.max(np.abs(cov), initial=0.0))
+        if np.any(np.abs(cov - cov.T) > 1e-9 * scale) or np.any(np.diag(cov) < 0):
+            raise _fail(
+                file, "uncertainty.covariance.matrix",
+                "must be symmetric with a non-negative diagonal",
+            )
+    fit = doc.get("fit", {})
+    prov = doc.get("provenance", {})
+    if not isinstance(fit, Mapping):
+        raise _fail(file, "fit", "must be an object")
+    if not isinstance(prov, Mapping):
+        raise _fail(file, "provenance", "must be an object")
+    return Calibration(
+        sensor_id=doc["sensor_id"],
+        raw_units=doc["raw_units"],
+        frame=frame,
+        b_d=bd_arr,
+        terms=terms,
+        std=std,
+        uncertainty_method=method,
+        covariance=cov,
+        valid_temperature_c=valid,
+        fit=fit,
+        provenance=prov,
+    )
+
+
+def read_coefficients(path: str | os.PathLike[str]) -> Calibration:
+    """Read a contract coefficient file.
+
+    Parameters
+    ----------
+    path
+        The JSON file.
+
+    Returns
+    -------
+    Calibration
+
+    Raises
+    ------
+    CoefficientFileError
+        The file is missing, not JSON, or not a valid coefficient file.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise CoefficientFileError("is a folder, not a coefficient file", file=p)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise CoefficientFileError("no such file", file=p) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CoefficientFileError(f"cannot be read ({exc.__class__.__name__})", file=p) from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CoefficientFileError(
+            f"is not valid JSON ({exc.msg} at line {exc.lineno}); truncated or not a "
+            "coefficient file?", file=p
+        ) from None
+    except RecursionError:
+        raise CoefficientFileError("is not a coefficient file (JSON nested too deeply)",
+                                   file=p) from None
+    return calibration_from_dict(doc, file=p)
+
+
+def write_coefficients(cal: Calibration, path: str | os.PathLike[str]) -> None:
+    """Write ``cal`` as a contract coefficient file, atomically.
+
+    Parameters
+    ----------
+    cal : Calibration
+    path
+        Destination; an existing file is replaced only once the new one is whole.
+    """
+    text = json.dumps(calibration_to_dict(cal), indent=2, allow_nan=False) + "\n"
+    atomic_write_text(path, text)

@@ -1,0 +1,335 @@
+"""The one module that knows the whole chain; the CLI, recipes and batch call it.
+
+recording ─▶ static windows ─▶ per-temperature tumble fits ─▶ thermal fit
+  ─▶ posterior ─▶ Calibration ─▶ validation ─▶ export and report
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import warnings
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibfit import model
+from calibfit.calibration import Calibration
+from calibfit.errors import CalibfitError, CalibfitWarning
+from calibfit.io.coefficients import read_coefficients
+from calibfit.io.readers import read_recordings
+from calibfit.recording import Recording
+from calibfit.tumble import TumbleFit, TumbleOptions, fit_tumble
+from calibfit.windows import StaticWindow, WindowOptions, find_windows
+
+__all__ = [
+    "FitOptions",
+    "apply_file",
+    "calibration_from_tumble",
+    "collect_windows",
+    "file_sha256",
+    "fit_files",
+    "fit_recordings",
+]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Everything ``calibfit fit`` can be told.
+
+    Parameters
+    ----------
+    windows : WindowOptions
+        Static-window detection and statistics.
+    tumble : TumbleOptions
+        Orientation, outlier handling, covariance scaling.
+    thermal : dict
+        Options of the thermal fit (see :mod:`calibfit.thermal`).
+    mcmc : bool
+        Thermal uncertainty by emcee (True) or Laplace (False, ``--no-mcmc``).
+    seed : int or None
+        Seed of every random draw (MCMC).
+    progress : bool
+        Show progress bars (only on a terminal).
+    """
+
+    windows: WindowOptions = field(default_factory=WindowOptions)
+    tumble: TumbleOptions = field(default_factory=TumbleOptions)
+    thermal: dict = field(default_factory=dict)
+    mcmc: bool = True
+    seed: int | None = None
+    progress: bool = True
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a file's bytes, hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _sensor_of(recs: Sequence[Recording]) -> Recording:
+    first = recs[0]
+    for r in recs[1:]:
+        for key in ("sensor_id", "raw_units"):
+            if getattr(r, key) != getattr(first, key):
+                raise CalibfitError(
+                    f"{key} is {getattr(r, key)!r} but {first.label} has "
+                    f"{getattr(first, key)!r}; fit one sensor at a time",
+                    file=r.source,
+                    recording=r.name,
+                    field=key,
+                )
+        if not np.array_equal(r.b_d, first.b_d):
+            raise CalibfitError(
+                f"B_D differs from {first.label}; one calibration has one fixed offset",
+                file=r.source,
+                recording=r.name,
+                field="B_D",
+            )
+    return first
+
+
+def collect_windows(
+    recordings: Sequence[Recording], options: WindowOptions | None = None
+) -> tuple[StaticWindow, ...]:
+    """Static windows of every recording, saturated samples excluded.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+    options : WindowOptions, optional
+
+    Returns
+    -------
+    tuple of StaticWindow
+    """
+    from calibfit.recording import saturated_mask
+
+    out: list[StaticWindow] = []
+    for rec in recordings:
+        mask = saturated_mask(rec)
+        if mask is not None and mask.any():
+            warnings.warn(
+                f"{rec.label}: {int(mask.sum())} saturated sample(s) excluded from the fit",
+                CalibfitWarning,
+                stacklevel=2,
+            )
+        out.extend(find_windows(rec, options, exclude=mask))
+    return tuple(out)
+
+
+def _temperature_range(windows: Sequence[StaticWindow]) -> tuple[float, float] | None:
+    t = np.array([w.temperature_c for w in windows])
+    if not np.all(np.isfinite(t)):
+        return None
+    span = np.array([w.temperature_span_c for w in windows])
+    return float(np.min(t - span / 2)), float(np.max(t + span / 2))
+
+
+def calibration_from_tumble(
+    fit: TumbleFit, rec: Recording, *, fit_info: dict[str, Any], provenance: dict[str, Any]
+) -> Calibration:
+    """A constant-coefficient :class:`Calibration` (C1 = C2 = C3 = 0) from one tumble fit.
+
+    Parameters
+    ----------
+    fit : TumbleFit
+    rec : Recording
+        Any recording of the sensor (for sensor_id, raw_units, B_D).
+    fit_info, provenance : dict
+        Diagnostics and provenance to store.
+
+    Returns
+    -------
+    Calibration
+    """
+    n = len(model.COEFF_NAMES)
+    terms = np.zeros((n, model.N_TERMS))
+    terms[:, 0] = fit.values
+    std = np.zeros_like(terms)
+    std[:, 0] = fit.std
+    cov = np.zeros((n * model.N_TERMS, n * model.N_TERMS))
+    idx = np.arange(n) * model.N_TERMS
+    cov[np.ix_(idx, idx)] = fit.covariance
+    return Calibration(
+        sensor_id=rec.sensor_id,
+        raw_units=rec.raw_units,
+        frame=fit.frame,  # type: ignore[arg-type]
+        b_d=rec.b_d,
+        terms=terms,
+        std=std,
+        uncertainty_method="laplace",
+        covariance=cov,
+        valid_temperature_c=_temperature_range(fit.windows),
+        fit=fit_info,
+        provenance=provenance,
+    )
+
+
+def fit_recordings(
+    recordings: Sequence[Recording],
+    options: FitOptions | None = None,
+    *,
+    provenance: dict[str, Any] | None = None,
+) -> Calibration:
+    """Fit a calibration to recordings of one sensor.
+
+    Thermal terms when the windows span enough temperatures (see
+    :mod:`calibfit.thermal`), constant terms otherwise.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+    options : FitOptions, optional
+    provenance : dict, optional
+        Merged into the result's provenance.
+
+    Returns
+    -------
+    Calibration
+    """
+    from calibfit import __version__
+
+    opts = options or FitOptions()
+    if not recordings:
+        raise CalibfitError("no recordings to fit")
+    rec0 = _sensor_of(recordings)
+    windows = collect_windows(recordings, opts.windows)
+    if not windows:
+        raise CalibfitError(
+            "no static windows found (is the sensor ever held still? see --min-duration)",
+            file=rec0.source,
+            recording=rec0.name,
+        )
+    prov = {
+        "calibfit_version": __version__,
+        "options": _options_dict(opts),
+        "seed": opts.seed,
+        "recordings": [r.name for r in recordings],
+        **(provenance or {}),
+    }
+    import importlib
+
+    try:  # `from calibfit import thermal` would raise a bare ImportError when absent
+        thermal = importlib.import_module("calibfit.thermal")
+    except ModuleNotFoundError as exc:
+        if exc.name != "calibfit.thermal":
+            raise
+        thermal = None
+    if thermal is not None and thermal.wants_thermal(windows, opts.thermal):
+        return thermal.calibration_from_windows(windows, rec0, opts, provenance=prov)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit = fit_tumble(windows, opts.tumble)
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    info = {
+        "estimate": "tumble",
+        "n_recordings": len(recordings),
+        "n_temperatures": 1,
+        **fit.diagnostics(),
+        "windows": [_window_row(w, fit) for w in fit.windows],
+        "warnings": [str(w.message) for w in caught],
+    }
+    return calibration_from_tumble(fit, rec0, fit_info=info, provenance=prov)
+
+
+def _window_row(w: StaticWindow, fit: TumbleFit) -> dict[str, Any]:
+    i = fit.windows.index(w)
+    return {
+        "recording": w.recording,
+        "start": w.start,
+        "stop": w.stop,
+        "label": w.label,
+        "n": w.n,
+        "temperature_c": None if np.isnan(w.temperature_c) else w.temperature_c,
+        "norm_residual_mg": float(fit.norm_residual_mg[i]),
+        "reference_residual_mg": (
+            None if fit.reference_residual_mg is None else float(fit.reference_residual_mg[i])
+        ),
+    }
+
+
+def _options_dict(opts: FitOptions) -> dict[str, Any]:
+    return asdict(opts)
+
+
+def fit_files(
+    inputs: Sequence[str | os.PathLike[str]], options: FitOptions | None = None
+) -> Calibration:
+    """Read recording files and fit them (the ``calibfit fit`` job).
+
+    Parameters
+    ----------
+    inputs : sequence of path
+        Recording files (HDF5 or CSV); every recording in them is used.
+    options : FitOptions, optional
+
+    Returns
+    -------
+    Calibration
+        With provenance naming the inputs and their SHA-256.
+    """
+    recs = read_recordings(inputs)
+    prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
+    return fit_recordings(recs, options, provenance=prov)
+
+
+def apply_file(
+    coeffs: str | os.PathLike[str],
+    input_path: str | os.PathLike[str],
+    output: str | os.PathLike[str],
+) -> None:
+    """Write calibrated ``accel`` for every recording of ``input_path``.
+
+    Parameters
+    ----------
+    coeffs
+        Contract coefficient file.
+    input_path
+        Recording file (HDF5 or CSV).
+    output
+        HDF5 file with ``/recordings/<name>/accel`` [N, 3] float64 in m/s²,
+        plus ``time`` and (when present) ``temperature``; written atomically.
+    """
+    import h5py
+
+    from calibfit.io.atomic import atomic_path
+
+    cal = read_coefficients(coeffs)
+    recs = read_recordings(input_path)
+    accel = {}
+    for rec in recs:
+        if rec.raw_units != cal.raw_units:
+            raise CalibfitError(
+                f"raw_units is {rec.raw_units!r} but the coefficients are for {cal.raw_units!r}",
+                file=rec.source,
+                recording=rec.name,
+                field="raw_units",
+            )
+        accel[rec.name] = cal.correct(rec.raw, rec.temperature, context=rec.label)
+    with atomic_path(output) as tmp, h5py.File(tmp, "w") as fh:
+        fh.attrs["calibfit_coefficients"] = str(Path(coeffs))
+        fh.attrs["calibfit_coefficients_sha256"] = file_sha256(coeffs)
+        root = fh.create_group("recordings")
+        for rec in recs:
+            g = root.create_group(rec.name)
+            g.attrs["sensor_id"] = rec.sensor_id
+            g.attrs["sample_rate_hz"] = rec.sample_rate_hz
+            g.attrs["units"] = "m/s^2"
+            g.attrs["g_local"] = rec.g_local
+            kw = {"compression": "gzip"} if rec.n_samples > 1000 else {}
+            g.create_dataset("accel", data=accel[rec.name], **kw)
+            g.create_dataset("time", data=rec.time, **kw)
+            if rec.temperature is not None:
+                g.create_dataset("temperature", data=rec.temperature, **kw)
+            if rec.pose is not None:
+                g.create_dataset("pose", data=rec.pose.astype(np.int32), **kw)
+            if rec.reference is not None:
+                g.create_dataset("reference", data=rec.reference)
