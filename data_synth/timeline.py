@@ -135,7 +135,7 @@ class TimelineBuilder:
         """Samples so far."""
         return self._n
 
-    def _add(self, n, label, u0, axis, angle, offset, amp, hz, phase) -> None:  # noqa: ANN001
+    def _add(self, n, label, u0, axis, angle, offset, amp, hz, phase) -> None:
         if n <= 0:
             return
         self._rows.append((self._n, n, label, u0, axis, angle, offset, amp, hz, phase))
@@ -158,9 +158,9 @@ class TimelineBuilder:
         if self._u is not None and np.linalg.norm(u - self._u) > 1e-12:
             self.move_to(u)
         z3 = np.zeros(3)
-        n = int(round(seconds * self.rate_hz))
-        self._add(n, max(int(label), -1), u, z3, 0.0, np.asarray(offset, float), np.zeros((_N_SHAKE, 3)),
-                  np.zeros(_N_SHAKE), np.zeros(_N_SHAKE))
+        n = round(seconds * self.rate_hz)
+        self._add(n, max(int(label), -1), u, z3, 0.0, np.asarray(offset, float),
+                  np.zeros((_N_SHAKE, 3)), np.zeros(_N_SHAKE), np.zeros(_N_SHAKE))
         self._u = u
 
     def move_to(self, u: ArrayLike, seconds: float | None = None) -> None:
@@ -182,7 +182,7 @@ class TimelineBuilder:
         amp = self.rng.normal(0.0, self.shake_ms2 / np.sqrt(_N_SHAKE), (_N_SHAKE, 3))
         hz = self.rng.uniform(*_SHAKE_HZ, _N_SHAKE)
         phase = self.rng.uniform(0, 2 * np.pi, _N_SHAKE)
-        n = max(int(round(seconds * self.rate_hz)), 2)
+        n = max(round(seconds * self.rate_hz), 2)
         self._add(n, -1, self._u, axis, angle, np.zeros(3), amp, hz, phase)
         self._u = u
 
