@@ -148,8 +148,12 @@ def driver_scale(cal: Calibration, k: float, temperature_c: float) -> NDArray[np
     return -k / cal.values_at(temperature_c)[6:9]
 
 
-def declared_range(cal: Calibration, opts: ExportOptions, default: tuple[float, float],
-                   limits: tuple[float, float] | None = None) -> tuple[tuple[float, float], list[str]]:
+def declared_range(
+    cal: Calibration,
+    opts: ExportOptions,
+    default: tuple[float, float],
+    limits: tuple[float, float] | None = None,
+) -> tuple[tuple[float, float], list[str]]:
     """The temperature range a thermal format declares, and warnings about it.
 
     Parameters
@@ -169,7 +173,9 @@ def declared_range(cal: Calibration, opts: ExportOptions, default: tuple[float, 
     if opts.temperature_range_c is not None:
         lo, hi = (float(x) for x in opts.temperature_range_c)
         if not lo < hi:
-            raise CalibfitError(f"--temperature-range must be LOW HIGH with LOW < HIGH, got {lo} {hi}")
+            raise CalibfitError(
+                f"--temperature-range must be LOW HIGH with LOW < HIGH, got {lo} {hi}"
+            )
     elif cal.valid_temperature_c is not None:
         lo, hi = cal.valid_temperature_c
     else:
@@ -212,10 +218,16 @@ def float32_text(value: float) -> str:
 
 def comment_block(cal: Calibration, title: str, lines: list[str], prefix: str = "# ") -> str:
     """A comment header: title, sensor, provenance and the given lines."""
-    out = [title, f"sensor_id: {cal.sensor_id}", f"raw_units: {cal.raw_units}",
-           f"frame: {cal.frame}"]
+    out = [
+        title,
+        f"sensor_id: {cal.sensor_id}",
+        f"raw_units: {cal.raw_units}",
+        f"frame: {cal.frame}",
+    ]
     valid = cal.valid_temperature_c
-    out.append("valid_temperature_c: " + ("none" if valid is None else f"{valid[0]:g} to {valid[1]:g}"))
+    out.append(
+        "valid_temperature_c: " + ("none" if valid is None else f"{valid[0]:g} to {valid[1]:g}")
+    )
     prov = json.dumps(dict(cal.provenance), sort_keys=True, default=str, ensure_ascii=True)
     out.append(f"provenance: {prov}")
     out.extend(lines)

@@ -49,6 +49,9 @@ class Loss:
         ``(low, high)`` of the temperatures searched.
     dropped : tuple of str
         Model terms the format cannot hold (``NAME.k``, non-zero ones only).
+    reference_mg : float
+        The worst difference at 25 °C alone (what misalignment and any other
+        temperature-independent loss cost; the rest is thermal).
     """
 
     worst_mg: float
@@ -56,6 +59,7 @@ class Loss:
     direction: tuple[float, float, float]
     temperatures_c: tuple[float, float]
     dropped: tuple[str, ...]
+    reference_mg: float
 
     def summary(self) -> str:
         """One line for stderr and file headers."""
@@ -65,7 +69,8 @@ class Loss:
         dropped = ", ".join(self.dropped) if self.dropped else "none"
         return (
             f"worst difference from the calibfit model {self.worst_mg:.4g} mg over all 1 g "
-            f"orientations at {where} (at {self.temperature_c:g} °C, direction [{d}]); "
+            f"orientations at {where} (at {self.temperature_c:g} °C, direction [{d}]), "
+            f"{self.reference_mg:.4g} mg at 25 °C; "
             f"dropped terms: {dropped}"
         )
 
@@ -114,11 +119,15 @@ def compute_loss(
     """
     dirs = sphere_directions(n_directions)
     accel = G0 * dirs
+
+    def errors(t: float) -> NDArray[np.float64]:
+        raw = model.inverse(accel, cal.terms, t, cal.b_d)
+        return np.linalg.norm(correct(raw, t) - accel, axis=1) / MG
+
     temps = loss_temperatures(cal)
     worst, worst_t, worst_d = -1.0, float(temps[0]), dirs[0]
     for t in temps:
-        raw = model.inverse(accel, cal.terms, float(t), cal.b_d)
-        err = np.linalg.norm(correct(raw, float(t)) - accel, axis=1) / MG
+        err = errors(float(t))
         i = int(np.argmax(err))
         if err[i] > worst:
             worst, worst_t, worst_d = float(err[i]), float(t), dirs[i]
@@ -128,11 +137,10 @@ def compute_loss(
         direction=(float(worst_d[0]), float(worst_d[1]), float(worst_d[2])),
         temperatures_c=(float(temps[0]), float(temps[-1])),
         dropped=tuple(dropped),
+        reference_mg=float(np.max(errors(model.REFERENCE_TEMPERATURE_C))),
     )
 
 
 def nonzero_terms(cal: Calibration, rows: range | list[int], ks: range | list[int]) -> list[str]:
     """``NAME.k`` of the non-zero terms among the given coefficient rows and powers."""
-    return [
-        f"{model.COEFF_NAMES[i]}.{k}" for i in rows for k in ks if cal.terms[i, k] != 0
-    ]
+    return [f"{model.COEFF_NAMES[i]}.{k}" for i in rows for k in ks if cal.terms[i, k] != 0]

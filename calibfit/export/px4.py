@@ -34,7 +34,9 @@ from calibfit.export._loss import nonzero_terms
 NAME = "px4"
 SUFFIX = ".params"
 SUMMARY = "PX4 QGroundControl .params: CAL_ACCn offsets/scales and TC_An thermal offset cubic"
-OPTIONS = frozenset({"nominal_scale", "temperature_c", "temperature_range_c", "instance", "device_id"})
+OPTIONS = frozenset(
+    {"nominal_scale", "temperature_c", "temperature_range_c", "instance", "device_id"}
+)
 LOSSY = True
 DRIVER_UNITS = True
 
@@ -56,12 +58,15 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     k = c.nominal_scale(cal, opts, NAME)
     n = _instance(opts)
     notes: list[str] = []
+    info: list[str] = []  # header only, no warning
     scale = c.driver_scale(cal, k, opts.temperature_c)
     if np.any(scale <= 0):
         bad = _AXES[int(np.argmin(scale))]
         raise CalibfitError(
             f"the {bad} scale −k/S would be {scale.min():.4g} (not positive): the sign of "
-            "--nominal-scale or of the driver axis disagrees with S", field=f"S_{bad}")
+            "--nominal-scale or of the driver axis disagrees with S",
+            field=f"S_{bad}",
+        )
     off = c.driver_offset_terms(cal, k)
     thermal = bool(np.any(off[:, 1:] != 0))
     rows: list[tuple[str, str, int]] = []
@@ -69,8 +74,10 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
         rows.append((f"CAL_ACC{n}_ID", str(int(opts.device_id)), _INT32))
         rows.append((f"CAL_ACC{n}_PRIO", "50", _INT32))
     else:
-        notes.append(f"CAL_ACC{n}_ID/TC_A{n}_ID not written (no --device-id): the vehicle's own "
-                     f"slot-{n} accelerometer takes these values; check it is this unit")
+        notes.append(
+            f"CAL_ACC{n}_ID/TC_A{n}_ID not written (no --device-id): the vehicle's own "
+            f"slot-{n} accelerometer takes these values; check it is this unit"
+        )
     for j, a in enumerate(_AXES):
         rows.append((f"CAL_ACC{n}_{a}OFF", c.float32_text(off[j, 0]), _REAL32))
     for j, a in enumerate(_AXES):
@@ -88,17 +95,32 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
         rows.append((f"TC_A{n}_TREF", c.float32_text(25.0), _REAL32))
         rows.append((f"TC_A{n}_TMIN", c.float32_text(lo), _REAL32))
         rows.append((f"TC_A{n}_TMAX", c.float32_text(hi), _REAL32))
-        notes.append("TC_A_ENABLE applies to every accelerometer of the vehicle; reboot after loading")
+        info.append(
+            "TC_A_ENABLE applies to every accelerometer of the vehicle; reboot after loading"
+        )
     elif cal.is_thermal:
-        notes.append("no bias temperature terms: thermal compensation written as disabled")
-    dropped = tuple(nonzero_terms(cal, range(6), range(4)) + nonzero_terms(cal, range(6, 9), range(1, 4)))
-    head = c.comment_block(cal, "calibfit export --format px4 (QGroundControl parameter file)", [
-        "equation: a = (x - TC_offset(T) - CAL_OFF) * CAL_SCALE, x = (raw - B_D)/k in m/s^2",
-        f"nominal scale k = {k:.17g} {cal.raw_units} per m/s^2; scales at {opts.temperature_c:g} C",
-        *notes,
-    ])
+        info.append("no bias temperature terms: thermal compensation written as disabled")
+    dropped = tuple(
+        nonzero_terms(cal, range(6), range(4)) + nonzero_terms(cal, range(6, 9), range(1, 4))
+    )
+    head = c.comment_block(
+        cal,
+        "calibfit export --format px4 (QGroundControl parameter file)",
+        [
+            "equation: a = (x - TC_offset(T) - CAL_OFF) * CAL_SCALE, x = (raw - B_D)/k in m/s^2",
+            f"nominal scale k = {k:.17g} {cal.raw_units} per m/s^2",
+            f"scales evaluated at {opts.temperature_c:g} C",
+            *notes,
+            *info,
+        ],
+    )
     body = "".join(f"1\t1\t{name}\t{val}\t{typ}\n" for name, val, typ in rows)
-    text = "# Onboard parameters for Vehicle 1\n#\n" + head + "#\n# Vehicle-Id Component-Id Name Value Type\n" + body
+    text = (
+        "# Onboard parameters for Vehicle 1\n#\n"
+        + head
+        + "#\n# Vehicle-Id Component-Id Name Value Type\n"
+        + body
+    )
     return text, notes, dropped
 
 
@@ -115,7 +137,9 @@ def parse(text: str) -> dict[str, float]:
     return out
 
 
-def correct(params: dict[str, float], x: NDArray[np.float64], temperature_c: float) -> NDArray[np.float64]:
+def correct(
+    params: dict[str, float], x: NDArray[np.float64], temperature_c: float
+) -> NDArray[np.float64]:
     """PX4's correction of driver output ``x`` (N, 3) at ``temperature_c``, float32 parameters."""
     n = next(int(k[7]) for k in params if k.startswith("CAL_ACC") and k.endswith("XOFF"))
     f = {k: float(np.float32(v)) for k, v in params.items()}

@@ -33,6 +33,11 @@ def atomic_path(destination: str | os.PathLike[str]) -> Iterator[Path]:
         example with h5py) and close it before the block ends.
     """
     dest = Path(destination)
+    if dest.exists() and not dest.is_file():
+        from calibfit.errors import CalibfitError
+
+        # renaming over a device, fifo or folder (as root: /dev/null) would replace it
+        raise CalibfitError("output exists and is not a regular file; give a file path", file=dest)
     folder = dest.parent if str(dest.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=folder)
     os.close(fd)
