@@ -29,6 +29,7 @@ __all__ = [
     "label_runs",
     "window_stats",
     "windows_from_labels",
+    "windows_from_ranges",
 ]
 
 
@@ -327,7 +328,32 @@ def find_windows(
         return windows_from_labels(rec, opts, exclude)
     from calibfit.detect import detect_static
 
-    ranges = detect_static(rec, **opts.detector)
+    ranges = detect_static(rec, **{"window_options": opts, **opts.detector})
+    return windows_from_ranges(rec, ranges, opts, exclude)
+
+
+def windows_from_ranges(
+    rec: Recording,
+    ranges: Sequence[tuple[int, int]],
+    options: WindowOptions | None = None,
+    exclude: NDArray[np.bool_] | None = None,
+) -> tuple[StaticWindow, ...]:
+    """Static windows (label −1) from detected sample ranges: split at gaps, trimmed.
+
+    Parameters
+    ----------
+    rec : Recording
+    ranges : sequence of (start, stop)
+        Half-open sample ranges, before trimming.
+    options : WindowOptions, optional
+    exclude : ndarray of bool, optional
+        Samples to leave out.
+
+    Returns
+    -------
+    tuple of StaticWindow
+    """
+    opts = options or WindowOptions()
     trimmed = []
     for a, b in ranges:
         for a2, b2 in _split_at_gaps(rec.time, a, b, rec.sample_rate_hz):
