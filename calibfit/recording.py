@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 #: Allowed recording names (contract section 1).
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9_.\-]+$")
+NAME_PATTERN = re.compile(r"\A[A-Za-z0-9_.\-]+\Z")  # \Z: no trailing newline
 #: How far a reference row may be from unit length (relative).
 UNIT_TOLERANCE = 1e-3
 #: Storage types of ``raw`` that a file may declare (``raw_dtype``).
@@ -147,13 +147,20 @@ class Recording:
     attrs: Mapping[str, Any] = field(default_factory=dict)
     raw_dtype: str | None = None
 
-    def __post_init__(self) -> None:  # one check per contract rule
+    def __post_init__(self) -> None:
+        with np.errstate(all="ignore"):  # huge values are judged below, not warned about
+            self._check()
+
+    def _check(self) -> None:  # one check per contract rule
         def fail(fld: str, msg: str) -> RecordingError:
             return RecordingError(msg, file=self.source or None, recording=self.name, field=fld)
 
         set_ = object.__setattr__
         if not isinstance(self.name, str) or not NAME_PATTERN.match(self.name):
-            raise fail("name", "must be letters, digits, '_', '-' or '.'")
+            raise RecordingError("must be letters, digits, '_', '-' or '.'",
+                                 file=self.source or None, recording=ascii(self.name)[1:-1]
+                                 if isinstance(self.name, str) else repr(self.name),
+                                 field="name")
         for key in ("sensor_id", "raw_units"):
             if not isinstance(getattr(self, key), str) or not getattr(self, key):
                 raise fail(key, "must be a non-empty string")
@@ -173,8 +180,8 @@ class Recording:
         dt = np.diff(time)
         if np.any(dt <= 0):
             i = int(np.argmax(dt <= 0))
-            raise fail("time", f"is not strictly increasing (sample {i + 1}: {time[i + 1]!r} "
-                       f"after {time[i]!r})")
+            raise fail("time", f"is not strictly increasing (sample {i + 1}: "
+                       f"{float(time[i + 1])!r} after {float(time[i])!r})")
         set_(self, "time", _ro(time))
 
         raw = _float_array(self.raw, fail, "raw")

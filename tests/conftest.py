@@ -8,7 +8,9 @@ matching coefficient file).
 Plain builders (import them with ``from conftest import ...``; pytest puts
 ``tests/`` on ``sys.path``): :func:`six_face_recording`,
 :func:`good_calibration`, :func:`write_recording_file`,
-:func:`snapshot_file` and :func:`assert_unchanged`.
+:func:`snapshot_file`, :func:`assert_unchanged` and
+:func:`result_or_calibfit_error` (the fuzz tests' oracle: a result or a
+CalibfitError, never another exception; reuse it to fuzz the fitters).
 """
 
 from __future__ import annotations
@@ -132,6 +134,26 @@ def write_recording_file(path: Path, recordings: Sequence[Recording]) -> Path:
 
     write_hdf5(path, recordings)
     return path
+
+
+def result_or_calibfit_error(fn: Callable[..., object], *args: object, **kwargs: object) -> object:
+    """Call ``fn``; return its result or the :class:`CalibfitError` it raised.
+
+    Any other exception (a crash on bad input) propagates and fails the test,
+    with a note saying which call it was.
+    """
+    from calibfit.errors import CalibfitError
+
+    try:
+        return fn(*args, **kwargs)
+    except CalibfitError as exc:
+        msg = str(exc)
+        assert msg and "\n" not in msg, f"error message must be one line: {msg!r}"
+        return exc
+    except Exception as exc:
+        exc.add_note(f"raised by {getattr(fn, '__name__', fn)} on fuzzed input; "
+                     "bad input must raise a CalibfitError")
+        raise
 
 
 @dataclass(frozen=True)

@@ -371,6 +371,9 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
             values[key] = value
         else:
             attrs[key] = value
+    if values.get("sample_rate_hz", 1.0) <= 0:
+        raise fail_meta("sample_rate_hz", f"must be a positive number, got "
+                        f"{values['sample_rate_hz']}")
     if "name" in values and "recording" in cells:
         raise fail_meta("name", "conflicts with the 'recording' column; give one of them")
     if dialect == "imucal" and "sample_rate_hz" not in values:
@@ -389,10 +392,11 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
         if not NAME_PATTERN.match(default_name):
             raise fail_meta("name", f"{default_name!r} must be letters, digits, '_', '-' or '.'")
         groups = {default_name: list(range(len(nos)))}
-    return tuple(
-        _build(p, name, np.asarray(idx), cells, nos, values, attrs, dialect)
-        for name, idx in groups.items()
-    )
+    with np.errstate(all="ignore"):  # huge values are judged by the checks, not warned about
+        return tuple(
+            _build(p, name, np.asarray(idx), cells, nos, values, attrs, dialect)
+            for name, idx in groups.items()
+        )
 
 
 def _mpu_preamble(
@@ -466,8 +470,9 @@ def _build(
         dt = np.diff(time)
         if np.any(dt <= 0):
             i = int(np.argmax(dt <= 0))
-            raise fail("time", f"line {nos[i + 1]}: time {time[i + 1]!r} does not increase "
-                       f"(previous sample {time[i]!r}); time must be strictly increasing")
+            raise fail("time", f"line {nos[i + 1]}: time {float(time[i + 1])!r} does not "
+                       f"increase (previous sample {float(time[i])!r}); time must be strictly "
+                       "increasing")
         if rate is None:
             if time.size < 2:
                 raise fail("sample_rate_hz", "is needed for a recording of one sample")

@@ -71,12 +71,18 @@ def _dataset(group: Any, key: str, fail: Any, kinds: str) -> np.ndarray:
         raise fail(key, f"cannot be read ({msg})") from None
 
 
+def _printable(name: str) -> str:
+    """``name`` with control and non-ASCII characters escaped, for one-line messages."""
+    return ascii(name)[1:-1]
+
+
 def _read_group(path: Path, name: str, group: Any) -> Recording:
     def fail(fld: str, msg: str) -> RecordingError:
         return RecordingError(msg, file=path, recording=name, field=fld)
 
     if not NAME_PATTERN.match(name):
-        raise fail("name", "must be letters, digits, '_', '-' or '.'")
+        raise RecordingError("must be letters, digits, '_', '-' or '.'", file=path,
+                             recording=_printable(name), field="name")
     attrs = dict(group.attrs)
     for key in _REQUIRED_ATTRS:
         if key not in attrs:
@@ -168,8 +174,16 @@ def read_hdf5(path: str | os.PathLike[str]) -> tuple[Recording, ...]:
     try:
         fh = h5py.File(p, "r")
     except (OSError, ValueError) as exc:
-        msg = str(exc).split("(")[0].strip() or exc.__class__.__name__
-        raise RecordingError(f"is not a readable HDF5 file ({msg})", file=p) from None
+        text = str(exc)
+        if p.is_file() and p.stat().st_size == 0:
+            msg = "is empty (0 bytes), not a readable HDF5 file"
+        elif "truncated" in text:
+            msg = "is truncated: not a readable HDF5 file (an interrupted copy or write?)"
+        elif "signature" in text:
+            msg = "is not a readable HDF5 file (no HDF5 signature; a CSV file needs a .csv suffix)"
+        else:
+            msg = f"is not a readable HDF5 file ({text.split('(')[0].strip() or 'OSError'})"
+        raise RecordingError(msg, file=p) from None
     with fh:
         try:
             recs = fh.get("recordings")
@@ -182,7 +196,7 @@ def read_hdf5(path: str | os.PathLike[str]) -> tuple[Recording, ...]:
             for name in names:
                 group = recs[name]
                 if not isinstance(group, h5py.Group):
-                    raise RecordingError("must be a group", file=p, recording=name)
+                    raise RecordingError("must be a group", file=p, recording=_printable(name))
                 out.append(_read_group(p, name, group))
         except (OSError, KeyError, RuntimeError) as exc:  # truncated or corrupt internals
             raise RecordingError(
