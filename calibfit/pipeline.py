@@ -33,6 +33,7 @@ __all__ = [
     "file_sha256",
     "fit_files",
     "fit_recordings",
+    "fit_windows",
 ]  # fmt: skip
 
 
@@ -54,6 +55,10 @@ class FitOptions:
         Seed of every random draw (MCMC).
     progress : bool
         Show progress bars (only on a terminal).
+    holdout : calibfit.holdout.HoldoutSpec or None
+        Static windows held out of the fit and validated on
+        (``--holdout-every``, ``--holdout-labels``, ``--holdout-temperatures``);
+        the result goes to the coefficient file's ``fit.holdout``.
     """
 
     windows: WindowOptions = field(default_factory=WindowOptions)
@@ -62,6 +67,7 @@ class FitOptions:
     mcmc: bool = True
     seed: int | None = None
     progress: bool = True
+    holdout: Any = None
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -98,7 +104,11 @@ def _sensor_of(recs: Sequence[Recording]) -> Recording:
 def collect_windows(
     recordings: Sequence[Recording], options: WindowOptions | None = None
 ) -> tuple[StaticWindow, ...]:
-    """Static windows of every recording, saturated samples excluded.
+    """Static windows of every recording; windows with saturated samples dropped.
+
+    A window that holds any saturated sample is dropped whole (with a
+    warning): dropping only the clipped samples would leave a truncated,
+    biased mean on that axis.
 
     Parameters
     ----------
@@ -114,13 +124,17 @@ def collect_windows(
     out: list[StaticWindow] = []
     for rec in recordings:
         mask = saturated_mask(rec)
-        if mask is not None and mask.any():
+        found = find_windows(rec, options)
+        if mask.any():
+            kept = tuple(w for w in found if not mask[w.start : w.stop].any())
             warnings.warn(
-                f"{rec.label}: {int(mask.sum())} saturated sample(s) excluded from the fit",
+                f"{rec.label}: {int(mask.sum())} saturated sample(s); "
+                f"{len(found) - len(kept)} static window(s) holding them dropped from the fit",
                 CalibfitWarning,
                 stacklevel=2,
             )
-        out.extend(find_windows(rec, options, exclude=mask))
+            found = kept
+        out.extend(found)
     return tuple(out)
 
 
@@ -200,13 +214,22 @@ def fit_recordings(
     if not recordings:
         raise CalibfitError("no recordings to fit")
     rec0 = _sensor_of(recordings)
-    windows = collect_windows(recordings, opts.windows)
+    with warnings.catch_warnings(record=True) as early:  # saturation, detection: record them too
+        warnings.simplefilter("always")
+        windows = collect_windows(recordings, opts.windows)
+    for w in early:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if not windows:
         raise CalibfitError(
             "no static windows found (is the sensor ever held still? see --min-duration)",
             file=rec0.source,
             recording=rec0.name,
         )
+    held: tuple[StaticWindow, ...] = ()
+    if opts.holdout is not None:
+        from calibfit.holdout import split_windows
+
+        windows, held = split_windows(windows, opts.holdout)
     prov = {
         "calibfit_version": __version__,
         "options": _options_dict(opts),
@@ -214,6 +237,50 @@ def fit_recordings(
         "recordings": [r.name for r in recordings],
         **(provenance or {}),
     }
+    cal = fit_windows(windows, rec0, opts, provenance=prov, n_recordings=len(recordings))
+    if early:
+        import dataclasses
+
+        notes = [str(w.message) for w in early] + list(cal.fit.get("warnings", []))
+        cal = dataclasses.replace(cal, fit={**cal.fit, "warnings": notes})
+    if held:
+        from calibfit.holdout import attach_holdout
+
+        cal = attach_holdout(cal, held, opts.holdout, recordings=recordings,
+                             n_fit=len(windows))
+    return cal
+
+
+def fit_windows(
+    windows: Sequence[StaticWindow],
+    rec0: Recording,
+    options: FitOptions | None = None,
+    *,
+    provenance: dict[str, Any] | None = None,
+    n_recordings: int = 1,
+) -> Calibration:
+    """Fit a calibration to static windows already found (the tail of :func:`fit_recordings`).
+
+    Thermal terms when the windows span enough temperatures (see
+    :mod:`calibfit.thermal`), constant terms otherwise. Used by the held-out
+    options and the leave-one-temperature-out cross-validation.
+
+    Parameters
+    ----------
+    windows : sequence of StaticWindow
+    rec0 : Recording
+        Any recording of the sensor (sensor_id, raw_units, B_D).
+    options : FitOptions, optional
+    provenance : dict, optional
+    n_recordings : int
+        Recorded in the diagnostics.
+
+    Returns
+    -------
+    Calibration
+    """
+    opts = options or FitOptions()
+    prov = dict(provenance or {})
     import importlib
 
     try:  # `from calibfit import thermal` would raise a bare ImportError when absent
@@ -231,7 +298,7 @@ def fit_recordings(
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     info = {
         "estimate": "tumble",
-        "n_recordings": len(recordings),
+        "n_recordings": n_recordings,
         "n_temperatures": 1,
         **fit.diagnostics(),
         "windows": [_window_row(w, fit) for w in fit.windows],

@@ -164,7 +164,7 @@ def _is_known(windows: Sequence[StaticWindow], orientation: str) -> bool:
         if not all(have):
             raise IdentifiabilityError(
                 "orientation 'known' asked, but some windows have no reference row",
-                file=windows[0].source,
+                file=windows[0].source or None,
                 recording=windows[0].recording,
                 field="reference",
             )
@@ -212,7 +212,7 @@ def check_identifiable(windows: Sequence[StaticWindow], known: bool) -> None:
         Too few windows, or directions that leave coefficients undetermined
         (all in one plane, an axis never loaded); names them.
     """
-    src = windows[0].source if windows else None
+    src = (windows[0].source or None) if windows else None
     rec = windows[0].recording if windows else None
     n_unknown = 12 if known else 9
     need = 4 if known else 9

@@ -86,6 +86,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     thermal = _thermal_module()
     if thermal is not None and hasattr(thermal, "add_thermal_arguments"):
         thermal.add_thermal_arguments(p)
+    from calibfit.holdout import add_holdout_arguments
+
+    add_holdout_arguments(p)
 
 
 def build_options(args: argparse.Namespace) -> FitOptions:
@@ -100,6 +103,7 @@ def build_options(args: argparse.Namespace) -> FitOptions:
     -------
     FitOptions
     """
+    from calibfit.holdout import holdout_from_args
     from calibfit.pipeline import FitOptions
     from calibfit.tumble import TumbleOptions
     from calibfit.windows import WindowOptions
@@ -119,6 +123,7 @@ def build_options(args: argparse.Namespace) -> FitOptions:
         mcmc=not args.no_mcmc,
         seed=args.seed,
         progress=not args.quiet and sys.stderr.isatty(),
+        holdout=holdout_from_args(args),
     )
 
 

@@ -1,0 +1,402 @@
+"""Tumble fit at one temperature: recovery against the Cramér–Rao bound, honest
+uncertainty, identifiability checks, outliers and the χ² warning.
+
+Windows are simulated directly here (samples drawn per static window, then
+their mean and sample covariance), so these tests do not depend on the
+recording simulator; the end-to-end versions on ``data_synth`` recordings are
+in ``test_fit_cli.py``.
+
+Tolerances
+----------
+Every recovery check compares each coefficient's error with its Cramér–Rao
+standard deviation ``σ_CRLB`` (the Fisher information of the window-mean
+model at the truth, with the true window-mean covariances σ²/n). An efficient
+estimator's error is then N(0, σ_CRLB²) to first order. ``|error| ≤ 4.5 σ``
+fails for a correct fit with probability 6.8e-6 per coefficient, i.e. at most
+12 × 6.8e-6 ≈ 8e-5 per fitted unit (Bonferroni). Seeds are fixed, so the
+tests are deterministic; the rate says how unlucky a seed would have to be.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from calibfit import model
+from calibfit.errors import FitQualityWarning, IdentifiabilityError
+from calibfit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
+from calibfit.tumble import TumbleOptions, fit_tumble
+from calibfit.windows import StaticWindow
+
+G0 = 9.80665
+#: Per-sample noise, counts (a VN-100-class part at 200 Hz, 2048 counts/g: ~1.4 mg).
+SIGMA = np.array([2.9, 3.1, 3.3])
+#: Samples per static window (2 s at 200 Hz).
+N_SAMPLES = 400
+#: Bonferroni bound of the recovery checks (see the module docstring).
+K_SIGMA = 4.5
+
+
+# ----------------------------------------------------------------- simulation
+def dirs26() -> np.ndarray:
+    """Faces, edges and corners of a cube: 26 unit vectors."""
+    d = [np.array([x, y, z], float) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)]
+    return np.array([v / np.linalg.norm(v) for v in d if np.any(v)])
+
+
+def faces6() -> np.ndarray:
+    """The six faces of a cube."""
+    return np.vstack([np.eye(3), -np.eye(3)])
+
+
+def sphere(n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` directions spread over the sphere (hand placement)."""
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1)[:, None]
+
+
+def draw_unit(rng: np.random.Generator, *, gauge: bool = False) -> np.ndarray:
+    """Coefficient values of one unit: ±3 % scale, ≤ 50 mg bias, ≤ 1° misalignment."""
+    s_nom = 2048.0 / G0
+    values = np.zeros(12)
+    values[0:6] = rng.uniform(-1, 1, 6) * np.radians(1.0)
+    values[6:9] = -s_nom * (1 + rng.uniform(-0.03, 0.03, 3))
+    values[9:12] = rng.uniform(-50, 50, 3) * 1e-3 * G0 * s_nom
+    if gauge:
+        values[[0, 1, 3]] = 0.0  # M_XY = M_XZ = M_YZ = 0 (sensor-x-xy)
+    return values
+
+
+def true_means(values: np.ndarray, dirs: np.ndarray, g: float = G0, b_d: float = 0.0):
+    """Noise-free raw window means of the given specific-force directions."""
+    terms = np.zeros((12, 4))
+    terms[:, 0] = values
+    return model.inverse(g * dirs, terms, None, b_d)
+
+
+def make_windows(
+    values: np.ndarray,
+    dirs: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    known: bool,
+    sigma: np.ndarray = SIGMA,
+    n: int = N_SAMPLES,
+    g: float = G0,
+    b_d: float = 0.0,
+    reference: np.ndarray | None = None,
+    offsets: dict[int, np.ndarray] | None = None,
+) -> list[StaticWindow]:
+    """Simulate one static window per direction: white samples, mean, sample covariance.
+
+    ``reference`` (default ``dirs``) is what the rig claims; ``offsets`` adds a
+    raw shift to some windows (a bump during the hold).
+    """
+    ref = dirs if reference is None else reference
+    v = true_means(values, dirs, g, b_d)
+    out = []
+    for i in range(len(dirs)):
+        x = v[i] + rng.normal(size=(n, 3)) * sigma
+        if offsets and i in offsets:
+            x = x + offsets[i]
+        sc = np.cov(x, rowvar=False)
+        out.append(
+            StaticWindow(
+                recording="sim", source="", start=i * n, stop=(i + 1) * n, label=i, n=n,
+                mean=x.mean(axis=0), cov_mean=sc / n, sample_cov=sc, inflation=1.0,
+                temperature_c=25.0, temperature_span_c=0.0, t_start=0.0, t_stop=n / 200.0,
+                reference=ref[i] if known else None, g_local=g, b_d=np.full(3, b_d),
+                scale_sign=-np.ones(3),
+            )
+        )  # fmt: skip
+    return out
+
+
+def crlb_std(
+    values: np.ndarray, dirs: np.ndarray, *, known: bool, sigma: np.ndarray = SIGMA,
+    n: int = N_SAMPLES, g: float = G0,
+) -> np.ndarray:
+    """Cramér–Rao standard deviation of each coefficient (0 for gauge-fixed ones)."""
+    covs = np.broadcast_to(np.diag(sigma**2 / n), (len(dirs), 3, 3))
+    means = true_means(values, dirs, g)
+    F = fisher(values, means, covs, g_ref=g * dirs if known else None, b_d=np.zeros(3))
+    free = list(FREE_KNOWN if known else FREE_UNKNOWN)
+    out = np.zeros(12)
+    out[free] = np.sqrt(np.diag(np.linalg.inv(F[np.ix_(free, free)])))
+    return out
+
+
+def fit_quietly(windows, options=None):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FitQualityWarning)  # a clean design must not warn
+        return fit_tumble(windows, options)
+
+
+# ----------------------------------------------------------------- recovery
+@pytest.mark.parametrize(
+    ("design", "known", "seed"),
+    [("rig26", True, 1), ("rig6", True, 2), ("rig26", False, 3), ("hand18", False, 4),
+     ("hand30", False, 5)],
+)  # fmt: skip
+def test_recovery_within_crlb(design: str, known: bool, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    dirs = {"rig26": dirs26(), "rig6": faces6()}.get(design)
+    if dirs is None:
+        dirs = sphere(int(design[4:]), rng)
+    truth = draw_unit(rng, gauge=not known)
+    fit = fit_quietly(make_windows(truth, dirs, rng, known=known))
+    crlb = crlb_std(truth, dirs, known=known)
+    assert fit.frame == ("reference" if known else "sensor-x-xy")
+    assert fit.converged
+    free = list(FREE_KNOWN if known else FREE_UNKNOWN)
+    z = (fit.values - truth)[free] / crlb[free]
+    assert np.all(np.abs(z) < K_SIGMA), dict(zip(np.array(model.COEFF_NAMES)[free], z, strict=True))
+    if not known:
+        assert np.all(fit.values[[0, 1, 3]] == 0.0)
+        assert np.all(fit.covariance[[0, 1, 3], :] == 0.0)
+        assert np.all(np.sign(fit.values[6:9]) == -1.0)  # scale_sign
+
+
+def test_scale_sign_follows_the_recording() -> None:
+    """Norms cannot tell an axis from its mirror image: the sign comes from scale_sign."""
+    rng = np.random.default_rng(11)
+    truth = draw_unit(rng, gauge=True)
+    truth[7] = -truth[7]  # y axis falls with specific force: S_Y > 0
+    dirs = sphere(20, rng)
+    ws = make_windows(truth, dirs, rng, known=False)
+    ws = [StaticWindow(**{**w.__dict__, "scale_sign": np.array([-1.0, 1.0, -1.0])}) for w in ws]
+    fit = fit_quietly(ws)
+    crlb = crlb_std(truth, dirs, known=False)
+    free = list(FREE_UNKNOWN)
+    assert np.sign(fit.values[7]) == 1.0
+    assert np.all(np.abs((fit.values - truth)[free]) < K_SIGMA * crlb[free])
+
+
+@pytest.mark.parametrize(("design", "known"), [("rig26", True), ("rig6", True), ("hand18", False)])
+def test_laplace_std_matches_crlb(design: str, known: bool) -> None:
+    """The reported std is the CRLB up to the noise of the estimated window covariances.
+
+    The fit weights each window by its sample covariance Ŝ, not the true Σ.
+    With λ_min, λ_max the extreme eigenvalues of Σ^(−1/2)·Ŝ·Σ^(−1/2) over all
+    windows, the Fisher information from Ŝ lies between F/λ_max and F/λ_min
+    (Loewner order), so each reported std lies within [√λ_min, √λ_max] times
+    the CRLB; the Jacobian evaluated at the estimate instead of the truth adds
+    a relative change of order σ/(S·g·√n) ≈ 1e-5, covered by a 1e-3 slack.
+    """
+    rng = np.random.default_rng({"rig26": 21, "rig6": 22, "hand18": 23}[design])
+    dirs = {"rig26": dirs26(), "rig6": faces6()}.get(design)
+    if dirs is None:
+        dirs = sphere(18, rng)
+    truth = draw_unit(rng, gauge=not known)
+    ws = make_windows(truth, dirs, rng, known=known)
+    fit = fit_quietly(ws)
+    assert fit.covariance_scale == 1.0
+    crlb = crlb_std(truth, dirs, known=known)
+    whiten = np.diag(1.0 / SIGMA)
+    lam = np.concatenate([np.linalg.eigvalsh(whiten @ w.sample_cov @ whiten) for w in ws])
+    free = list(FREE_KNOWN if known else FREE_UNKNOWN)
+    ratio = fit.std[free] / crlb[free]
+    assert np.all(ratio >= np.sqrt(lam.min()) * (1 - 1e-3)), ratio
+    assert np.all(ratio <= np.sqrt(lam.max()) * (1 + 1e-3)), ratio
+    # and the bracket itself is narrow: the check has teeth
+    assert np.sqrt(lam.max()) - np.sqrt(lam.min()) < 0.3
+
+
+def test_gls_weights_by_window_covariance() -> None:
+    """Windows of unequal noise: the weighted fit reaches the CRLB of that design."""
+    rng = np.random.default_rng(31)
+    truth = draw_unit(rng)
+    dirs = dirs26()
+    ws = []
+    for i in range(len(dirs)):  # every other window 5× noisier
+        sig = SIGMA * (5.0 if i % 2 else 1.0)
+        ws += make_windows(truth, dirs[i : i + 1], rng, known=True, sigma=sig)
+    fit = fit_quietly(ws)
+    covs = np.array([w.cov_mean for w in ws])
+    F = fisher(truth, None, covs, g_ref=G0 * dirs)
+    crlb = np.sqrt(np.diag(np.linalg.inv(F)))
+    assert np.all(np.abs(fit.values - truth) < K_SIGMA * crlb)
+    # an unweighted fit would have a std far above this bound on the quiet windows' terms
+    assert np.allclose(fit.std, crlb, rtol=0.2)
+
+
+# ----------------------------------------------------------------- coverage
+def _coverage_units() -> int:
+    return 400 if os.environ.get("CALIBFIT_FULL") == "1" else 40
+
+
+def _coverage(known: bool, n_units: int, seed: int):
+    rng = np.random.default_rng(seed)
+    dirs = dirs26() if known else sphere(24, np.random.default_rng(seed + 1))
+    free = list(FREE_KNOWN if known else FREE_UNKNOWN)
+    zs, d2 = [], []
+    for _ in range(n_units):
+        truth = draw_unit(rng, gauge=not known)
+        fit = fit_tumble(make_windows(truth, dirs, rng, known=known))
+        err = (fit.values - truth)[free]
+        cov = fit.covariance[np.ix_(free, free)]
+        zs.append(err / np.sqrt(np.diag(cov)))
+        d2.append(err @ np.linalg.solve(cov, err))
+    return np.array(zs), np.array(d2), len(free)
+
+
+def _binomial_bounds(n: int, p: float, alpha: float) -> tuple[int, int]:
+    """Counts outside which a Binomial(n, p) falls with probability ≤ alpha (two-sided)."""
+    return int(stats.binom.ppf(alpha / 2, n, p)), int(stats.binom.isf(alpha / 2, n, p))
+
+
+def _check_coverage(zs: np.ndarray, d2: np.ndarray, k: int) -> None:
+    n_units = len(d2)
+    alpha = 1e-3  # false-alarm rate of each binomial check
+    # joint: the Mahalanobis distance of each unit's error is χ²(k); units are independent
+    inside = int(np.sum(d2 <= stats.chi2.ppf(0.95, k)))
+    lo, hi = _binomial_bounds(n_units, 0.95, alpha)
+    assert lo <= inside <= hi, (inside, n_units, (lo, hi))
+    # marginal 95 % intervals, pooled over coefficients: the count of covered terms has the
+    # binomial variance only if coefficients were independent; bound it with the design
+    # effect of the fits' own correlation (simulated from the average correlation matrix)
+    covered = int(np.sum(np.abs(zs) <= stats.norm.ppf(0.975)))
+    corr = np.corrcoef(zs, rowvar=False)
+    sim = np.random.default_rng(0).multivariate_normal(np.zeros(k), corr, 20000)
+    per_unit = np.sum(np.abs(sim) <= stats.norm.ppf(0.975), axis=1)
+    deff = per_unit.var() / (k * 0.95 * 0.05)
+    n_eff = max(int(n_units * k / max(deff, 1.0)), 1)
+    lo, hi = _binomial_bounds(n_eff, 0.95, alpha)
+    rate = covered / (n_units * k)
+    assert lo / n_eff <= rate <= hi / n_eff, (rate, n_eff, (lo / n_eff, hi / n_eff))
+
+
+def test_coverage_rig26() -> None:
+    """The reported 95 % intervals cover the truth about 95 % of the time (rig, 26 poses)."""
+    _check_coverage(*_coverage(True, _coverage_units(), 101))
+
+
+@pytest.mark.slow
+def test_coverage_hand_unknown_orientation() -> None:
+    """The same for unknown orientation (24 hand poses, ML on the gravity norm)."""
+    _check_coverage(*_coverage(False, _coverage_units(), 202))
+
+
+# ----------------------------------------------------------------- refusals
+def _plane(n: int, normal: np.ndarray) -> np.ndarray:
+    normal = normal / np.linalg.norm(normal)
+    a = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(normal, a)
+    phi = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.cos(phi)[:, None] * a + np.sin(phi)[:, None] * b
+
+
+@pytest.mark.parametrize("known", [True, False])
+def test_refuses_poses_in_one_plane(known: bool) -> None:
+    rng = np.random.default_rng(41)
+    truth = draw_unit(rng, gauge=not known)
+    ws = make_windows(truth, _plane(16, np.array([1.0, 1.0, 0.3])), rng, known=known)
+    with pytest.raises(IdentifiabilityError, match="degenerate design") as info:
+        fit_tumble(ws)
+    named = [n for n in model.COEFF_NAMES if n in str(info.value)]
+    assert named, str(info.value)
+
+
+@pytest.mark.parametrize("known", [True, False])
+def test_refuses_axis_never_loaded(known: bool) -> None:
+    """The z axis stays horizontal in every pose: its scale (and more) is open."""
+    rng = np.random.default_rng(42)
+    truth = draw_unit(rng, gauge=not known)
+    truth[[4, 5]] = 0.0  # z row of M untouched, so the sensitive z axis is platform z
+    ws = make_windows(truth, _plane(16, np.array([0.0, 0.0, 1.0])), rng, known=known)
+    with pytest.raises(IdentifiabilityError, match="degenerate design") as info:
+        fit_tumble(ws)
+    msg = str(info.value)
+    assert "S_Z" in msg
+    if known:  # the third column of K = M·diag(1/S) is never excited
+        assert "M_XZ" in msg and "M_YZ" in msg
+    assert not msg.startswith(":")  # no empty location for an in-memory recording
+
+
+@pytest.mark.parametrize(("known", "n"), [(True, 3), (False, 8)])
+def test_refuses_too_few_poses(known: bool, n: int) -> None:
+    rng = np.random.default_rng(43)
+    truth = draw_unit(rng, gauge=not known)
+    dirs = faces6()[:n] if known else sphere(n, rng)
+    with pytest.raises(IdentifiabilityError, match="too few poses"):
+        fit_tumble(make_windows(truth, dirs, rng, known=known))
+
+
+def test_known_orientation_asked_without_reference() -> None:
+    rng = np.random.default_rng(44)
+    ws = make_windows(draw_unit(rng), dirs26(), rng, known=False)
+    with pytest.raises(IdentifiabilityError, match="reference"):
+        fit_tumble(ws, TumbleOptions(orientation="known"))
+
+
+def test_unknown_orientation_can_be_forced_on_a_rig() -> None:
+    rng = np.random.default_rng(45)
+    truth = draw_unit(rng, gauge=True)
+    fit = fit_quietly(make_windows(truth, dirs26(), rng, known=True),
+                      TumbleOptions(orientation="unknown"))  # fmt: skip
+    assert fit.frame == "sensor-x-xy"
+    crlb = crlb_std(truth, dirs26(), known=False)
+    free = list(FREE_UNKNOWN)
+    assert np.all(np.abs((fit.values - truth)[free]) < K_SIGMA * crlb[free])
+
+
+# ----------------------------------------------------------------- outliers and χ²
+@pytest.mark.parametrize("known", [True, False])
+def test_bumped_hold_is_dropped(known: bool) -> None:
+    """A hold bumped into another attitude (a 3° shift of its mean) is dropped with a warning."""
+    rng = np.random.default_rng(51)
+    truth = draw_unit(rng, gauge=not known)
+    dirs = dirs26()
+    bump = 3 * np.radians(3.0) * G0 * np.abs(truth[6:9])  # ≈ 3° of specific force, counts
+    ws = make_windows(truth, dirs, rng, known=known, offsets={7: bump * np.array([1, -1, 0.5])})
+    with pytest.warns(FitQualityWarning, match="dropped as an outlier"):
+        fit = fit_tumble(ws)
+    assert [w.label for w in fit.dropped] == [7]
+    assert len(fit.windows) == len(dirs) - 1
+    assert fit.covariance_scale == 1.0  # the rest fits the noise
+    free = list(FREE_KNOWN if known else FREE_UNKNOWN)
+    crlb = crlb_std(truth, np.delete(dirs, 7, axis=0), known=known)
+    assert np.all(np.abs((fit.values - truth)[free]) < K_SIGMA * crlb[free])
+    assert "dropped" in fit.warnings[0]
+    assert fit.diagnostics()["windows_dropped"] == [ws[7].key]
+
+
+def test_outlier_kept_when_asked() -> None:
+    rng = np.random.default_rng(52)
+    truth = draw_unit(rng)
+    bump = np.array([300.0, -300.0, 150.0])
+    ws = make_windows(truth, dirs26(), rng, known=True, offsets={3: bump})
+    with pytest.warns(FitQualityWarning, match="far above the noise"):
+        fit = fit_tumble(ws, TumbleOptions(drop_outliers=False))
+    assert fit.dropped == ()
+    assert fit.covariance_scale > 1.0
+
+
+def test_tilted_faces_trusted_as_exact_warn() -> None:
+    """Six hand-placed faces (2° placement error) trusted as exact: residuals far above noise.
+
+    The χ² test fails, the covariance is inflated by χ²/dof, and the error of
+    the misalignment terms is of the placement error's size, far beyond the
+    noise-only CRLB: exactly what the warning is for.
+    """
+    rng = np.random.default_rng(61)
+    truth = draw_unit(rng)
+    nominal = faces6()
+    tilted = []
+    for r in nominal:
+        axis = np.cross(r, rng.normal(size=3))
+        axis /= np.linalg.norm(axis)
+        ang = np.radians(2.0)
+        tilted.append(r * np.cos(ang) + np.cross(axis, r) * np.sin(ang))
+    ws = make_windows(truth, np.array(tilted), rng, known=True, reference=nominal)
+    with pytest.warns(FitQualityWarning, match="far above the noise") as rec:
+        fit = fit_tumble(ws)
+    assert any("trusted as exact" in str(w.message) for w in rec)
+    assert fit.chi2_per_dof > 100
+    assert fit.covariance_scale == pytest.approx(fit.chi2_per_dof)
+    assert fit.dropped == ()  # no single face is to blame; nothing dropped
