@@ -105,6 +105,12 @@ class Calibration:
         set_(self, "fit", MappingProxyType(dict(self.fit)))
         set_(self, "provenance", MappingProxyType(dict(self.provenance)))
 
+    def _repr_html_(self) -> str:
+        """The coefficient table for notebooks (see :func:`calibfit.report.html.notebook_html`)."""
+        from calibfit.report.html import notebook_html
+
+        return notebook_html(self)
+
     # ------------------------------------------------------------------ queries
     @property
     def is_thermal(self) -> bool:
