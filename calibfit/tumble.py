@@ -58,6 +58,11 @@ class TumbleOptions:
         this many times the median of the others and the χ² test fails.
     chi2_p_warn : float
         Warn when the χ² test's p-value is below this.
+    condition_warn : float
+        Warn when the condition number of the Fisher information, in
+        relative units (misalignment in rad, scale relative, bias in g), is
+        above this: some combination of coefficients is that many times
+        less well determined than the best one (1.7 for a 26-pose rig).
     scale_covariance : bool
         Inflate the covariance by χ²/dof when the χ² test fails.
     """
@@ -67,6 +72,7 @@ class TumbleOptions:
     max_outlier_fraction: float = 0.1
     outlier_factor: float = 25.0
     chi2_p_warn: float = 1e-3
+    condition_warn: float = 100.0
     scale_covariance: bool = True
 
 
@@ -447,8 +453,20 @@ def fit_tumble(windows: Sequence[StaticWindow], options: TumbleOptions | None = 
     Fs = F[np.ix_(free, free)] * np.outer(mag, mag)
     cov = np.zeros((12, 12))
     cov[np.ix_(free, free)] = np.linalg.inv(Fs) * np.outer(mag, mag)
-    ev = np.linalg.eigvalsh(Fs)
+    ev, evec = np.linalg.eigh(Fs)
     condition = float(np.sqrt(ev.max() / ev.min())) if ev.min() > 0 else float("inf")
+    if condition > opts.condition_warn:
+        weak = [model.COEFF_NAMES[free[i]] for i in np.flatnonzero(np.abs(evec[:, 0]) > 0.3)]
+        src = used[0].source
+        msg = (
+            f"{src + ': ' if src else ''}recording '{used[0].recording}': poorly conditioned "
+            f"design (condition number {condition:.3g}): "
+            + (f"{weak[0]} is" if len(weak) == 1 else f"the combination of {', '.join(weak)} is")
+            + f" determined {condition:.3g}× worse than the best-determined one; "
+            "add poses that tilt the axes involved up and down"
+        )
+        warnings.warn(msg, FitQualityWarning, stacklevel=2)
+        notes.append(msg)
 
     dof = per_window * len(used) - n_par
     chi2 = float(stat.sum())

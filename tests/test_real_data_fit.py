@@ -99,7 +99,11 @@ def test_mpu6050_session_detected_unknown_orientation(cli, real_data_dir: Path,
                                                       tmp_path: Path) -> None:  # fmt: skip
     src = real_data_dir / MPU / "calibration_session.csv"
     doc, stderr = _fit(cli, src, tmp_path / "c.json")
-    assert stderr == ""  # a good fit of a still sensor: nothing to warn about
+    # residuals at the noise, but ten hand poses determine M_YX poorly (it comes out
+    # −0.08 ± 0.1): that, and only that, is warned about
+    lines = stderr.splitlines()
+    assert len(lines) == 1 and "poorly conditioned design" in lines[0], stderr
+    assert "M_YX is determined" in lines[0]
     fit = doc["fit"]
     assert doc["frame"] == "sensor-x-xy"
     for n in model.GAUGE_FIXED:

@@ -400,3 +400,39 @@ def test_tilted_faces_trusted_as_exact_warn() -> None:
     assert fit.chi2_per_dof > 100
     assert fit.covariance_scale == pytest.approx(fit.chi2_per_dof)
     assert fit.dropped == ()  # no single face is to blame; nothing dropped
+
+
+def test_poorly_conditioned_design_warns_and_names_coefficients() -> None:
+    """Ten hand poses bunched around +z and the x axis (like a hand session with few poses)."""
+    import warnings as _w
+
+    from calibfit.errors import FitQualityWarning
+
+    rng = np.random.default_rng(7)
+    base = np.array([[0, 0, -1.0], [1, 0, 0], [-1, 0, 0], [0, 0, 1.0]])
+    dirs = np.vstack([base, base[:2] + rng.normal(0, 0.05, (2, 3)),
+                      [[0.15, 1, 0.1], [0.1, 0.9, -0.2]], base[2:] + rng.normal(0, 0.05, (2, 3))])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    truth = np.array([0, 0, 0.002, 0, -0.001, 0.003, -209.0, -208.0, -210.0, 20.0, -30.0, 10.0])
+    terms = np.zeros((12, 4))
+    terms[:, 0] = truth
+    n, sig = 2000, 8.0
+    windows = []
+    for i, r in enumerate(dirs):
+        v = model.inverse(9.80665 * r, terms) + rng.normal(0, sig / np.sqrt(n), 3)
+        c = np.eye(3) * sig**2 / n
+        windows.append(StaticWindow("hand", "", 0, n, i, n, v, c, c * n, 1.0, 25.0, 0.0, 0.0,
+                                    1.0, None, 9.80665, np.zeros(3), -np.ones(3)))
+    with _w.catch_warnings(record=True) as caught:
+        _w.simplefilter("always")
+        fit = fit_tumble(windows)
+    assert fit.condition > 100
+    msgs = [str(c.message) for c in caught if issubclass(c.category, FitQualityWarning)]
+    weak = [m for m in msgs if "poorly conditioned" in m]
+    assert len(weak) == 1, msgs
+    # y is loaded only by two poses near +y: its scale, bias and the y-misalignment
+    # are the weak combination, and the message must say so
+    named = weak[0].split("the combination of ")[1].split(" is determined")[0].split(", ")
+    assert len(named) > 1
+    assert named and set(named) <= {"M_YX", "M_ZY", "S_Y", "B_Y", "M_ZX", "S_Z", "B_Z"}, named
+    assert weak[0] in fit.warnings
