@@ -328,7 +328,10 @@ def _options_dict(opts: FitOptions) -> dict[str, Any]:
 
 
 def fit_files(
-    inputs: Sequence[str | os.PathLike[str]], options: FitOptions | None = None
+    inputs: Sequence[str | os.PathLike[str]],
+    options: FitOptions | None = None,
+    *,
+    streaming: bool | None = None,
 ) -> Calibration:
     """Read recording files and fit them (the ``calibfit fit`` job).
 
@@ -337,12 +340,19 @@ def fit_files(
     inputs : sequence of path
         Recording files (HDF5 or CSV); every recording in them is used.
     options : FitOptions, optional
+    streaming : bool or None
+        Read HDF5 recordings chunk by chunk (:func:`calibfit.stream.fit_files`);
+        None: when a recording has more than ``calibfit.stream.STREAM_THRESHOLD`` samples.
 
     Returns
     -------
     Calibration
         With provenance naming the inputs and their SHA-256.
     """
+    from calibfit import stream
+
+    if stream.should_stream(inputs, streaming):
+        return stream.fit_files(inputs, options)
     recs = read_recordings(inputs)
     prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
     return fit_recordings(recs, options, provenance=prov)
@@ -352,6 +362,8 @@ def apply_file(
     coeffs: str | os.PathLike[str],
     input_path: str | os.PathLike[str],
     output: str | os.PathLike[str],
+    *,
+    streaming: bool | None = None,
 ) -> None:
     """Write calibrated ``accel`` for every recording of ``input_path``.
 
@@ -364,10 +376,18 @@ def apply_file(
     output
         HDF5 file with ``/recordings/<name>/accel`` [N, 3] float64 in m/s²,
         plus ``time`` and (when present) ``temperature``; written atomically.
+    streaming : bool or None
+        Read, correct and write chunk by chunk (:func:`calibfit.stream.apply_file`,
+        HDF5 input); None: when a recording has more than
+        ``calibfit.stream.STREAM_THRESHOLD`` samples.
     """
     import h5py
 
+    from calibfit import stream
     from calibfit.io.atomic import atomic_path
+
+    if stream.should_stream([input_path], streaming):
+        return stream.apply_file(coeffs, input_path, output)
 
     cal = read_coefficients(coeffs)
     recs = read_recordings(input_path)
