@@ -142,7 +142,9 @@ class Calibration:
         ----------
         temperature_c : array_like or None
             Temperatures to check; None (no temperature known) is never
-            called an extrapolation.
+            called an extrapolation. A constant-coefficient fit is
+            extrapolated too outside the temperatures it saw: it cannot
+            follow the sensor's temperature dependence.
         tolerance_c : float
             Slack on each side, °C (sensor readings jitter by a few tenths).
 
@@ -150,11 +152,36 @@ class Calibration:
         -------
         bool
         """
-        if temperature_c is None or self.valid_temperature_c is None or not self.is_thermal:
+        if temperature_c is None or self.valid_temperature_c is None:
             return False
         t = np.asarray(temperature_c, dtype=float)
         lo, hi = self.valid_temperature_c
         return bool(np.any(t < lo - tolerance_c) or np.any(t > hi + tolerance_c))
+
+    def extrapolation_message(self, low_c: float, high_c: float, context: str = "") -> str:
+        """The warning for temperatures ``low_c … high_c`` outside :attr:`valid_temperature_c`.
+
+        Parameters
+        ----------
+        low_c, high_c : float
+            The temperatures met, °C.
+        context : str
+            Prefix (for example the recording's name).
+
+        Returns
+        -------
+        str
+        """
+        lo, hi = self.valid_temperature_c or (float("nan"), float("nan"))
+        why = (
+            "the thermal polynomials are extrapolated"
+            if self.is_thermal
+            else "a constant calibration does not follow the sensor's temperature dependence"
+        )
+        return (
+            f"{context + ': ' if context else ''}temperature {low_c:.1f} to {high_c:.1f} °C "
+            f"lies outside the fitted range {lo:.1f} to {hi:.1f} °C; {why}"
+        )
 
     def correct(
         self, raw: ArrayLike, temperature_c: ArrayLike | None = None, *, context: str = ""
@@ -178,11 +205,8 @@ class Calibration:
         """
         if self.extrapolated(temperature_c):
             t = np.asarray(temperature_c, dtype=float)
-            lo, hi = self.valid_temperature_c  # type: ignore[misc]
             warnings.warn(
-                f"{context + ': ' if context else ''}temperature {np.min(t):.1f} to "
-                f"{np.max(t):.1f} °C lies outside the fitted range {lo:.1f} to {hi:.1f} °C; "
-                "the thermal polynomials are extrapolated",
+                self.extrapolation_message(float(np.min(t)), float(np.max(t)), context),
                 ExtrapolationWarning,
                 stacklevel=2,
             )

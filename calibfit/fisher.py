@@ -24,6 +24,7 @@ from calibfit import model
 __all__ = [
     "FREE_KNOWN",
     "FREE_UNKNOWN",
+    "check_covariances",
     "fisher",
     "jacobian_known",
     "jacobian_norm",
@@ -152,6 +153,55 @@ def fisher(
     return F
 
 
+def check_covariances(windows: Sequence[object]) -> None:
+    """Refuse windows whose mean has no usable covariance (it cannot be weighted).
+
+    A zero variance on an axis means the axis did not change over the whole
+    window: stuck, disconnected, saturated, or noise below one count of
+    resolution; a non-finite one means broken data.
+
+    Parameters
+    ----------
+    windows : sequence of StaticWindow
+
+    Raises
+    ------
+    IdentifiabilityError
+    """
+    from calibfit.errors import IdentifiabilityError
+
+    for w in windows:
+        cov = np.asarray(w.cov_mean, dtype=float)  # type: ignore[attr-defined]
+        if not np.all(np.isfinite(w.mean)):  # type: ignore[attr-defined]
+            raise IdentifiabilityError(
+                f"static window {w.key} has a non-finite mean",  # type: ignore[attr-defined]
+                file=getattr(w, "source", None) or None,
+                recording=getattr(w, "recording", None),
+                field="raw",
+            )
+        diag = np.diag(cov)
+        ok = np.all(np.isfinite(cov)) and np.all(diag > 0)
+        if ok:
+            try:
+                np.linalg.cholesky(cov)
+            except np.linalg.LinAlgError:
+                ok = False
+        if not ok:
+            axes = [a for a, d in zip("xyz", diag, strict=True) if not (np.isfinite(d) and d > 0)]
+            what = (
+                f"raw_{'/'.join(axes)} did not change at all"
+                if axes
+                else "the three axes move together exactly (a singular covariance)"
+            )
+            raise IdentifiabilityError(
+                f"static window {w.key}: {what}, so its noise cannot be "  # type: ignore[attr-defined]
+                "estimated (a stuck or saturated axis, or noise below the output resolution)",
+                file=getattr(w, "source", None) or None,
+                recording=getattr(w, "recording", None),
+                field="raw",
+            )
+
+
 def undetermined(
     F: NDArray[np.float64], free: Sequence[int], scale: NDArray[np.float64], rtol: float = 1e-9
 ) -> list[str]:
@@ -175,7 +225,12 @@ def undetermined(
     idx = np.asarray(free)
     D = scale[idx]
     Fs = F[np.ix_(idx, idx)] * np.outer(D, D)
-    w, V = np.linalg.eigh(Fs)
+    if not np.all(np.isfinite(Fs)):
+        return [model.COEFF_NAMES[i] for i in idx]
+    try:
+        w, V = np.linalg.eigh(Fs)
+    except np.linalg.LinAlgError:
+        return [model.COEFF_NAMES[i] for i in idx]
     null = V[:, w < rtol * max(w.max(), 1e-300)]
     if null.size == 0:
         return []

@@ -289,6 +289,9 @@ class ValidationResult:
     passed : bool
         Every recording passes and the overall RMS is within the limits.
     warnings : tuple of str
+    reference_alignment : str or None
+        How the reference residuals were formed for a calibration in the
+        ``sensor-x-xy`` frame (None: directly, the frames are the same).
     """
 
     windows: tuple[WindowResidual, ...]
@@ -303,6 +306,7 @@ class ValidationResult:
     limits: AcceptanceLimits
     passed: bool
     warnings: tuple[str, ...] = field(default=())
+    reference_alignment: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The ``validate --json`` object (contract section 3, plus extra keys)."""
@@ -322,6 +326,7 @@ class ValidationResult:
                 "norm_limit_mg": self.norm_limit_mg,
                 "reference_limit_mg": _num(self.reference_limit_mg),
                 "extrapolated": any(r.extrapolated for r in self.recordings),
+                "reference_alignment": self.reference_alignment,
             },
             "limits": asdict(self.limits),
             "temperatures": [t.to_dict() for t in self.temperatures],
@@ -569,6 +574,14 @@ def validate_windows(
     by_key = {(r.source, r.name): r for r in recordings}
     rows = [_residual(cal, w, by_key.get((w.source, w.recording))) for w in windows]
     notes: list[str] = []
+    alignment = None
+    if cal.frame == "sensor-x-xy" and any(r.has_reference for r in rows):
+        rows = _align_to_reference(rows, windows)
+        alignment = (
+            "the calibration's sensor-x-xy frame is not the rig's: reference residuals are "
+            "taken after the rotation that best maps it onto the rig frame, fitted per "
+            "recording (3 of the 3·poses degrees of freedom used)"
+        )
 
     def warn(msg: str, cat: type[Warning]) -> None:
         notes.append(msg)
@@ -578,10 +591,7 @@ def validate_windows(
     for r in rec_rows:
         label = f"{r.source}: recording '{r.name}'" if r.source else f"recording '{r.name}'"
         if r.extrapolated and r.temperature_c is not None and cal.valid_temperature_c:
-            lo, hi = cal.valid_temperature_c
-            warn(f"{label}: temperature {r.temperature_c[0]:.1f} to {r.temperature_c[1]:.1f} °C "
-                 f"lies outside the fitted range {lo:.1f} to {hi:.1f} °C; the thermal "
-                 "polynomials are extrapolated", ExtrapolationWarning)
+            warn(cal.extrapolation_message(*r.temperature_c, label), ExtrapolationWarning)
         if r.temperature_c is None and cal.is_thermal:
             warn(f"{label}: no temperature; the thermal coefficients are evaluated at 25 °C",
                  CalibfitWarning)
@@ -603,8 +613,39 @@ def validate_windows(
         windows=tuple(rows), recordings=rec_rows, temperatures=temp_rows, norm_rms_mg=norm,
         reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
         norm_limit_mg=lim_n, reference_limit_mg=lim_r, limits=limits, passed=bool(passed),
-        warnings=tuple(notes),
+        warnings=tuple(notes), reference_alignment=alignment,
     )
+
+
+def _align_to_reference(
+    rows: Sequence[WindowResidual], windows: Sequence[StaticWindow]
+) -> list[WindowResidual]:
+    """Reference residuals after the best rotation of ``Ā`` onto ``g·r``, per recording.
+
+    A calibration fitted without orientation lives in the ``sensor-x-xy``
+    frame, which differs from a rig's frame by a rotation; comparing the
+    two directly would count that rotation as error. The rotation is the
+    least-squares (Kabsch) solution over the recording's windows with a
+    reference. The expected residual is scaled by ``√(1 − 3/(3·W))`` for the
+    three fitted degrees of freedom.
+    """
+    out = list(rows)
+    groups: dict[tuple[str, str], list[int]] = {}
+    for i, (r, w) in enumerate(zip(rows, windows, strict=True)):
+        if r.has_reference:
+            groups.setdefault((r.source, r.recording), []).append(i)
+    for idx in groups.values():
+        a = np.array([rows[i].accel for i in idx])
+        b = np.array([windows[i].g_local * np.asarray(windows[i].reference) for i in idx])
+        u, _, vt = np.linalg.svd(b.T @ a)
+        d = np.sign(np.linalg.det(u @ vt))
+        rot = u @ np.diag([1.0, 1.0, d]) @ vt  # proper rotation, a ↦ b
+        shrink = math.sqrt(max(1.0 - 1.0 / len(idx), 0.0))
+        for k, i in enumerate(idx):
+            ref = float(np.linalg.norm(rot @ a[k] - b[k])) / MG
+            out[i] = replace(rows[i], reference_mg=ref,
+                             expected_reference_mg=rows[i].expected_reference_mg * shrink)
+    return out
 
 
 def check_units(cal: Calibration, rec: Recording, coeffs_file: object = None) -> list[str]:

@@ -228,3 +228,32 @@ def test_output_that_is_not_a_regular_file_is_refused(tmp_path):
     with pytest.raises(CalibfitError, match="not a regular file"):
         export_calibration(make_cal(34), "csv", fifo)
     assert fifo.exists() and not fifo.is_file()
+
+
+def test_hdf5_export_copies_the_thermal_fit_posterior(cli, tmp_path) -> None:
+    """calibfit fit with MCMC writes one chain per coefficient; export joins them."""
+    import json
+
+    from calibfit.export import hdf5_file
+
+    data = tmp_path / "t.h5"
+    status, _, err = cli("synth", "--scenario", "thermal-plateaus", "--seed", "3", "-o", data,
+                         "--set", "temperatures=[-20,10,40,70]", "--set", "schedule=faces18")
+    assert status == 0, err
+    coeffs = tmp_path / "c.json"
+    status, _, err = cli("fit", data, "-o", coeffs, "--seed", "1", "--quiet")
+    assert status == 0, err
+    out = tmp_path / "e.h5"
+    status, _, err = cli("export", coeffs, "--format", "hdf5", "-o", out)
+    assert status == 0, err
+    got = hdf5_file.read(out)
+    assert got["samples"].shape[1] == 48 and got["sample_names"][0] == "M_XY.0"
+    doc = json.loads(coeffs.read_text())
+    # the posterior's spread is the coefficient file's std (same draws)
+    std = np.array([doc["uncertainty"]["std"][n] for n in ("S_X", "B_Z")])
+    cols = [got["sample_names"].index(f"{n}.{k}") for n in ("S_X", "B_Z") for k in range(4)]
+    sample_std = got["samples"][:, cols].std(axis=0, ddof=1).reshape(2, 4)
+    # the draws are thinned to about τ/2, so n rows have an effective size ≳ n/2 and a
+    # sample std has a relative standard error ≲ 1/√n: allow 5 of them
+    n = got["samples"].shape[0]
+    np.testing.assert_allclose(sample_std, std, rtol=5 / np.sqrt(n))

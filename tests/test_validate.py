@@ -426,3 +426,38 @@ def test_cross_validation_thermal_interior_plateaus() -> None:
         rows = f.validation.windows
         z2 = sum(w.norm_mg**2 / w.expected_norm_mg**2 for w in rows)
         assert z2 < chi2_band(len(rows))[1], (f.temperature_c, z2)
+
+
+def test_sensor_frame_calibration_is_aligned_to_the_rig_for_reference_residuals() -> None:
+    """A fit without orientation lives in the sensor-x-xy frame, not the rig's.
+
+    Its reference residuals are taken after the best rotation onto the rig
+    frame, so a good calibration passes; directly, the frame rotation
+    (misalignment ~ 1e-2 rad ≈ 10 mg) would be counted as error.
+    """
+    import warnings as _w
+
+    import data_synth
+    from calibfit.pipeline import FitOptions, fit_recordings
+    from calibfit.tumble import TumbleOptions
+    from calibfit.validate import validate_recordings
+
+    kw = {"unit_seed": 77, "bias_rw_mg": 0, "temperature_c": 25.0}
+    fit_on = data_synth.make_scenario("rig26", seed=1, **kw)
+    held = data_synth.make_scenario("rig26", seed=2, **kw)
+    out = {}
+    with _w.catch_warnings():
+        _w.simplefilter("ignore")
+        for orient in ("known", "unknown"):
+            cal = fit_recordings(
+                fit_on.recordings, FitOptions(tumble=TumbleOptions(orientation=orient))
+            )
+            out[orient] = validate_recordings(cal, held.recordings)
+    aligned = out["unknown"]
+    assert aligned.reference_alignment is not None and out["known"].reference_alignment is None
+    assert aligned.passed
+    # same data, same noise: aligned residuals are within the noise of the rig-frame ones
+    exp = aligned.expected_reference_rms_mg
+    assert abs(aligned.reference_rms_mg - out["known"].reference_rms_mg) < 3 * exp
+    assert aligned.reference_rms_mg <= 3 * exp
+    assert aligned.to_dict()["overall"]["reference_alignment"].startswith("the calibration")

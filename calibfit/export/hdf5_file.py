@@ -24,7 +24,11 @@ The samples file is ``--samples FILE.h5`` or the one the coefficient file names
 dataset is the first of ``samples``, ``flatchain``, ``chain``,
 ``posterior/samples`` whose last axis has the names of its ``names`` attribute
 (or 48 entries, then TERM_NAMES order); leading axes (steps, walkers) are
-flattened.
+flattened. The thermal fit's own samples file (one chain per coefficient,
+``/posterior/<NAME>/samples`` [n, 4], read by :mod:`calibfit.samples`) is
+joined into one [n, 48] array: stage 2 samples each coefficient
+independently, so row i of every chain is a joint draw; the shortest chain
+sets n, and gauge-fixed coefficients are 0.
 """
 
 from __future__ import annotations
@@ -102,9 +106,23 @@ def read_samples(path: Path) -> tuple[np.ndarray, list[str], str, tuple[int, ...
             if not np.all(np.isfinite(data)):
                 raise CalibfitError("has NaN or infinite samples", file=path, field=key)
             return data, names, key, tuple(obj.shape)
+    # the thermal fit's layout: one chain per coefficient, /posterior/<NAME>/samples
+    from calibfit.samples import load_posterior
+
+    post = load_posterior(path)
+    if post is not None and post.flat:
+        # stage 2 samples each coefficient independently, so row i of every
+        # coefficient's draws is a joint draw; chains differ in length: the
+        # shortest sets n
+        n = min(len(v) for v in post.flat.values())
+        data = np.zeros((n, len(model.TERM_NAMES)))
+        for i, name in enumerate(model.COEFF_NAMES):
+            if name in post.flat:
+                data[:, i * model.N_TERMS : (i + 1) * model.N_TERMS] = post.flat[name][:n]
+        return data, list(model.TERM_NAMES), "posterior/<NAME>/samples", (n, data.shape[1])
     raise CalibfitError(
-        f"no samples dataset ({', '.join(_CANDIDATES)}) whose last axis matches its names "
-        "or the 48 NAME.k terms",
+        f"no samples dataset ({', '.join(_CANDIDATES)}, or posterior/<NAME>/samples per "
+        "coefficient) whose last axis matches its names or the 48 NAME.k terms",
         file=path,
     )
 

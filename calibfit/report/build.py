@@ -16,7 +16,7 @@ from typing import Any
 
 from calibfit.calibration import Calibration
 from calibfit.recording import Recording
-from calibfit.report.samples import Posterior, load_posterior, samples_path
+from calibfit.samples import Posterior, load_posterior, samples_path
 from calibfit.report.tables import WindowResidual, stage1_points, window_residuals
 
 __all__ = ["ReportData", "collect", "validation_summary", "window_options_of"]

@@ -301,7 +301,7 @@ def _validation_html(v: Mapping[str, Any]) -> str:
 
 
 def _mcmc_html(d: ReportData) -> str:
-    from calibfit.report.samples import mcmc_diagnostics
+    from calibfit.samples import mcmc_diagnostics
 
     diag = mcmc_diagnostics(d.cal.fit)
     per = {n: diag[n] for n in model.COEFF_NAMES if isinstance(diag.get(n), Mapping)}
