@@ -27,6 +27,23 @@ _EXPORTS = {
     "read_coefficients": "calibfit.io.coefficients",
     "write_coefficients": "calibfit.io.coefficients",
     "normal_gravity": "calibfit.gravity",
+    "FitOptions": "calibfit.pipeline",
+    "fit_files": "calibfit.pipeline",
+    "fit_recordings": "calibfit.pipeline",
+    "apply_file": "calibfit.pipeline",
+    "collect_windows": "calibfit.pipeline",
+    "StaticWindow": "calibfit.windows",
+    "WindowOptions": "calibfit.windows",
+    "find_windows": "calibfit.windows",
+    "TumbleFit": "calibfit.tumble",
+    "TumbleOptions": "calibfit.tumble",
+    "fit_tumble": "calibfit.tumble",
+    "AcceptanceLimits": "calibfit.validate",
+    "validate_recordings": "calibfit.validate",
+    "validate_windows": "calibfit.validate",
+    "export_calibration": "calibfit.export",
+    "fit_report": "calibfit.report",
+    "write_report": "calibfit.report",
 }
 
 __all__ = ["__version__", *sorted(_EXPORTS)]
