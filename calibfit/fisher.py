@@ -181,11 +181,9 @@ def check_covariances(windows: Sequence[object]) -> None:
             )
         diag = np.diag(cov)
         ok = np.all(np.isfinite(cov)) and np.all(diag > 0)
-        if ok:
-            try:
-                np.linalg.cholesky(cov)
-            except np.linalg.LinAlgError:
-                ok = False
+        if ok:  # Cholesky lets an exactly singular matrix pass by rounding: use eigenvalues
+            ev = np.linalg.eigvalsh(0.5 * (cov + cov.T))
+            ok = bool(ev[0] > 1e-12 * ev[-1])
         if not ok:
             axes = [a for a, d in zip("xyz", diag, strict=True) if not (np.isfinite(d) and d > 0)]
             what = (

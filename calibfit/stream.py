@@ -492,7 +492,7 @@ def _iter(fh: Any, hdr: RecordingHeader, datasets: Sequence[str],
             if key == "temperature" and arr.ndim == 0:
                 arr = np.full(b - a, float(arr))
             if key in ("time", "raw", "temperature"):
-                arr = arr.astype(np.float64)
+                arr = arr.astype(np.float64, copy=False)
             c[key] = arr
         if _suspect(hdr, c, prev_t):
             raise _diagnose(fh, hdr, step) or RecordingError(
@@ -554,10 +554,23 @@ def iter_chunks(
 # ----------------------------------------------------------------------------- windows
 def _saturated(raw: NDArray[np.float64], stub: Recording) -> NDArray[np.bool_]:
     """:func:`calibfit.recording.saturated_mask` of one chunk."""
+    integer = stub.raw_dtype is not None and np.dtype(stub.raw_dtype).kind in "iu"
+    if stub.full_scale is None and not integer:
+        return np.zeros(raw.shape[0], dtype=bool)
+    if raw.size:  # most chunks hold no saturated sample: rule that out from the extremes
+        lo, hi = float(raw.min()), float(raw.max())
+        bd = np.asarray(stub.b_d, dtype=float)
+        clear = stub.full_scale is None or (hi - float(bd.min()) < stub.full_scale
+                                            and float(bd.max()) - lo < stub.full_scale)
+        if integer:
+            info = np.iinfo(np.dtype(stub.raw_dtype))
+            clear = clear and info.min < lo and hi < info.max
+        if clear:
+            return np.zeros(raw.shape[0], dtype=bool)
     mask = np.zeros(raw.shape, dtype=bool)
     if stub.full_scale is not None:
         mask |= np.abs(raw - stub.b_d) >= stub.full_scale
-    if stub.raw_dtype is not None and np.dtype(stub.raw_dtype).kind in "iu":
+    if integer:
         info = np.iinfo(np.dtype(stub.raw_dtype))
         mask |= (raw <= info.min) | (raw >= info.max)
     return mask.any(axis=1)
@@ -591,23 +604,54 @@ def _trim_local(time: NDArray[np.float64], trim_s: float) -> tuple[int, int]:
 def _summarise(label: int, offset: int, time: NDArray[np.float64], raw: NDArray[np.float64],
                temp: NDArray[np.float64] | None, excl: NDArray[np.bool_],
                opts: WindowOptions) -> _Summary | None:
-    """One buffered piece: trimmed and summarised by window_stats' own numpy calls."""
-    from calibfit.windows import _batch_ratio
-
+    """One buffered piece: trimmed and summarised by window_stats' arithmetic (bit for bit)."""
     s, e = _trim_local(time, opts.trim_s)
     if not (e - s >= 2 and time[e - 1] - time[s] >= opts.min_duration_s):
         return None
-    idx = np.arange(s, e)
-    x = raw[idx]
+    x = raw[s:e]  # a view: the same numbers as window_stats' raw[arange(s, e)]
     if temp is not None:
-        temps = temp[idx]
+        temps = temp[s:e]
         t_mean, t_span = float(temps.mean()), float(np.ptp(temps))
     else:
         t_mean, t_span = float("nan"), 0.0
-    return _Summary(int(label), offset + s, offset + e, int(x.shape[0]), x.mean(axis=0),
-                    np.cov(x, rowvar=False, ddof=1), _batch_ratio(x, opts.n_batches),
-                    t_mean, t_span, float(time[idx[0]]), float(time[idx[-1]]),
+    mean = x.mean(axis=0)
+    d = x - mean
+    return _Summary(int(label), offset + s, offset + e, int(x.shape[0]), mean,
+                    _sample_cov(d), _ratio(x, d, opts.n_batches),
+                    t_mean, t_span, float(time[s]), float(time[e - 1]),
                     bool(excl[s:e].any()))
+
+
+def _sample_cov(d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cov(x, rowvar=False, ddof=1)`` from the centred samples ``d = x − x.mean(axis=0)``.
+
+    np.cov copies ``x``, recomputes its mean (the same reduction), centres it
+    and multiplies ``dᵀ·d`` by ``1/(n − 1)``; the same steps on ``d`` give the
+    same result bit for bit, without the copy and the second pass.
+    """
+    dt = d.T
+    c = np.dot(dt, dt.T.conj())
+    c *= np.true_divide(1, d.shape[0] - 1)
+    return c
+
+
+def _ratio(x: NDArray[np.float64], d: NDArray[np.float64],
+           n_batches: int) -> NDArray[np.float64] | None:
+    """windows._batch_ratio(x, n_batches), with x.var(axis=0, ddof=1) from the centred ``d``.
+
+    numpy's var is ``Σ (x − mean)²`` over axis 0 divided by ``n − ddof``; with
+    ``d`` already at hand that is one reduction instead of three passes, the
+    same numbers bit for bit.
+    """
+    from calibfit.windows import _ratio_from_batch_means
+
+    b = x.shape[0] // n_batches
+    if b < 4:
+        return None
+    xb = x[: b * n_batches].reshape(n_batches, b, 3).mean(axis=1)
+    var = np.add.reduce(np.square(d), axis=0)
+    var /= x.shape[0] - 1
+    return _ratio_from_batch_means(xb, b, var)
 
 
 def _summarise_long(fh: Any, hdr: RecordingHeader, label: int, start: int, stop: int,
@@ -722,7 +766,8 @@ class _Pieces:
             self.long.append((self.label, self.start, stop, self.min_raw_s))
         else:
             cols = list(zip(*self.parts, strict=True))
-            cat = [None if c[0] is None else np.concatenate(c) for c in cols]
+            cat = [None if c[0] is None else c[0] if len(c) == 1 else np.concatenate(c)
+                   for c in cols]
             t = cat[0]
             if self.min_raw_s is None or t[-1] - t[0] >= self.min_raw_s:
                 summ = _summarise(self.label, self.start, t, cat[1], cat[2], cat[3], self.opts)

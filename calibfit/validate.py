@@ -40,6 +40,7 @@ from calibfit import model
 from calibfit.calibration import Calibration
 from calibfit.errors import CalibfitError, CalibfitWarning, ExtrapolationWarning
 from calibfit.gravity import STANDARD_GRAVITY
+from calibfit.options import AcceptanceLimits
 from calibfit.recording import Recording
 from calibfit.windows import StaticWindow, WindowOptions
 
@@ -60,52 +61,6 @@ __all__ = [
 
 #: One milli-g in m/s².
 MG = STANDARD_GRAVITY * 1e-3
-
-
-@dataclass(frozen=True)
-class AcceptanceLimits:
-    """Acceptance limits of a held-out check.
-
-    The defaults suit a VN-100-class MEMS lab. Such a unit's white noise
-    (0.14 mg/√Hz) puts the mean of a 10 s window at about 0.01–0.03 mg, and
-    a good thermal calibration leaves well under 1 mg of bias and of
-    scale × g, so a calibration that holds to 1 mg on ``|A|`` is one a
-    navigation engineer accepts, while a miss of several mg (an unmodelled
-    tempco, a wrong fixed offset, a bumped hold) is not. The reference
-    residual also contains the rig's own orientation error (0.05° is
-    0.9 mg) and misalignment, so its default limit is twice as wide.
-
-    Parameters
-    ----------
-    max_norm_mg : float
-        Largest accepted RMS of ``|Ā| − g``, mg (default 1.0).
-    max_reference_mg : float
-        Largest accepted RMS of ``|Ā − g·r|``, mg (default 2.0).
-    noise_factor : float
-        The limit actually used is ``max(max_*, noise_factor × expected RMS)``:
-        when the held-out data's noise (and the calibration's stated
-        uncertainty) alone is expected to exceed the absolute limit, a
-        calibration consistent with that noise passes (with a warning that
-        the data cannot test the absolute limit). 0 disables this.
-    """
-
-    max_norm_mg: float = 1.0
-    max_reference_mg: float = 2.0
-    noise_factor: float = 3.0
-
-    def __post_init__(self) -> None:
-        for name in ("max_norm_mg", "max_reference_mg", "noise_factor"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number ≥ 0, got {value!r}")
-
-    def norm_limit(self, expected_rms_mg: float) -> float:
-        """The norm limit used for data whose expected RMS is ``expected_rms_mg``."""
-        return max(self.max_norm_mg, self.noise_factor * expected_rms_mg)
-
-    def reference_limit(self, expected_rms_mg: float) -> float:
-        """The reference limit used for data whose expected RMS is ``expected_rms_mg``."""
-        return max(self.max_reference_mg, self.noise_factor * expected_rms_mg)
 
 
 @dataclass(frozen=True)
@@ -631,7 +586,7 @@ def _align_to_reference(
     """
     out = list(rows)
     groups: dict[tuple[str, str], list[int]] = {}
-    for i, (r, w) in enumerate(zip(rows, windows, strict=True)):
+    for i, r in enumerate(rows):
         if r.has_reference:
             groups.setdefault((r.source, r.recording), []).append(i)
     for idx in groups.values():

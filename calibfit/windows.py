@@ -8,54 +8,33 @@ edges trimmed; without labels, windows are detected from the data
 Each window carries its mean raw output and an honest covariance of that
 mean: the sample covariance divided by the number of samples, inflated by
 the correlation of the noise when the data show any (estimated by batch
-means pooled over all windows of the recording).
+means pooled over all windows of the recording, bias-corrected by a
+Richardson extrapolation over two batch sizes; see :func:`inflation_factors`).
 """
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from calibfit.errors import RecordingError
+from calibfit.options import WindowOptions
 from calibfit.recording import Recording
 
 __all__ = [
     "StaticWindow",
     "WindowOptions",
     "find_windows",
+    "inflation_factors",
     "label_runs",
     "window_stats",
     "windows_from_labels",
     "windows_from_ranges",
 ]
-
-
-@dataclass(frozen=True)
-class WindowOptions:
-    """How static windows are found and summarised.
-
-    Parameters
-    ----------
-    trim_s : float
-        Seconds cut from each end of a labelled or detected window (settling).
-    min_duration_s : float
-        Shorter windows (after trimming) are dropped.
-    n_batches : int
-        Batches per window for the noise-correlation estimate.
-    detect : bool or None
-        Detect windows from the data; None: only when there is no ``pose``.
-    detector : dict
-        Options passed to :func:`calibfit.detect.detect_static`.
-    """
-
-    trim_s: float = 0.2
-    min_duration_s: float = 0.5
-    n_batches: int = 16
-    detect: bool | None = None
-    detector: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -167,16 +146,130 @@ def _trim(time: NDArray[np.float64], start: int, stop: int, trim_s: float) -> tu
     return max(a, start), min(b, stop)
 
 
+def _ratio_from_batch_means(
+    xb: NDArray[np.float64], b: int, var: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Batch-means variance ratios at batch sizes ``b`` and ``2b`` (adjacent pairs merged).
+
+    Parameters
+    ----------
+    xb : ndarray, shape (m, 3)
+        Means of ``m`` consecutive batches of ``b`` samples (``m`` even).
+    b : int
+    var : ndarray, shape (3,)
+        Per-sample variance of the window.
+
+    Returns
+    -------
+    ndarray, shape (2, 3)
+        Row 0: ``var(batch means)·b / var`` (≈ 1 if white); row 1 the same with
+        batches of ``2b``. NaN on an axis without variance.
+    """
+    m = xb.shape[0] - xb.shape[0] % 2
+    x2 = xb[:m].reshape(m // 2, 2, 3).mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.array([xb.var(axis=0, ddof=1) * b / var, x2.var(axis=0, ddof=1) * 2 * b / var])
+    return np.where(var > 0, r, np.nan)
+
+
 def _batch_ratio(x: NDArray[np.float64], n_batches: int) -> NDArray[np.float64] | None:
-    """Per axis: variance of batch means × batch size / sample variance (≈ 1 if white)."""
+    """Batch-means ratios of one window at ``n_batches`` and ``n_batches/2`` batches.
+
+    See :func:`_ratio_from_batch_means`; None when a batch would hold fewer
+    than 4 samples.
+    """
     b = x.shape[0] // n_batches
     if b < 4:
         return None
     xb = x[: b * n_batches].reshape(n_batches, b, 3).mean(axis=1)
-    var = x.var(axis=0, ddof=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = xb.var(axis=0, ddof=1) * b / var
-    return np.where(var > 0, r, np.nan)
+    return _ratio_from_batch_means(xb, b, x.var(axis=0, ddof=1))
+
+
+def _richardson_var(m: int) -> float:
+    """Variance of ``2·R(2b) − R(b)`` per window axis under white noise (``m`` batches of b).
+
+    With ``Q ~ χ²(m/2 − 1)`` the spread of the pair means and ``P ~ χ²(m/2)``
+    their within-pair differences, ``R(b) = (Q + P)/(m − 1)`` and
+    ``R(2b) = Q/(m/2 − 1)``.
+    """
+    h = m // 2
+    return (2.0 / (h - 1) - 1.0 / (m - 1)) ** 2 * 2 * (h - 1) + 2.0 * h / (m - 1) ** 2
+
+
+def inflation_factors(
+    ratios: Sequence[NDArray[np.float64] | None], n_batches: int
+) -> NDArray[np.float64]:
+    """Noise-correlation factor of each window, from its batch-means ratios.
+
+    Detection: the ratios at ``n_batches`` batches, pooled over every window
+    and axis, are compared with their white-noise value 1; unless the pooled
+    mean exceeds ``1 + 3·se`` (``se = √(2/(m−1)/K)`` over ``K`` ratios; false
+    alarm ≈ 0.0015) every factor is 1 exactly.
+
+    Estimate: batch means of ``b`` samples are biased low by ``Γ/b`` for a
+    correlation of integrated moment ``Γ = Σ|k|·ρ_k`` (13.3 instead of 19 for an
+    AR(1) with φ = 0.9 and 16 batches of 32), so the factor is the Richardson
+    extrapolation ``2·R(2b) − R(b)``, pooled, which removes that term (bias
+    −3 % at φ = 0.9, < 1 % at φ ≤ 0.6, for 600-sample windows), at least 1.
+
+    A window whose own ``R(b)`` is far above the pooled one (one-sided test
+    at 10⁻³, Bonferroni over the windows: it drifted or moved during the
+    hold) is left out of the pool and keeps its own, larger factor, so one
+    bad window does not inflate all the others.
+
+    Parameters
+    ----------
+    ratios : sequence of ndarray of shape (2, 3), or None
+        Per window, as returned by :func:`_batch_ratio` (None: too short to tell).
+    n_batches : int
+
+    Returns
+    -------
+    ndarray, shape (W,)
+        ≥ 1; windows without ratios get the pooled factor.
+    """
+    from scipy import stats
+
+    W = len(ratios)
+    out = np.ones(W)
+    have = [i for i, r in enumerate(ratios) if r is not None and np.any(np.isfinite(r[0]))]
+    if not have:
+        return out
+    m = n_batches - n_batches % 2
+    r1 = [np.asarray(ratios[i])[0] for i in have]
+    r2 = [np.asarray(ratios[i])[1] for i in have]
+    # per-window mean of R(b): under white noise ≈ χ²(k·(m−1))/(k·(m−1)), k finite axes
+    own = np.array([float(np.nanmean(r)) for r in r1])
+    k_ax = np.array([int(np.sum(np.isfinite(r))) for r in r1])
+    keep = np.ones(len(have), bool)
+    for _ in range(3):
+        kept = [r for r, kp in zip(r1, keep, strict=True) if kp]
+        pooled = float(np.nanmean(np.concatenate(kept)))
+        dof = k_ax * (n_batches - 1)
+        limit = pooled * stats.chi2.isf(1e-3 / len(have), dof) / dof
+        new_keep = own <= limit
+        if new_keep.sum() == 0 or np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    a1 = np.concatenate([r for r, kp in zip(r1, keep, strict=True) if kp])
+    a2 = np.concatenate([r for r, kp in zip(r2, keep, strict=True) if kp])
+    ok = np.isfinite(a1)
+    if not ok.any():
+        return out
+    se = np.sqrt(2.0 / (n_batches - 1) / ok.sum())
+    pooled = 1.0
+    if float(np.mean(a1[ok])) > 1.0 + 3.0 * se:
+        both = ok & np.isfinite(a2)
+        rich = 2.0 * a2[both] - a1[both]
+        pooled = max(1.0, float(np.mean(rich)) if m >= 4 and rich.size else float(np.mean(a1[ok])))
+    out[:] = pooled
+    for j, i in enumerate(have):
+        if not keep[j]:
+            rr = np.asarray(ratios[i])
+            fin = np.isfinite(rr[0]) & np.isfinite(rr[1])
+            rich = float(np.mean(2.0 * rr[1][fin] - rr[0][fin])) if m >= 4 and fin.any() else 1.0
+            out[i] = max(pooled, own[j], rich)
+    return out
 
 
 def window_stats(
@@ -187,11 +280,11 @@ def window_stats(
 ) -> tuple[StaticWindow, ...]:
     """Statistics of the given sample ranges of ``rec``.
 
-    The noise-correlation inflation is one factor per recording: the batch-
-    means variance ratio pooled over every window and axis. When it is
-    consistent with 1 (within three standard errors of the white-noise
-    value) it is 1 exactly; otherwise that factor, so correlated noise (bias
-    instability, filtering) widens the covariance of every window mean.
+    The noise-correlation inflation comes from batch means pooled over every
+    window and axis of the recording (:func:`inflation_factors`): 1 exactly
+    when the data are consistent with white noise, else the bias-corrected
+    pooled factor, and a window that alone is far more correlated than the
+    others (it drifted during the hold) keeps its own larger factor.
 
     Parameters
     ----------
@@ -208,7 +301,7 @@ def window_stats(
     """
     opts = options or WindowOptions()
     picked = []
-    ratios = []
+    ratios: list[NDArray[np.float64] | None] = []
     for label, a, b in ranges:
         idx = np.arange(a, b)
         if exclude is not None:
@@ -217,24 +310,27 @@ def window_stats(
             continue
         x = rec.raw[idx]
         picked.append((label, a, b, idx, x))
-        r = _batch_ratio(x, opts.n_batches)
-        if r is not None:
-            ratios.append(r)
-    inflation = 1.0
-    if ratios:
-        r = np.concatenate(ratios)
-        r = r[np.isfinite(r)]
-        if r.size:
-            # white noise: each ratio ~ chi2(nb-1)/(nb-1), sd sqrt(2/(nb-1))
-            se = np.sqrt(2.0 / (opts.n_batches - 1) / r.size)
-            mean_r = float(np.mean(r))
-            if mean_r > 1.0 + 3.0 * se:
-                inflation = mean_r
+        ratios.append(_batch_ratio(x, opts.n_batches))
+    factors = inflation_factors(ratios, opts.n_batches)
     out = []
-    for label, a, b, idx, x in picked:
+    for (label, a, b, idx, x), inflation in zip(picked, factors, strict=True):
         n = x.shape[0]
         mean = x.mean(axis=0)
         sc = np.cov(x, rowvar=False, ddof=1)
+        cov_mean = sc * inflation / n
+        for j in np.flatnonzero(np.ptp(x, axis=0) == 0):
+            # an axis that never moved: noise below the output's resolution. The mean is
+            # then known to the resolution step q (the smallest step between distinct values
+            # of that axis in the recording, 1 for counts) as a uniform rounding error,
+            # q²/12, which averaging does not shrink since it never changes
+            steps = np.diff(np.unique(rec.raw[:, j]))
+            if steps.size == 0:
+                raise RecordingError(
+                    f"axis {'xyz'[j]} holds one value over the whole recording (a stuck or "
+                    "disconnected axis): its noise and scale cannot be estimated",
+                    file=rec.source or None, recording=rec.name, field="raw")
+            sc[j, :] = sc[:, j] = cov_mean[j, :] = cov_mean[:, j] = 0.0  # rounding residue
+            sc[j, j] = cov_mean[j, j] = float(steps.min()) ** 2 / 12.0
         if rec.temperature is not None:
             temps = rec.temperature[idx]
             t_mean, t_span = float(temps.mean()), float(np.ptp(temps))
@@ -253,7 +349,7 @@ def window_stats(
                 label=int(label),
                 n=int(n),
                 mean=mean,
-                cov_mean=sc * inflation / n,
+                cov_mean=cov_mean,
                 sample_cov=sc,
                 inflation=float(inflation),
                 temperature_c=t_mean,

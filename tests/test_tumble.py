@@ -436,3 +436,231 @@ def test_poorly_conditioned_design_warns_and_names_coefficients() -> None:
     assert len(named) > 1
     assert named and set(named) <= {"M_YX", "M_ZY", "S_Y", "B_Y", "M_ZX", "S_Z", "B_Z"}, named
     assert weak[0] in fit.warnings
+
+
+def test_window_with_a_stuck_axis_is_refused_with_a_clear_message() -> None:
+    """Zero variance cannot be weighted: refuse, naming the axis, not a LinAlgError."""
+    windows = []
+    for i, r in enumerate(np.eye(3).tolist() + (-np.eye(3)).tolist()):
+        c = np.eye(3) * 0.01
+        if i == 2:
+            c[1, 1] = 0.0  # raw_y constant over the whole window
+        windows.append(StaticWindow("r", "f.h5", 10 * i, 10 * i + 9, i, 500,
+                                    -209.0 * 9.8 * np.array(r), c, c * 500, 1.0, 25.0, 0.0,
+                                    0.0, 1.0, np.array(r), 9.80665, np.zeros(3), -np.ones(3)))
+    with pytest.raises(IdentifiabilityError, match=r"raw_y did not change at all") as err:
+        fit_tumble(windows)
+    assert "f.h5" in str(err.value) and "recording 'r'" in str(err.value)
+
+
+# ----------------------------------------------------------------- studentized outlier test
+def _n_units(small: int, full: int) -> int:
+    return full if os.environ.get("CALIBFIT_FULL") == "1" else small
+
+
+def test_studentized_deleted_residual_false_drop_rate_on_clean_data() -> None:
+    """Clean units: the studentized statistic is χ², so the Bonferroni test errs at ≤ α.
+
+    Twelve hand poses put leverage ≈ 0.99 on some window; dividing its deleted
+    residual by the window's own variance only (the old statistic) would flag
+    it in most units. Here the ungated test at a deliberately large α = 0.05
+    must exceed its χ² limit in at most α of the units (Bonferroni over the
+    windows makes the rate ≤ α); the count of units is binomial, checked at
+    a 10⁻³ false-failure rate. The fit itself (gated by the global χ² test,
+    α = 10⁻³) must drop nothing beyond its binomial bound either.
+    """
+    import calibfit.tumble as T
+
+    rng = np.random.default_rng(808)
+    alpha, n_units = 0.05, _n_units(60, 400)
+    flagged = drops = 0
+    for k in range(n_units):
+        known = k % 2 == 0
+        dirs = dirs26() if known else sphere(12, rng)
+        truth = draw_unit(rng, gauge=not known)
+        ws = make_windows(truth, dirs, rng, known=known)
+        fit = fit_tumble(ws)
+        drops += len(fit.dropped) > 0
+        drift = T._Drift.of(ws, "none")
+        dvec = np.zeros(0)
+        t, rank = T._studentized(fit.values, dvec, list(fit.windows), known, drift)
+        lim = stats.chi2.isf(alpha / len(ws), np.maximum(rank, 1))
+        flagged += bool(np.any((rank > 0) & (t > lim)))
+    assert flagged <= stats.binom.isf(1e-3, n_units, alpha), flagged
+    assert drops <= stats.binom.isf(1e-3, n_units, TumbleOptions().outlier_alpha), drops
+
+
+def _tilted(dirs: np.ndarray, rng: np.random.Generator, deg: float) -> np.ndarray:
+    out = []
+    for r in dirs:
+        axis = np.cross(r, rng.normal(size=3))
+        axis /= np.linalg.norm(axis)
+        ang = np.radians(deg) * rng.rayleigh() / np.sqrt(np.pi / 2)
+        out.append(r * np.cos(ang) + np.cross(axis, r) * np.sin(ang))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("case", ["tilted-rig", "drifting-hand"])
+def test_global_misfit_drops_nothing_but_warns(case: str) -> None:
+    """A misfit shared by every window (rig errors, bias walk) is not one window's fault.
+
+    The test of the worst window is an F test against the others' own χ²/dof,
+    so a scatter common to all windows is not blamed on the largest one; the
+    χ² warning fires and the covariance is scaled instead.
+    """
+    rng = np.random.default_rng({"tilted-rig": 71, "drifting-hand": 72}[case])
+    n_units = _n_units(6, 40)
+    dropped = warned = 0
+    for _ in range(n_units):
+        if case == "tilted-rig":  # every rig pose off by ≈ 0.1° RMS against its reference
+            truth = draw_unit(rng)
+            ws = make_windows(truth, _tilted(dirs26(), rng, 0.1), rng, known=True,
+                              reference=dirs26())  # fmt: skip
+        else:  # a bias random walk between 18 hand poses, 4 windows' noise per step
+            truth = draw_unit(rng, gauge=True)
+            walk = np.cumsum(rng.normal(size=(18, 3)) * 4 * SIGMA / np.sqrt(N_SAMPLES), axis=0)
+            ws = make_windows(truth, sphere(18, rng), rng, known=False,
+                              offsets=dict(enumerate(walk)))  # fmt: skip
+        with warnings.catch_warnings(record=True) as rec:
+            warnings.simplefilter("always")
+            fit = fit_tumble(ws)
+        dropped += len(fit.dropped)
+        warned += any("far above the noise" in str(w.message) for w in rec)
+    assert dropped == 0
+    assert warned == n_units
+
+
+def test_six_face_rig_bumped_face_is_detected_but_not_attributed() -> None:
+    """Six faces, 12 unknowns, dof 6: a bump is seen, but not which face carries it.
+
+    Each face has leverage ≈ 2/3 in every direction (the eigenvalues of
+    I − H_w are ≈ 1/3, summing to 3·6 − 12 = 6 over the faces), and the five
+    others still determine all 12 coefficients (dof 3) — but deleting the
+    bumped face or another one fits the rest equally well (the ±x faces alone
+    share S_X and B_X), so no window is dropped: the χ² warning fires, the
+    covariance is scaled, and a warning says the design cannot tell which.
+    """
+    import calibfit.tumble as T
+
+    rng = np.random.default_rng(91)
+    truth = draw_unit(rng)
+    ws = make_windows(truth, faces6(), rng, known=True)
+    drift = T._Drift.of(ws, "none")
+    fit0 = fit_quietly(ws)
+    _, J, _ = T._model(fit0.values, np.zeros(0), ws, True, drift)
+    Jf = J.reshape(-1, 12)
+    H = Jf @ np.linalg.solve(Jf.T @ Jf, Jf.T)
+    lev = np.array([np.linalg.eigvalsh(np.eye(3) - H[3 * w : 3 * w + 3, 3 * w : 3 * w + 3])
+                    for w in range(6)])  # fmt: skip
+    assert lev.sum() == pytest.approx(6.0)
+    assert np.all((lev > 0.2) & (lev < 0.5)), lev
+    T.check_identifiable(ws[1:], True)  # five faces still determine every coefficient
+    for comp in ([1.0, 0.0, 0.0], [0.0, 1.0, 1.0]):  # along the face's own axis, and across
+        bump = np.radians(3.0) * G0 * np.abs(truth[6:9]) * np.array(comp)
+        ws = make_windows(truth, faces6(), rng, known=True, offsets={0: bump})
+        with warnings.catch_warnings(record=True) as rec:
+            warnings.simplefilter("always")
+            fit = fit_tumble(ws)
+        msgs = [str(w.message) for w in rec]
+        assert fit.dropped == ()
+        assert any("cannot tell which" in m for m in msgs), msgs
+        assert any("far above the noise" in m for m in msgs), msgs
+        assert fit.covariance_scale > 1
+
+
+def test_bumped_hold_dropped_with_fewer_than_ten_windows() -> None:
+    """Nine rig poses: one drop is allowed when the other eight still determine everything."""
+    rng = np.random.default_rng(92)
+    truth = draw_unit(rng)
+    d = dirs26()
+    dirs = np.vstack([faces6(), d[[0, 8, 20]]])  # six faces and three corners
+    bump = np.radians(3.0) * G0 * np.abs(truth[6:9]) * np.array([1.0, -1.0, 0.5])
+    ws = make_windows(truth, dirs, rng, known=True, offsets={7: bump})
+    with pytest.warns(FitQualityWarning, match="dropped as an outlier"):
+        fit = fit_tumble(ws)
+    assert [w.label for w in fit.dropped] == [7]
+    assert fit.covariance_scale == 1.0
+    crlb = crlb_std(truth, np.delete(dirs, 7, axis=0), known=True)
+    assert np.all(np.abs(fit.values - truth) < K_SIGMA * crlb)
+
+
+# ----------------------------------------------------------------- bias drift
+def _drifting_windows(truth, dirs, rng, rate, hold_s=4.0):
+    """Windows of consecutive holds whose bias drifts at ``rate`` (raw/s) from t = 0."""
+    ws = make_windows(truth, dirs, rng, known=True)
+    out = []
+    for i, w in enumerate(ws):
+        t0, t1 = i * hold_s, i * hold_s + w.n / 200.0
+        out.append(StaticWindow(**{**w.__dict__, "t_start": t0, "t_stop": t1,
+                                   "mean": w.mean + rate * 0.5 * (t0 + t1)}))  # fmt: skip
+    return out
+
+
+def test_linear_bias_drift_restores_coverage() -> None:
+    """A bias drifting by 0.01 mg/s during a 26-pose tumble (0.26 mg over it).
+
+    Without the drift terms the window means move between windows and the
+    reported covariance is far too small (coverage collapses: measured < 0.2);
+    with ``bias_drift='linear'`` the coefficients (B at the first window's
+    start) cover the truth at the nominal 95 % and the fitted drift is within
+    the Bonferroni bound of its std.
+    """
+    n_units = _coverage_units()
+    rng = np.random.default_rng(303)
+    dirs = dirs26()
+    zs, d2, d2_none, zd = [], [], [], []
+    for _ in range(n_units):
+        truth = draw_unit(rng)
+        rate = rng.normal(size=3) * 0.01 * 1e-3 * G0 * np.abs(truth[6:9])  # 0.01 mg/s, raw/s
+        ws = _drifting_windows(truth, dirs, rng, rate)
+        fit = fit_tumble(ws, TumbleOptions(bias_drift="linear", drop_outliers=False))
+        err = fit.values - truth
+        zs.append(err / fit.std)
+        d2.append(err @ np.linalg.solve(fit.covariance, err))
+        zd.append((fit.drift[0] - rate) / fit.drift_std[0])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FitQualityWarning)
+            f0 = fit_tumble(ws, TumbleOptions(drop_outliers=False))
+        e0 = f0.values - truth
+        d2_none.append(e0 @ np.linalg.solve(f0.covariance, e0))
+    _check_coverage(np.array(zs), np.array(d2), 12)
+    assert np.all(np.abs(zd) < K_SIGMA)
+    lo, _ = _binomial_bounds(n_units, 0.95, 1e-3)
+    assert np.sum(np.array(d2_none) <= stats.chi2.ppf(0.95, 12)) < lo
+    diag = fit.diagnostics()["bias_drift"]
+    assert diag["model"] == "linear" and set(diag["recordings"]) == {"sim"}
+    assert len(diag["recordings"]["sim"]["mg_per_s_std"]) == 3
+
+
+def test_bias_drift_needs_enough_poses() -> None:
+    rng = np.random.default_rng(304)
+    truth = draw_unit(rng, gauge=True)
+    dirs = sphere(11, rng)
+    ws = make_windows(truth, dirs, rng, known=False)
+    ws = [StaticWindow(**{**w.__dict__, "t_start": 4.0 * i, "t_stop": 4.0 * i + 2})
+          for i, w in enumerate(ws)]  # fmt: skip
+    with pytest.raises(IdentifiabilityError, match="bias drift"):
+        fit_tumble(ws, TumbleOptions(bias_drift="linear"))
+
+
+# ----------------------------------------------------------------- convergence
+def test_converged_reflects_the_whole_reweighting(monkeypatch) -> None:
+    """A solver whose every pass 'succeeds' but never settles is not converged."""
+    import scipy.optimize
+
+    real = scipy.optimize.least_squares
+    calls = {"n": 0}
+
+    def restless(*args, **kwargs):
+        res = real(*args, **kwargs)
+        calls["n"] += 1
+        res.x = res.x * (1 + 1e-6 * (-1) ** calls["n"])  # success, but the estimate moves
+        return res
+
+    monkeypatch.setattr(scipy.optimize, "least_squares", restless)
+    rng = np.random.default_rng(305)
+    truth = draw_unit(rng, gauge=True)
+    ws = make_windows(truth, sphere(18, rng), rng, known=False)
+    with pytest.warns(FitQualityWarning, match="did not converge"):
+        fit = fit_tumble(ws, TumbleOptions(drop_outliers=False))
+    assert not fit.converged

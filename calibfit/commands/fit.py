@@ -57,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ----------
     p : argparse.ArgumentParser
     """
-    from calibfit.windows import WindowOptions
+    from calibfit.options import WindowOptions
 
     wd = WindowOptions()
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="recording files (HDF5 or CSV)")
@@ -81,6 +81,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    f"(default {wd.min_duration_s})")
     p.add_argument("--no-drop-outliers", action="store_true",
                    help="keep every static window, even a clear outlier (a bumped hold)")
+    p.add_argument("--bias-drift", choices=("none", "linear"), default="none",
+                   help="'linear': fit a bias drifting linearly in time in each recording "
+                   "(3 nuisance rates per recording; B is then the bias at the recording's "
+                   "first window); 'none' (default): a constant bias")
     p.add_argument("--quiet", action="store_true",
                    help="no summary line and no progress bars (warnings still go to stderr)")
     thermal = _thermal_module()
@@ -104,9 +108,8 @@ def build_options(args: argparse.Namespace) -> FitOptions:
     FitOptions
     """
     from calibfit.holdout import holdout_from_args
+    from calibfit.options import TumbleOptions, WindowOptions
     from calibfit.pipeline import FitOptions
-    from calibfit.tumble import TumbleOptions
-    from calibfit.windows import WindowOptions
 
     thermal_opts: dict = {}
     thermal = _thermal_module()
@@ -118,7 +121,8 @@ def build_options(args: argparse.Namespace) -> FitOptions:
             min_duration_s=args.min_duration,
             detect=True if args.detect else None,
         ),
-        tumble=TumbleOptions(orientation=args.orientation, drop_outliers=not args.no_drop_outliers),
+        tumble=TumbleOptions(orientation=args.orientation, drop_outliers=not args.no_drop_outliers,
+                             bias_drift=getattr(args, "bias_drift", "none")),
         thermal=thermal_opts,
         mcmc=not args.no_mcmc,
         seed=args.seed,

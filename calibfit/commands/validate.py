@@ -51,8 +51,7 @@ def _clean(obj: object) -> object:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``validate`` sub-parser."""
-    from calibfit.validate import AcceptanceLimits
-    from calibfit.windows import WindowOptions
+    from calibfit.options import AcceptanceLimits, WindowOptions
 
     wd, lim = WindowOptions(), AcceptanceLimits()
     p = sub.add_parser("validate", help=HELP, description=HELP + ".")
@@ -94,13 +93,13 @@ def run(args: argparse.Namespace) -> int:
     from calibfit.io.coefficients import read_coefficients
     from calibfit.io.readers import read_recordings
     from calibfit.navigation import drift_check, format_drift, read_navigation_truth
+    from calibfit.options import WindowOptions
     from calibfit.validate import (
         AcceptanceLimits,
         check_units,
         format_validation,
         validate_recordings,
     )
-    from calibfit.windows import WindowOptions
 
     if args.nominal is not None and args.attitude is None:
         from calibfit.errors import CalibfitError
