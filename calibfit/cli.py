@@ -6,14 +6,17 @@ imported inside ``run`` so that ``calibfit --help`` stays fast.
 
 Exit status: 0 success; 1 an internal error (a bug: please report it) or a
 failed ``--strict`` check; 2 bad input or usage (one line on stderr starting
-``calibfit: error:``); 130 interrupted.
+``calibfit: error:``); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); in
+both no partial output is left.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Sequence
 
@@ -31,14 +34,39 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, turned into an exception so that partial outputs are removed."""
+
+
+def _on_sigterm(signum, frame) -> None:  # noqa: ANN001
+    raise _Terminated()
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    sys.stderr.write(f"calibfit: warning: {message}\n")
+    text = " ".join(str(message).split("\n"))  # one line per warning, whatever its source
+    sys.stderr.write(f"calibfit: warning: {text}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The parser with every available verb."""
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser with every available verb.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments about to be parsed. Only the verb they name gets its
+        full set of options (some options, such as the thermal ones, come
+        from numerical modules); the others get their one-line help, which
+        is all ``calibfit --help`` shows. None: every verb in full.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
     from calibfit import __version__
 
+    chosen = None
+    if argv is not None:
+        chosen = next((a for a in argv if not a.startswith("-")), "")
     parser = _Parser(
         prog="calibfit",
         description="Accelerometer calibration from static tumbles and thermal-chamber recordings.",
@@ -53,7 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
             if exc.name == f"calibfit.commands.{verb}":
                 continue  # verb not part of this build
             raise
-        mod.register(sub)
+        if chosen is None or verb == chosen or not hasattr(mod, "HELP"):
+            mod.register(sub)
+        else:
+            sub.add_parser(verb, help=mod.HELP, description=mod.HELP + ".")
     return parser
 
 
@@ -71,17 +102,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     from calibfit.errors import CalibfitError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(args_list)
+    args = parser.parse_args(args_list)
     warnings.showwarning = _show_warning
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")
+            # unclosed sockets/files at teardown are a developer's concern, not the user's
+            warnings.simplefilter("ignore", ResourceWarning)
             warnings.showwarning = _show_warning
             status = args.func(args)
     except CalibfitError as exc:
         sys.stderr.write(f"calibfit: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
         return 2
+    except _Terminated:
+        sys.stderr.write("calibfit: error: terminated; no output was written\n")
+        return 143
     except KeyboardInterrupt:
         sys.stderr.write("calibfit: error: interrupted; no output was written\n")
         return 130
@@ -92,9 +132,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"calibfit: internal error: {exc.__class__.__name__}: {exc} "
             "(this is a bug in calibfit; please report it with the command you ran)\n"
         )
-        if "--debug" in (argv if argv is not None else sys.argv):
-            raise
         return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return int(status or 0)
 
 

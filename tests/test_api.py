@@ -17,8 +17,8 @@ def test_import_and_help_do_not_load_heavy_libraries() -> None:
     """``import calibfit`` and ``calibfit --help`` stay light (style rule 7)."""
     code = (
         "import sys, calibfit, calibfit.cli\n"
-        "calibfit.cli.build_parser()\n"
-        "heavy = [m for m in ('scipy', 'matplotlib', 'casadi', 'emcee', 'h5py', 'dask')"
+        "calibfit.cli.build_parser(['--help'])\n"
+        "heavy = [m for m in ('numpy', 'scipy', 'matplotlib', 'casadi', 'emcee', 'h5py', 'dask')"
         " if m in sys.modules]\n"
         "print(','.join(heavy))\n"
     )

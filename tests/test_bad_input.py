@@ -2,11 +2,12 @@
 
 Every case of :data:`RECORDING_CASES` is a bad recording file and every case
 of :data:`COEFF_CASES` a bad coefficient file. Each is fed to every verb that
-reads it (``apply`` now; ``fit`` and ``validate`` as soon as their modules
-exist) and must give: exit status 2; exactly one stderr line, starting
-``calibfit: error:``, naming the file and (where it applies) the recording
-and field; no traceback; no output file; an existing output left byte for
-byte; the inputs untouched; no temporary files left behind.
+reads it (``apply``, ``fit``, ``validate``, ``export``, ``report --data``; a
+verb whose module is absent is skipped) and must give: exit status 2;
+exactly one stderr line, starting ``calibfit: error:``, naming the file and
+(where it applies) the recording and field; no traceback; no output file;
+an existing output left byte for byte; the inputs untouched; no temporary
+files left behind.
 
 To add a case, append ``Case(id, builder, words)``: ``builder(folder)``
 writes the bad file into ``folder`` and returns its path; ``words`` must all
@@ -285,9 +286,11 @@ VERBS: dict[str, tuple[bool, bool, Callable[[Path, Path, Path], list[str]]]] = {
     "apply": (True, True, lambda c, r, o: ["apply", c, r, "-o", o]),
     "fit": (True, False, lambda c, r, o: ["fit", r, "-o", o, "--no-mcmc"]),
     "validate": (True, True, lambda c, r, o: ["validate", c, r, "--json"]),
+    "export": (False, True, lambda c, r, o: ["export", c, "--format", "csv", "-o", o]),
+    "report": (True, True, lambda c, r, o: ["report", c, "--data", r, "-o", o]),
 }
 #: Verbs that write an output file named by -o.
-WRITES = ("apply", "fit")
+WRITES = ("apply", "fit", "export", "report")
 
 
 def _params() -> list[object]:
