@@ -878,6 +878,12 @@ def run_recipe(recipe: Recipe, *, synth: bool = True,
     mc = recipe.section("mcmc")
     if isinstance(mc.get("samples"), str):
         targets.append(recipe.resolve(mc["samples"]))
+    if not (synth and recipe.section("synth")):
+        # inputs that no synth step makes must exist before any folder is created,
+        # so a refused recipe leaves nothing behind
+        _expand(recipe, "fit")
+        if recipe.section("inputs").get("heldout"):
+            _expand(recipe, "heldout")
     for t in targets:  # outputs' folders are created; inputs' are not
         t.parent.mkdir(parents=True, exist_ok=True)
 

@@ -108,7 +108,7 @@ evaluated there.)"""),
     new_code_cell("""\
 t_fit = fit["temperature_c"]
 z = (cal.values_at(t_fit) - scen.truth.values_at(t_fit)) / cal.std[:, 0]
-for name, zi in zip(model.COEFF_NAMES, z):
+for name, zi in zip(model.COEFF_NAMES, z, strict=True):
     print(f"{name:5s} error / std = {zi:+.2f}")
 assert np.all(np.abs(z) < 5), "the fit disagrees with the truth beyond its uncertainty"
 """),
@@ -156,7 +156,7 @@ band = cal.fit["band"]
 tg = np.array([g["temperature_c"] for g in groups])
 grid = np.array(band["temperature_c"])
 fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
-for ax, name in zip(axes, ["S_X", "B_Z", "M_YX"]):
+for ax, name in zip(axes, ["S_X", "B_Z", "M_YX"], strict=True):
     i = model.COEFF_NAMES.index(name)
     v = np.array([g["values"][i] for g in groups])
     s = np.array([g["std"][i] for g in groups])
@@ -195,7 +195,7 @@ def sigma_at(cal, t):
 
 z = np.array([(cal.values_at(t) - scen.truth.values_at(t)) / sigma_at(cal, t) for t in tg])
 print("largest |error| / std over the plateaus, per coefficient:")
-for name, zi in zip(model.COEFF_NAMES, np.abs(z).max(axis=0)):
+for name, zi in zip(model.COEFF_NAMES, np.abs(z).max(axis=0), strict=True):
     print(f"  {name:5s} {zi:.2f}")
 assert np.abs(z).max() < 5"""),
     new_markdown_cell("""\

@@ -16,8 +16,8 @@ from typing import Any
 
 from calibfit.calibration import Calibration
 from calibfit.recording import Recording
-from calibfit.samples import Posterior, load_posterior, samples_path
 from calibfit.report.tables import WindowResidual, stage1_points, window_residuals
+from calibfit.samples import Posterior, load_posterior, samples_path
 
 __all__ = ["ReportData", "collect", "validation_summary", "window_options_of"]
 
