@@ -359,3 +359,34 @@ def _html_escape(s: str) -> str:
     import html
 
     return html.escape(s, quote=True)
+
+
+def test_cross_validation_section_shows_every_plateau(cli, tmp_path: Path) -> None:
+    """--cross-validate: one row per plateau, the numbers of an independent refit."""
+    import warnings
+
+    from calibfit.holdout import cross_validate_temperatures
+    from calibfit.io.readers import read_recordings
+    from calibfit.pipeline import FitOptions, collect_windows
+
+    data = tmp_path / "t.h5"
+    status, _, err = cli("synth", "--scenario", "thermal-plateaus", "--seed", "2", "-o", data,
+                         "--set", "temperatures=[-30,0,30,60]", "--set", "schedule=faces18")
+    assert status == 0, err
+    coeffs = tmp_path / "c.json"
+    assert cli("fit", data, "-o", coeffs, "--no-mcmc", "--quiet")[0] == 0
+    out = tmp_path / "r.html"
+    status, _, err = cli("report", coeffs, "--data", data, "--cross-validate", "-o", out)
+    assert status == 0, err
+    html = out.read_text()
+    assert 'id="cross-validation"' in html
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        recs = read_recordings(data)
+        cv = cross_validate_temperatures(collect_windows(recs),
+                                         FitOptions(mcmc=False, progress=False),
+                                         sensor=recs[0], recordings=recs)
+    section = html.split('id="cross-validation"')[1].split("</section>")[0]
+    assert section.count("<tr>") == 1 + len(cv.folds) == 5
+    for fold in cv.folds:  # each fold's norm residual, to the 3 digits shown
+        assert f"{fold.validation.norm_rms_mg:.3g}" in section

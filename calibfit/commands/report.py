@@ -43,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--corner", action="append", default=[], metavar="NAME",
                    help="draw a corner plot of coefficient NAME's terms (repeatable; default: "
                    "the two with the most correlated terms), when posterior samples exist")
+    p.add_argument("--cross-validate", action="store_true",
+                   help="with --data at several temperature plateaus: refit with each plateau "
+                   "left out and show how well the others predict it (one fit per plateau)")
     p.set_defaults(func=run)
 
 
@@ -66,7 +69,10 @@ def run(args: argparse.Namespace) -> int:
             raise CalibfitError("--pdf without a FILE needs -o to know where to write")
         print(fit_report(cal, min_correl=args.min_correl), end="")
         if args.data or args.validate:
-            d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate)
+            d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate,
+                        cross_validate=args.cross_validate)
+            if d.cross_validation is not None:
+                print(_cross_validation_text(d.cross_validation), end="")
             for note in d.notes:
                 print(f"note: {note}")
         return 0
@@ -78,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         pdf_out = Path(args.pdf)
     if pdf_out is not None:
         pdf_out = check_output_path(str(pdf_out), inputs)
-    d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate)
+    d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate,
+                cross_validate=args.cross_validate)
     corner = tuple(args.corner)
     if out is not None and out.suffix.lower() != ".pdf":
         from calibfit.io.atomic import atomic_write_text
@@ -89,3 +96,21 @@ def run(args: argparse.Namespace) -> int:
     if pdf_out is not None and pdf_out != out:
         write_pdf(d, pdf_out, min_correl=args.min_correl, corner=corner)
     return 0
+
+
+def _cross_validation_text(cv: dict) -> str:
+    def f(x: object) -> str:
+        return "-" if x is None else f"{x:.3f}"
+
+    lines = ["", "Leave-one-temperature-out cross-validation (end plateaus are extrapolated)",
+             f"{'plateau °C':>10} {'held':>5} {'fitted':>6} {'norm mg':>8} {'expect':>7} "
+             f"{'ref mg':>7}  verdict"]
+    for fold in cv["folds"]:
+        verdict = (f"fit failed: {fold['error']}" if fold.get("error") else
+                   ("extrapolated, " if fold.get("extrapolated") else "")
+                   + ("pass" if fold.get("pass") else "FAIL"))
+        lines.append(f"{fold['temperature_c']:>10.1f} {fold['n_held']:>5} {fold['n_fit']:>6} "
+                     f"{f(fold.get('norm_residual_mg_rms')):>8} "
+                     f"{f(fold.get('expected_norm_residual_mg_rms')):>7} "
+                     f"{f(fold.get('reference_residual_mg_rms')):>7}  {verdict}")
+    return "\n".join(lines) + "\n"

@@ -51,6 +51,10 @@ class ReportData:
         Files read for the report (``--data`` and ``--validate``).
     notes : tuple of str
         What could not be shown and why, and warnings raised while building.
+    cross_validation : dict or None
+        Leave-one-temperature-out cross-validation of the ``--data`` windows
+        (:func:`calibfit.holdout.cross_validate_temperatures`, ``to_dict``
+        layout), when asked.
     """
 
     cal: Calibration
@@ -67,6 +71,7 @@ class ReportData:
     posterior: Posterior | None = None
     inputs: tuple[tuple[str, str], ...] = ()
     notes: tuple[str, ...] = ()
+    cross_validation: Mapping[str, Any] | None = None
 
 
 def window_options_of(cal: Calibration) -> Any:
@@ -158,6 +163,7 @@ def collect(
     heldout: Sequence[str | os.PathLike[str]] = (),
     recordings: Sequence[Recording] = (),
     heldout_recordings: Sequence[Recording] = (),
+    cross_validate: bool = False,
 ) -> ReportData:
     """Read the data a report needs and compute what it shows.
 
@@ -170,6 +176,9 @@ def collect(
         Recording files: the fit's data, and held-out data to validate on.
     recordings, heldout_recordings : sequence of Recording
         Recordings already in memory (added to those read from files).
+    cross_validate : bool
+        Also refit the ``data`` windows with each temperature plateau left
+        out and predict it (Laplace uncertainty, no MCMC: one fit per plateau).
 
     Returns
     -------
@@ -197,6 +206,7 @@ def collect(
                 notes.append(note)
         elif held:
             notes.append("the held-out recordings have no static window: nothing to validate")
+        cv = _cross_validation(cal, wins, recs, wopts, notes) if cross_validate else None
     for w in caught:
         msg = str(w.message)
         if msg not in notes:
@@ -229,4 +239,30 @@ def collect(
         posterior=post,
         inputs=inputs,
         notes=tuple(notes),
+        cross_validation=cv,
     )
+
+
+def _cross_validation(
+    cal: Calibration,
+    wins: Sequence[Any],
+    recs: Sequence[Recording],
+    wopts: Any,
+    notes: list[str],
+) -> Mapping[str, Any] | None:
+    from calibfit.errors import CalibfitError
+    from calibfit.holdout import cross_validate_temperatures
+    from calibfit.pipeline import FitOptions
+
+    if not wins:
+        notes.append("cross-validation needs --data with static windows")
+        return None
+    try:
+        cv = cross_validate_temperatures(
+            wins, FitOptions(windows=wopts, mcmc=False, progress=False),
+            sensor=recs[0], recordings=recs,
+        )
+    except CalibfitError as exc:
+        notes.append(f"no cross-validation: {exc}")
+        return None
+    return cv.to_dict()

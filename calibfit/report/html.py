@@ -255,6 +255,32 @@ def _cell(key: str, x: Any, expected: Any = None) -> str:
     return f"<td class=num>{_e(fmt_num(x, 3))}</td>"
 
 
+def _cross_validation_html(cv: Mapping[str, Any]) -> str:
+    """Leave-one-temperature-out: each plateau predicted by a fit on the others."""
+    rows = []
+    for f in cv.get("folds", []):
+        if f.get("error"):
+            rows.append(f"<tr>{_cell('temperature_c', f.get('temperature_c'))}"
+                        f"{_cell('n', f.get('n_held'))}{_cell('n', f.get('n_fit'))}"
+                        f"<td colspan=5>fit failed: {_e(f['error'])}</td></tr>")
+            continue
+        rows.append("<tr>" + "".join(_cell(k, f.get(k)) for k in (
+            "temperature_c", "n_held", "n_fit", "norm_residual_mg_rms",
+            "expected_norm_residual_mg_rms", "reference_residual_mg_rms", "extrapolated", "pass"))
+            + f"<td>{_e(f.get('estimate') or '')}</td></tr>")
+    return ("<p>Each temperature plateau left out in turn, the coefficients refitted on the "
+            "others (Laplace uncertainty, no MCMC) and the left-out plateau predicted: the "
+            "residual a new temperature inside the range would get. End plateaus are predicted "
+            "by extrapolation, so they are expected to do worse.</p>"
+            "<table><thead><tr><th class=num>plateau (°C)</th><th class=num>windows held</th>"
+            "<th class=num>windows fitted</th><th class=num>RMS |A|−g (mg)</th>"
+            "<th class=num>expected (mg)</th><th class=num>RMS |A−g·r| (mg)</th>"
+            "<th class=num>extrapolated</th><th>verdict</th><th>fit</th></tr></thead>"
+            f"<tbody>{''.join(rows)}</tbody></table>"
+            f"<p>All plateaus: RMS |A|−g {_e(fmt_num(cv.get('norm_residual_mg_rms'), 3))} mg, "
+            f"RMS |A−g·r| {_e(fmt_num(cv.get('reference_residual_mg_rms'), 3))} mg.</p>")
+
+
 def _validation_html(v: Mapping[str, Any]) -> str:
     recs = v.get("recordings")
     parts = []
@@ -473,6 +499,9 @@ def render_html(d: ReportData, *, min_correl: float = 0.5, corner: Iterable[str]
                             "The calibration applied to recordings the fit did not see.",
                             "held-out residuals")  # fmt: skip
         sec.append(("validation", "Validation on held-out data", body))
+    if d.cross_validation is not None:
+        sec.append(("cross-validation", "Cross-validation by temperature",
+                    _cross_validation_html(d.cross_validation)))
     sec.append(("provenance", "Provenance", _provenance_html(d)))
     nav = "".join(f'<a href="#{i}">{_e(t)}</a>' for i, t, _ in sec)
     head = (f"<h1>Calibration report: {_e(cal.sensor_id)}</h1>"
