@@ -38,7 +38,7 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, turned into an exception so that partial outputs are removed."""
 
 
-def _on_sigterm(signum, frame) -> None:  # noqa: ANN001
+def _on_sigterm(signum: int, frame: object) -> None:
     raise _Terminated()
 
 

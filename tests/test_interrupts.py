@@ -132,7 +132,7 @@ def test_sigterm_during_mcmc_fit(thermal_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "c.json"
     out.write_text('{"previous": "result"}\n')
     before = {p.name: snapshot_file(p) for p in tmp_path.iterdir()}
-    status, stdout, stderr = _run_and_interrupt(
+    status, _stdout, stderr = _run_and_interrupt(
         ["fit", str(thermal_file), "-o", "c.json", "--walkers", "4000", "--seed", "1"],
         cwd=tmp_path, sig=signal.SIGTERM)
     assert status == 143, f"exit status {status}; stderr: {stderr!r}"
