@@ -34,8 +34,12 @@ global state.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -199,6 +203,37 @@ def _log_prob_factory(X, y, var, beta0, L, scatter_scale):
     return log_prob
 
 
+@contextlib.contextmanager
+def _signals_between_steps() -> Iterator[list[int]]:
+    """Deliver SIGINT and SIGTERM between sampler steps, not inside emcee.
+
+    emcee wraps the log-probability in a handler that prints a traceback for
+    any exception, KeyboardInterrupt included; a Ctrl-C would then print a
+    dozen lines. Here the signal is only recorded; the sampling loop breaks
+    at the end of the step and the signal's own handler runs once emcee is
+    out of the way (raising KeyboardInterrupt, or calibfit's SIGTERM
+    exception), so the command line reports one line and cleans up.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield []
+        return
+    pending: list[int] = []
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {sig: signal.getsignal(sig) for sig in sigs}
+    for sig in sigs:
+        signal.signal(sig, lambda signum, frame: pending.append(signum))
+    try:
+        yield pending
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if pending:
+        handler = old[pending[0]]
+        if callable(handler):
+            handler(pending[0], None)
+        raise KeyboardInterrupt
+
+
 def sample_linear(
     X: NDArray[np.float64],
     y: NDArray[np.float64],
@@ -271,7 +306,11 @@ def sample_linear(
     while True:
         n_more = target - sampler.iteration
         if n_more > 0:
-            state = sampler.run_mcmc(state, n_more, progress=False)
+            with _signals_between_steps() as pending:
+                for step in sampler.sample(state, iterations=n_more):
+                    state = step
+                    if pending:
+                        break
         chain = sampler.get_chain()
         tau = emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True)
         tau = np.where(np.isfinite(tau), tau, float(sampler.iteration))
