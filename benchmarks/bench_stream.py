@@ -22,6 +22,11 @@ a few slices (they must agree to rounding).
 Usage::
 
     nice python benchmarks/bench_stream.py [--samples 20000000] [--seed 1] [--bias-rw-mg 0]
+                                           [--repeat 3]
+
+Wall and CPU (user + system) seconds are both printed; ``--repeat N`` keeps
+the fastest of N runs of read and of fit (a shared machine only ever slows a
+run down).
 
 The simulated sensor's bias random walk (data_synth default 5e-4 mg/√s)
 wanders by about 0.08 mg over the 6.9 h recording; no cubic in temperature
@@ -51,8 +56,8 @@ READ_SCRIPT = (
 )
 
 
-def _timed(cmd: list[str]) -> tuple[float, float, str]:
-    """Run ``cmd`` under /usr/bin/time -v; (wall s, peak RSS MB, stderr)."""
+def _timed(cmd: list[str]) -> tuple[float, float, float]:
+    """Run ``cmd`` under /usr/bin/time -v; (wall s, CPU s = user + system, peak RSS MB)."""
     t0 = time.perf_counter()
     proc = subprocess.run(["/usr/bin/time", "-v", *cmd], capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -60,7 +65,15 @@ def _timed(cmd: list[str]) -> tuple[float, float, str]:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", proc.stderr)
     rss = int(m.group(1)) / 1024 if m else float("nan")
-    return wall, rss, proc.stderr
+    cpu = sum(float(x) for x in re.findall(r"(?:User|System) time \(seconds\): ([\d.]+)",
+                                            proc.stderr))
+    return wall, cpu, rss
+
+
+def _best(cmd: list[str], repeat: int) -> tuple[float, float, float]:
+    """The fastest of ``repeat`` runs (wall, CPU) and the largest peak RSS."""
+    runs = [_timed(cmd) for _ in range(repeat)]
+    return min(r[0] for r in runs), min(r[1] for r in runs), max(r[2] for r in runs)
 
 
 def _grid_error_mg(fit_path: Path, truth_path: Path) -> tuple[float, float, tuple[float, float]]:
@@ -112,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bias-rw-mg", type=float, default=None,
                     help="bias random walk of the simulated sensor, mg/√s (default: "
                          "data_synth's; its drift is no cubic in T, so it bounds the accuracy)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run read and fit this many times each and keep the fastest (on a "
+                         "shared machine the minimum is the least disturbed figure)")
     args = ap.parse_args(argv)
 
     import data_synth
@@ -131,11 +147,12 @@ def main(argv: list[str] | None = None) -> int:
     calibfit = str(Path(sys.executable).with_name("calibfit"))
     with tempfile.TemporaryDirectory(dir=cache) as tmp:
         coeffs, out = Path(tmp) / "c.json", Path(tmp) / "out.h5"
-        t_read, rss_read, _ = _timed([sys.executable, "-c", READ_SCRIPT, str(src)])
-        t_fit, rss_fit, _ = _timed([calibfit, "fit", str(src), "--no-mcmc", "--quiet",
-                                    "-o", str(coeffs)])
-        t_apply, rss_apply, _ = _timed([calibfit, "apply", str(coeffs), str(src),
-                                        "-o", str(out)])
+        t_read, c_read, rss_read = _best([sys.executable, "-c", READ_SCRIPT, str(src)],
+                                         args.repeat)
+        t_fit, c_fit, rss_fit = _best([calibfit, "fit", str(src), "--no-mcmc", "--quiet",
+                                       "-o", str(coeffs)], args.repeat)
+        t_apply, c_apply, rss_apply = _timed([calibfit, "apply", str(coeffs), str(src),
+                                              "-o", str(out)])
         rms, worst, rng = _grid_error_mg(coeffs, truth_path(src))
         apply_err = _check_apply(coeffs, src, out)
         import json
@@ -145,10 +162,11 @@ def main(argv: list[str] | None = None) -> int:
           f"fit estimate '{fit_info.get('estimate')}', "
           f"{fit_info.get('windows_used', '?')} windows, fitted range "
           f"{rng[0]:.1f} … {rng[1]:.1f} °C\n")
-    print(f"{'process':<8} {'wall s':>8} {'× read':>7} {'peak RSS MB':>12}")
-    for name, t, r in (("read", t_read, rss_read), ("fit", t_fit, rss_fit),
-                       ("apply", t_apply, rss_apply)):
-        print(f"{name:<8} {t:8.1f} {t / t_read:7.2f} {r:12.0f}")
+    print(f"{'process':<8} {'wall s':>8} {'× read':>7} {'CPU s':>7} {'× read':>7} "
+          f"{'peak RSS MB':>12}")
+    for name, t, c, r in (("read", t_read, c_read, rss_read), ("fit", t_fit, c_fit, rss_fit),
+                          ("apply", t_apply, c_apply, rss_apply)):
+        print(f"{name:<8} {t:8.1f} {t / t_read:7.2f} {c:7.1f} {c / c_read:7.2f} {r:12.0f}")
     print(f"\naccuracy of the fitted model vs truth, 26 directions × 26 temperatures over the "
           f"fitted range: RMS {rms:.4f} mg, max {worst:.4f} mg (target ≤ 0.02 mg)")
     print(f"apply output vs in-process correction: max {apply_err:.2e} m/s²")

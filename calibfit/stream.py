@@ -603,8 +603,16 @@ def _trim_local(time: NDArray[np.float64], trim_s: float) -> tuple[int, int]:
 
 def _summarise(label: int, offset: int, time: NDArray[np.float64], raw: NDArray[np.float64],
                temp: NDArray[np.float64] | None, excl: NDArray[np.bool_],
-               opts: WindowOptions) -> _Summary | None:
-    """One buffered piece: trimmed and summarised by window_stats' arithmetic (bit for bit)."""
+               opts: WindowOptions, int_bound: float | None = None) -> _Summary | None:
+    """One buffered piece: trimmed and summarised by window_stats' arithmetic (bit for bit).
+
+    ``int_bound``: the raw values are integers of at most this magnitude (an
+    integer raw dtype). A sum of ``n`` of them below 2⁵³ is exact in float64
+    whatever the order of the additions, so the sums of the mean and the batch
+    means are taken by a matrix product (about 15× faster than numpy's
+    reduction over the sample axis) and are still equal to window_stats' bit
+    for bit.
+    """
     s, e = _trim_local(time, opts.trim_s)
     if not (e - s >= 2 and time[e - 1] - time[s] >= opts.min_duration_s):
         return None
@@ -614,10 +622,11 @@ def _summarise(label: int, offset: int, time: NDArray[np.float64], raw: NDArray[
         t_mean, t_span = float(temps.mean()), float(np.ptp(temps))
     else:
         t_mean, t_span = float("nan"), 0.0
-    mean = x.mean(axis=0)
+    exact = int_bound is not None and x.shape[0] * int_bound < 2.0**53
+    mean = (np.ones(x.shape[0]) @ x) / x.shape[0] if exact else x.mean(axis=0)
     d = x - mean
     return _Summary(int(label), offset + s, offset + e, int(x.shape[0]), mean,
-                    _sample_cov(d), _ratio(x, d, opts.n_batches),
+                    _sample_cov(d), _ratio(x, d, opts.n_batches, exact),
                     t_mean, t_span, float(time[s]), float(time[e - 1]),
                     bool(excl[s:e].any()))
 
@@ -635,20 +644,21 @@ def _sample_cov(d: NDArray[np.float64]) -> NDArray[np.float64]:
     return c
 
 
-def _ratio(x: NDArray[np.float64], d: NDArray[np.float64],
-           n_batches: int) -> NDArray[np.float64] | None:
+def _ratio(x: NDArray[np.float64], d: NDArray[np.float64], n_batches: int,
+           exact: bool = False) -> NDArray[np.float64] | None:
     """windows._batch_ratio(x, n_batches), with x.var(axis=0, ddof=1) from the centred ``d``.
 
     numpy's var is ``Σ (x − mean)²`` over axis 0 divided by ``n − ddof``; with
     ``d`` already at hand that is one reduction instead of three passes, the
-    same numbers bit for bit.
+    same numbers bit for bit. ``exact``: see :func:`_summarise`.
     """
     from calibfit.windows import _ratio_from_batch_means
 
     b = x.shape[0] // n_batches
     if b < 4:
         return None
-    xb = x[: b * n_batches].reshape(n_batches, b, 3).mean(axis=1)
+    xb = x[: b * n_batches].reshape(n_batches, b, 3)
+    xb = (np.ones(b) @ xb) / b if exact else xb.mean(axis=1)
     var = np.add.reduce(np.square(d), axis=0)
     var /= x.shape[0] - 1
     return _ratio_from_batch_means(xb, b, var)
@@ -743,6 +753,7 @@ class _Pieces:
         self.is_long = False
         self.active = False
         self.min_raw_s: float | None = None  # detector's duration rule, before trimming
+        self.int_bound: float | None = None  # largest |raw| when raw is stored as integers
 
     def open(self, label: int, start: int) -> None:
         self.label, self.start, self.parts, self.count = label, start, [], 0
@@ -770,7 +781,8 @@ class _Pieces:
                    for c in cols]
             t = cat[0]
             if self.min_raw_s is None or t[-1] - t[0] >= self.min_raw_s:
-                summ = _summarise(self.label, self.start, t, cat[1], cat[2], cat[3], self.opts)
+                summ = _summarise(self.label, self.start, t, cat[1], cat[2], cat[3], self.opts,
+                                  self.int_bound)
                 if summ is not None:
                     self.done.append(summ)
         self.active, self.parts = False, []
@@ -863,6 +875,10 @@ def stream_windows(
     cap = int(buffer_samples or BUFFER_SAMPLES)
     use_detect = opts.detect if opts.detect is not None else not hdr.has_pose
     pieces = _Pieces(opts, cap)
+    raw_dtype = hdr.stub.raw_dtype
+    if raw_dtype is not None and np.dtype(raw_dtype).kind in "iu":
+        info = np.iinfo(np.dtype(raw_dtype))
+        pieces.int_bound = float(max(-int(info.min), int(info.max)))
     n_sat = 0
     with _open(hdr.path) as fh:
         step = _chunk_step(hdr, chunk_samples)

@@ -255,10 +255,18 @@ def _fittable(ws: Sequence[StaticWindow], known: bool) -> bool:
     return True
 
 
-def _bins(windows: Sequence[StaticWindow], width: float, known: bool) -> list[list[StaticWindow]]:
+def _bins(windows: Sequence[StaticWindow], width: float, known: bool,
+          enough: int | None = None) -> list[list[StaticWindow]]:
+    """Fixed-width bins, each merged with the next until it can be fitted on its own.
+
+    ``enough``: stop once that many bins are fittable (the count can then only
+    grow: a remainder is merged into the last bin), for :func:`wants_thermal`.
+    """
     t = _temps(windows)
     idx = np.floor((t - t.min()) / width).astype(int)
-    raw = [[windows[i] for i in np.flatnonzero(idx == b)] for b in np.unique(idx)]
+    order = np.argsort(idx, kind="stable")
+    cuts = np.flatnonzero(np.diff(idx[order])) + 1
+    raw = [[windows[i] for i in part] for part in np.split(order, cuts)]
     out: list[list[StaticWindow]] = []
     acc: list[StaticWindow] = []
     for part in raw:
@@ -266,6 +274,8 @@ def _bins(windows: Sequence[StaticWindow], width: float, known: bool) -> list[li
         if _fittable(acc, known):
             out.append(acc)
             acc = []
+            if enough is not None and len(out) >= enough:
+                return out
     if acc:
         if out:
             out[-1] = out[-1] + acc
@@ -331,9 +341,12 @@ def wants_thermal(windows: Sequence[StaticWindow], thermal_options: dict[str, An
         return False
     if len(_plateaus(windows, opts.plateau_gap_c)) >= 2:
         return True
-    if opts.grouping == "plateaus" or np.ptp(_temps(windows)) <= opts.temperature_bin_c:
+    span = np.ptp(_temps(windows))  # one plateau: it is binned only when it spans a ramp
+    if opts.grouping == "plateaus" or span <= opts.temperature_bin_c or (
+            opts.grouping == "auto" and span <= opts.plateau_span_c):
         return False
-    return len(group_windows(windows, opts)[1]) >= 2
+    return len(_bins(tuple(windows), opts.temperature_bin_c, _known(windows, "auto"),
+                     enough=2)) >= 2
 
 
 # ----------------------------------------------------------------------------- order rules
