@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import sys
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -472,6 +473,21 @@ def _chunk_step(hdr: RecordingHeader, chunk_samples: int | None) -> int:
     return max(c, (want // c) * c)
 
 
+def _with_progress(chunks: Iterator[Chunk], hdr: RecordingHeader, what: str,
+                   enabled: bool) -> Iterator[Chunk]:
+    """Pass chunks through, with a progress bar over the samples on a terminal."""
+    if not enabled or not sys.stderr.isatty():
+        yield from chunks
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=hdr.n_samples, desc=f"calibfit {what} {hdr.name}", unit="sample",
+              unit_scale=True, file=sys.stderr, leave=False) as bar:
+        for c in chunks:
+            yield c
+            bar.update(c.n)
+
+
 def _iter(fh: Any, hdr: RecordingHeader, datasets: Sequence[str],
           chunk_samples: int | None) -> Iterator[Chunk]:
     step = _chunk_step(hdr, chunk_samples)
@@ -842,6 +858,7 @@ def stream_windows(
     *,
     chunk_samples: int | None = None,
     buffer_samples: int | None = None,
+    progress: bool = False,
 ) -> tuple[StaticWindow, ...]:
     """The static windows of one recording, as :func:`calibfit.pipeline.collect_windows` finds.
 
@@ -860,6 +877,8 @@ def stream_windows(
         See :func:`iter_chunks`.
     buffer_samples : int, optional
         Longest piece held in memory (default :data:`BUFFER_SAMPLES`).
+    progress : bool
+        A progress bar over the samples of the labelled pass, on a terminal.
 
     Returns
     -------
@@ -888,7 +907,8 @@ def stream_windows(
             if not hdr.has_pose:
                 raise ValueError("recording has no pose labels")
             state: dict[str, Any] = {}
-            for c in _iter(fh, hdr, ("time", "raw", "temperature", "pose"), step):
+            chunks = _iter(fh, hdr, ("time", "raw", "temperature", "pose"), step)
+            for c in _with_progress(chunks, hdr, "reading", progress):
                 excl = _saturated(c.data["raw"], hdr.stub)
                 n_sat += int(excl.sum())
                 _feed_labels(pieces, c, excl, state, hdr.stub.sample_rate_hz)
@@ -1312,7 +1332,7 @@ def fit_files(
                 for name in recording_names(path):
                     hdr = read_header(path, name)
                     ws = stream_windows(hdr, opts.windows, chunk_samples=chunk_samples,
-                                        buffer_samples=buffer_samples)
+                                        buffer_samples=buffer_samples, progress=opts.progress)
                     stubs.append(hdr.stub)
                     windows.extend(ws)
                     file_recs.append((hdr.stub.sensor_id, name))
@@ -1432,7 +1452,8 @@ def apply_file(
             if rec.reference is not None:
                 g.create_dataset("reference", data=rec.reference)
             t_lo, t_hi = np.inf, -np.inf
-            for c in _iter(fh, hdr, ("time", "raw", "temperature", "pose"), step):
+            chunks = _iter(fh, hdr, ("time", "raw", "temperature", "pose"), step)
+            for c in _with_progress(chunks, hdr, "applying", True):
                 a, b = c.start, c.start + c.n
                 temp = c.data.get("temperature")
                 d_acc[a:b] = model.forward(c.data["raw"], cal.terms, temp, cal.b_d)

@@ -20,7 +20,7 @@ from calibfit.joint import _powers, _residuals_known, _residuals_norm
 ca = pytest.importorskip("casadi")
 
 
-def _symbolic_window(known: bool):  # noqa: ANN202
+def _symbolic_window(known: bool):
     """casadi function (θ48, v, ΔT, B_D, g·r or g) → window residual, its Jacobian in θ."""
     th = ca.SX.sym("theta", 48)
     v, dt, bd = ca.SX.sym("v", 3), ca.SX.sym("dt"), ca.SX.sym("bd", 3)

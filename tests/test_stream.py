@@ -249,3 +249,14 @@ def test_late_errors_exit_2_and_write_nothing(tmp_path: Path, ramp_rec, ramp: Pa
     status, _, err = cli("apply", good, bad, "-o", tmp_path / "out.h5")
     assert status == 2 and err == f"calibfit: error: {mem.value}\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # no output, no temporary
+
+
+def test_progress_bar_on_a_terminal_only(ramp: Path, monkeypatch, capsys) -> None:
+    """Big files show a progress bar over their samples on a terminal, nothing otherwise."""
+    hdr = stream.read_header(ramp, stream.recording_names(ramp)[0])
+    quiet = stream.stream_windows(hdr, progress=True)  # pytest's stderr is not a terminal
+    assert "calibfit reading" not in capsys.readouterr().err
+    monkeypatch.setattr("sys.stderr.isatty", lambda: True, raising=False)
+    shown = stream.stream_windows(hdr, progress=True)
+    assert f"calibfit reading {hdr.name}" in capsys.readouterr().err
+    assert len(shown) == len(quiet)
