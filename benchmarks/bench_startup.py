@@ -51,7 +51,7 @@ def main() -> None:
     print(f"  calibfit --help       median {help_:.3f} s  (min {help_min:.3f})  "
           f"{'OK' if help_ <= 0.3 else 'ABOVE'} target 0.3 s")
     print(f"  calibfit's own cost   median {help_ - base:.3f} s")
-    code = ("import sys; from calibfit.cli import build_parser; build_parser(); "
+    code = ("import sys; from calibfit.cli import build_parser; build_parser(['--help']); "
             f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))")
     out = subprocess.run([py, "-c", code], capture_output=True, text=True, check=True).stdout
     print(f"  heavy packages imported by --help: {out.strip() or 'none'}")
