@@ -32,6 +32,7 @@ __all__ = [
     "collect_windows",
     "file_sha256",
     "fit_files",
+    "fit_found_windows",
     "fit_recordings",
     "fit_windows",
 ]  # fmt: skip
@@ -208,15 +209,57 @@ def fit_recordings(
     -------
     Calibration
     """
-    from calibfit import __version__
 
     opts = options or FitOptions()
     if not recordings:
         raise CalibfitError("no recordings to fit")
-    rec0 = _sensor_of(recordings)
+    _sensor_of(recordings)  # one sensor, before any work
     with warnings.catch_warnings(record=True) as early:  # saturation, detection: record them too
         warnings.simplefilter("always")
         windows = collect_windows(recordings, opts.windows)
+    return fit_found_windows(windows, recordings, opts, early=early, provenance=provenance,
+                             recordings=recordings)
+
+
+def fit_found_windows(
+    windows: Sequence[StaticWindow],
+    sensors: Sequence[Recording],
+    options: FitOptions | None = None,
+    *,
+    early: Sequence[warnings.WarningMessage] = (),
+    provenance: dict[str, Any] | None = None,
+    recordings: Sequence[Recording] = (),
+) -> Calibration:
+    """Fit the windows of recordings already read (in memory or streamed).
+
+    Splits off the held-out windows (``options.holdout``), fits the rest
+    (:func:`fit_windows`), records the warnings met while finding the windows
+    and validates the held-out ones.
+
+    Parameters
+    ----------
+    windows : sequence of StaticWindow
+    sensors : sequence of Recording
+        The recordings the windows came from (or their metadata-only stubs):
+        sensor, raw units, ``B_D`` and names.
+    options : FitOptions, optional
+    early : sequence of warnings.WarningMessage
+        Warnings caught while finding the windows: re-issued and recorded
+        first in ``fit.warnings``.
+    provenance : dict, optional
+        Merged into the result's provenance.
+    recordings : sequence of Recording
+        The full recordings, when in memory (per-sample averaging of held-out
+        windows whose temperature varies).
+
+    Returns
+    -------
+    Calibration
+    """
+    from calibfit import __version__
+
+    opts = options or FitOptions()
+    rec0 = _sensor_of(sensors)
     for w in early:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if not windows:
@@ -225,19 +268,20 @@ def fit_recordings(
             file=rec0.source,
             recording=rec0.name,
         )
+    fit_ws: tuple[StaticWindow, ...] = tuple(windows)
     held: tuple[StaticWindow, ...] = ()
     if opts.holdout is not None:
         from calibfit.holdout import split_windows
 
-        windows, held = split_windows(windows, opts.holdout)
+        fit_ws, held = split_windows(fit_ws, opts.holdout)
     prov = {
         "calibfit_version": __version__,
         "options": _options_dict(opts),
         "seed": opts.seed,
-        "recordings": [r.name for r in recordings],
+        "recordings": [r.name for r in sensors],
         **(provenance or {}),
     }
-    cal = fit_windows(windows, rec0, opts, provenance=prov, n_recordings=len(recordings))
+    cal = fit_windows(fit_ws, rec0, opts, provenance=prov, n_recordings=len(sensors))
     if early:
         import dataclasses
 
@@ -246,8 +290,7 @@ def fit_recordings(
     if held:
         from calibfit.holdout import attach_holdout
 
-        cal = attach_holdout(cal, held, opts.holdout, recordings=recordings,
-                             n_fit=len(windows))
+        cal = attach_holdout(cal, held, opts.holdout, recordings=recordings, n_fit=len(fit_ws))
     return cal
 
 

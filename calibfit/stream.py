@@ -1287,7 +1287,7 @@ def fit_files(
     """:func:`calibfit.pipeline.fit_files`, reading HDF5 recordings chunk by chunk.
 
     The static windows are those :func:`calibfit.pipeline.collect_windows`
-    finds; the fit after them is :func:`calibfit.pipeline.fit_windows`
+    finds; the fit after them is :func:`calibfit.pipeline.fit_found_windows`
     (thermal when they span temperatures). CSV inputs are read whole.
 
     Parameters
@@ -1301,18 +1301,8 @@ def fit_files(
     -------
     Calibration
     """
-    import dataclasses
-
-    from calibfit import __version__
     from calibfit.io.readers import CSV_SUFFIXES, _is_hdf5, read_recordings
-    from calibfit.pipeline import (
-        FitOptions,
-        _options_dict,
-        _sensor_of,
-        collect_windows,
-        file_sha256,
-        fit_windows,
-    )
+    from calibfit.pipeline import FitOptions, collect_windows, file_sha256, fit_found_windows
 
     opts = options or FitOptions()
     stubs: list[Recording] = []
@@ -1344,36 +1334,9 @@ def fit_files(
                 seen[key] = str(path)
     if not stubs:
         raise CalibfitError("no recordings to fit")
-    rec0 = _sensor_of(stubs)
-    for w in early:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    if not windows:
-        raise CalibfitError(
-            "no static windows found (is the sensor ever held still? see --min-duration)",
-            file=rec0.source, recording=rec0.name)
-    fit_ws: tuple[StaticWindow, ...] = tuple(windows)
-    held: tuple[StaticWindow, ...] = ()
-    if opts.holdout is not None:
-        from calibfit.holdout import split_windows
-
-        fit_ws, held = split_windows(fit_ws, opts.holdout)
-    prov = {
-        "calibfit_version": __version__,
-        "options": _options_dict(opts),
-        "seed": opts.seed,
-        "recordings": [r.name for r in stubs],
-        "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs],
-        "reader": "streaming",
-    }
-    cal = fit_windows(fit_ws, rec0, opts, provenance=prov, n_recordings=len(stubs))
-    if early:
-        notes = [str(w.message) for w in early] + list(cal.fit.get("warnings", []))
-        cal = dataclasses.replace(cal, fit={**cal.fit, "warnings": notes})
-    if held:
-        from calibfit.holdout import attach_holdout
-
-        cal = attach_holdout(cal, held, opts.holdout, recordings=(), n_fit=len(fit_ws))
-    return cal
+    prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs],
+            "reader": "streaming"}
+    return fit_found_windows(windows, stubs, opts, early=early, provenance=prov)
 
 
 # ----------------------------------------------------------------------------- apply
