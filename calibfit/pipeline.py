@@ -432,17 +432,13 @@ def apply_file(
     if stream.should_stream([input_path], streaming):
         return stream.apply_file(coeffs, input_path, output)
 
+    from calibfit.validate import check_units
+
     cal = read_coefficients(coeffs)
     recs = read_recordings(input_path)
     accel = {}
     for rec in recs:
-        if rec.raw_units != cal.raw_units:
-            raise CalibfitError(
-                f"raw_units is {rec.raw_units!r} but the coefficients are for {cal.raw_units!r}",
-                file=rec.source,
-                recording=rec.name,
-                field="raw_units",
-            )
+        check_units(cal, rec)  # other raw units: refused; other unit or B_D: warned
         accel[rec.name] = cal.correct(rec.raw, rec.temperature, context=rec.label)
     with atomic_path(output) as tmp, h5py.File(tmp, "w") as fh:
         fh.attrs["calibfit_coefficients"] = str(Path(coeffs))

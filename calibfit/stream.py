@@ -1373,6 +1373,7 @@ def apply_file(
     from calibfit.io.coefficients import read_coefficients
     from calibfit.io.readers import CSV_SUFFIXES, _is_hdf5
     from calibfit.pipeline import file_sha256
+    from calibfit.validate import check_units
 
     src = Path(input_path)
     if src.suffix.lower() in CSV_SUFFIXES and not _is_hdf5(src):
@@ -1391,10 +1392,11 @@ def apply_file(
         for name in names:
             hdr = _header(src, name, fh["recordings"][name])
             rec = hdr.stub
-            if mismatch is None and not hdr.deferred and rec.raw_units != cal.raw_units:
-                mismatch = CalibfitError(
-                    f"raw_units is {rec.raw_units!r} but the coefficients are for "
-                    f"{cal.raw_units!r}", file=rec.source, recording=rec.name, field="raw_units")
+            if mismatch is None and not hdr.deferred:
+                try:
+                    check_units(cal, rec)  # as pipeline.apply_file
+                except CalibfitError as exc:
+                    mismatch = exc
             if mismatch is not None:  # validate the rest, as the in-memory reader would
                 for _ in _iter(fh, hdr, ("time",), chunk_samples):
                     pass

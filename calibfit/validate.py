@@ -632,7 +632,7 @@ def check_units(cal: Calibration, rec: Recording, coeffs_file: object = None) ->
     out = []
     if rec.sensor_id != cal.sensor_id:
         out.append(f"{rec.label}: sensor_id {rec.sensor_id!r} differs from the coefficients' "
-                   f"{cal.sensor_id!r}{of}; validating another unit")
+                   f"{cal.sensor_id!r}{of}: these coefficients are another unit's")
     if not np.allclose(rec.b_d, cal.b_d):
         out.append(f"{rec.label}: B_D {list(rec.b_d)} differs from the coefficients' "
                    f"{list(cal.b_d)}{of}; the coefficients' B_D is used")
