@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
+from calibfit.commands._common import float_list, int_at_least, positive_float
 from calibfit.errors import CalibfitError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -215,36 +216,6 @@ def _int_list(text: str) -> tuple[int, ...]:
     return out
 
 
-def _float_list(text: str) -> tuple[float, ...]:
-    try:
-        out = tuple(float(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated numbers, got {text!r}") from None
-    if not out or not all(math.isfinite(x) for x in out):
-        raise argparse.ArgumentTypeError(f"must be finite numbers, got {text!r}")
-    return out
-
-
-def _every(text: str) -> int:
-    try:
-        k = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer ≥ 2, got {text!r}") from None
-    if k < 2:
-        raise argparse.ArgumentTypeError(f"must be an integer ≥ 2, got {text!r}")
-    return k
-
-
-def _positive(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return x
-
-
 def add_holdout_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the held-out options of ``fit``.
 
@@ -258,13 +229,13 @@ def add_holdout_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group(
         "held-out check", "keep some static windows out of the fit and validate on them "
         "(reported in the coefficient file's fit.holdout)")
-    g.add_argument("--holdout-every", type=_every, default=None, metavar="K",
+    g.add_argument("--holdout-every", type=int_at_least(2), default=None, metavar="K",
                    help="hold out every K-th static window (K ≥ 2)")
     g.add_argument("--holdout-labels", type=_int_list, default=(), metavar="L1,L2,...",
                    help="hold out every window of these pose labels")
-    g.add_argument("--holdout-temperatures", type=_float_list, default=(), metavar="T1,T2,...",
+    g.add_argument("--holdout-temperatures", type=float_list(), default=(), metavar="T1,T2,...",
                    help="hold out whole temperature plateaus (°C)")
-    g.add_argument("--holdout-tolerance", type=_positive, default=2.0, metavar="DEG_C",
+    g.add_argument("--holdout-tolerance", type=positive_float, default=2.0, metavar="DEG_C",
                    help="a window belongs to a held-out plateau within this many °C (default 2)")
 
 

@@ -20,6 +20,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from calibfit.commands import fit as fit_verb
+from calibfit.commands._common import int_at_least, positive_float
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.pipeline import FitOptions
@@ -27,26 +28,6 @@ if TYPE_CHECKING:  # pragma: no cover
 HELP = "fit many units (grouped by sensor_id) on Dask, with fleet statistics"
 #: Exit status when at least one unit failed.
 EXIT_UNIT_FAILED = 3
-
-
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
-    return n
-
-
-def _positive_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not 0 < x < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return x
 
 
 def _retitle(p: argparse.ArgumentParser) -> None:
@@ -79,12 +60,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="address of an existing Dask scheduler (e.g. tcp://host:8786); "
                    "default: a local cluster")  # fmt: skip
-    g.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+    g.add_argument("--workers", type=int_at_least(1), default=None, metavar="N",
                    help="worker processes of the local cluster (default: one per core)")
     g.add_argument("--force", action="store_true",
                    help="refit every unit, even those whose outputs match their inputs")
     g.add_argument("--no-report", action="store_true", help="no per-unit report.html")
-    g.add_argument("--outlier-z", type=_positive_float, default=3.5, metavar="Z",
+    g.add_argument("--outlier-z", type=positive_float, default=3.5, metavar="Z",
                    help="flag a unit when a coefficient's robust z-score |z| > Z (default 3.5)")
     p.set_defaults(func=run)
 

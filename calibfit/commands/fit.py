@@ -23,7 +23,7 @@ import sys
 from types import ModuleType
 from typing import TYPE_CHECKING
 
-from calibfit.commands._common import add_output, check_output_path
+from calibfit.commands._common import add_output, check_output_path, non_negative_float
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.calibration import Calibration
@@ -38,16 +38,6 @@ def _thermal_module() -> ModuleType | None:
     if importlib.util.find_spec("calibfit.thermal") is None:
         return None
     return importlib.import_module("calibfit.thermal")
-
-
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not value >= 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number ≥ 0, got {text!r}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -73,9 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "window has a reference")
     p.add_argument("--detect", action="store_true",
                    help="detect static windows from the data even when pose labels exist")
-    p.add_argument("--trim", type=_non_negative, default=wd.trim_s, metavar="SECONDS",
+    p.add_argument("--trim", type=non_negative_float, default=wd.trim_s, metavar="SECONDS",
                    help=f"seconds cut from each end of every static window (default {wd.trim_s})")
-    p.add_argument("--min-duration", type=_non_negative, default=wd.min_duration_s,
+    p.add_argument("--min-duration", type=non_negative_float, default=wd.min_duration_s,
                    metavar="SECONDS",
                    help="static windows shorter than this after trimming are dropped "
                    f"(default {wd.min_duration_s})")

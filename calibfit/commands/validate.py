@@ -15,27 +15,9 @@ import argparse
 import json
 import math
 
+from calibfit.commands._common import float_list, non_negative_float
+
 HELP = "check coefficients on held-out recordings: residuals in mg, acceptance, drift"
-
-
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number ≥ 0, got {text!r}")
-    return value
-
-
-def _times(text: str) -> tuple[float, ...]:
-    try:
-        out = tuple(float(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated seconds, got {text!r}") from None
-    if not out or not all(math.isfinite(x) and x > 0 for x in out):
-        raise argparse.ArgumentTypeError(f"must be positive seconds, got {text!r}")
-    return out
 
 
 def _clean(obj: object) -> object:
@@ -62,26 +44,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--windows", action="store_true", help="also list every window in the table")
     p.add_argument("--detect", action="store_true",
                    help="detect static windows from the data even when pose labels exist")
-    p.add_argument("--trim", type=_non_negative, default=wd.trim_s, metavar="SECONDS",
+    p.add_argument("--trim", type=non_negative_float, default=wd.trim_s, metavar="SECONDS",
                    help=f"seconds cut from each end of every static window (default {wd.trim_s})")
-    p.add_argument("--min-duration", type=_non_negative, default=wd.min_duration_s,
+    p.add_argument("--min-duration", type=non_negative_float, default=wd.min_duration_s,
                    metavar="SECONDS", help="static windows shorter than this after trimming are "
                    f"dropped (default {wd.min_duration_s})")
-    p.add_argument("--max-norm-mg", type=_non_negative, default=lim.max_norm_mg, metavar="MG",
+    p.add_argument("--max-norm-mg", type=non_negative_float, default=lim.max_norm_mg, metavar="MG",
                    help=f"acceptance limit on the RMS of |A| - g (default {lim.max_norm_mg:g} mg)")
-    p.add_argument("--max-reference-mg", type=_non_negative, default=lim.max_reference_mg,
+    p.add_argument("--max-reference-mg", type=non_negative_float, default=lim.max_reference_mg,
                    metavar="MG", help="acceptance limit on the RMS of |A - g·reference| "
                    f"(default {lim.max_reference_mg:g} mg)")
-    p.add_argument("--noise-factor", type=_non_negative, default=lim.noise_factor, metavar="K",
+    p.add_argument("--noise-factor", type=non_negative_float, default=lim.noise_factor, metavar="K",
                    help="a limit never lies below K × the RMS expected from the data's noise "
                    f"and the stated uncertainty (default {lim.noise_factor:g}; 0: off)")
-    p.add_argument("--temperature-tolerance", type=_non_negative, default=2.0, metavar="DEG_C",
+    p.add_argument("--temperature-tolerance", type=non_negative_float, default=2.0, metavar="DEG_C",
                    help="windows within this many °C form one plateau in the per-temperature "
                    "rows (default 2)")
     p.add_argument("--attitude", choices=("dataset", "level", "window"), default=None,
                    help="add the drift check: orientation from the recording's attitude "
                    "dataset, a level attitude, or levelled from each static window")
-    p.add_argument("--drift-times", type=_times, default=(10.0, 60.0), metavar="T1,T2,...",
+    p.add_argument("--drift-times", type=float_list(positive=True), default=(10.0, 60.0),
+                   metavar="T1,T2,...",
                    help="seconds after the start at which drift is reported (default 10,60)")
     p.add_argument("--nominal", metavar="NOMINAL.json", default=None,
                    help="coefficients for the 'before' drift (e.g. datasheet values)")
