@@ -478,9 +478,9 @@ def _write_unit_report(cal: Any, coeffs: Path, recordings: Sequence[Any]) -> str
 
 # ----------------------------------------------------------------------------- resume
 def _json_roundtrip(obj: Any) -> Any:
-    from calibfit.io.coefficients import _jsonable  # the writer's own conversion
+    from calibfit.io.coefficients import jsonable  # the writer's own conversion
 
-    return json.loads(json.dumps(_jsonable(obj)))
+    return json.loads(json.dumps(jsonable(obj)))
 
 
 def up_to_date(

@@ -274,12 +274,12 @@ def write_fleet(fleet: FleetResult, meta: Mapping[str, Any] | None = None) -> tu
     tuple of Path
     """
     from calibfit.io.atomic import atomic_write_text
-    from calibfit.io.coefficients import _jsonable
+    from calibfit.io.coefficients import jsonable
 
     rows = fleet_rows(fleet)
     paths = tuple(fleet.outdir / n for n in FLEET_NAMES)
     atomic_write_text(paths[0], _csv_text(rows))
-    doc = _jsonable(_json_doc(fleet, meta or {}))
+    doc = jsonable(_json_doc(fleet, meta or {}))
     atomic_write_text(paths[1], json.dumps(doc, indent=1, allow_nan=False) + "\n")
     atomic_write_text(paths[2], render_fleet_html(fleet, rows))
     return paths

@@ -828,7 +828,7 @@ def _holdout_check(cal: Any, recs: Sequence[Any], options: Any, limits: Any) -> 
 
 
 def _validation_json(result: Any, holdout: Any, cal: Any, coeffs: str) -> str:
-    from calibfit.commands.validate import _clean
+    from calibfit.io.coefficients import jsonable
 
     doc: dict[str, Any] = {"coefficients": {
         "path": coeffs, "sensor_id": cal.sensor_id, "frame": cal.frame,
@@ -838,7 +838,7 @@ def _validation_json(result: Any, holdout: Any, cal: Any, coeffs: str) -> str:
         doc.update(result.to_dict())
     if holdout is not None:
         doc["holdout"] = holdout.to_dict()
-    return json.dumps(_clean(doc), indent=2, allow_nan=False) + "\n"
+    return json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
 
 
 def run_recipe(recipe: Recipe, *, synth: bool = True,

@@ -13,22 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 
 from calibfit.commands._common import float_list, non_negative_float
 
 HELP = "check coefficients on held-out recordings: residuals in mg, acceptance, drift"
-
-
-def _clean(obj: object) -> object:
-    """NaN and infinities to None, recursively (strict JSON)."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -122,7 +110,9 @@ def run(args: argparse.Namespace) -> int:
                         strict=True))
         for k, d in drifts.items():
             doc["recordings"][keys[k]]["drift"] = d.to_dict()
-        print(json.dumps(_clean(doc), indent=2, allow_nan=False))
+        from calibfit.io.coefficients import jsonable
+
+        print(json.dumps(jsonable(doc), indent=2, allow_nan=False))
     else:
         valid = ("" if cal.valid_temperature_c is None else
                  f", fitted {cal.valid_temperature_c[0]:.1f}…{cal.valid_temperature_c[1]:.1f} °C")

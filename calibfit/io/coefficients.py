@@ -27,6 +27,7 @@ __all__ = [
     "FORMAT_VERSION",
     "calibration_from_dict",
     "calibration_to_dict",
+    "jsonable",
     "read_coefficients",
     "write_coefficients",
 ]
@@ -35,14 +36,24 @@ FORMAT = "calibfit.coefficients"
 FORMAT_VERSION = 1
 
 
-def _jsonable(obj: Any) -> Any:
-    """Numpy scalars and arrays to plain JSON values; NaN/inf to None."""
+def jsonable(obj: Any) -> Any:
+    """Numpy scalars and arrays to plain JSON values, NaN and infinities to None, recursively.
+
+    Parameters
+    ----------
+    obj : object
+
+    Returns
+    -------
+    object
+        Serialisable by :func:`json.dumps` with ``allow_nan=False``.
+    """
     if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, np.bool_ | bool):
         return bool(obj)
     if isinstance(obj, np.integer):
@@ -88,8 +99,8 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
         ),
         "coefficients": {n: cal.terms[i].tolist() for i, n in enumerate(names)},
         "uncertainty": unc,
-        "fit": _jsonable(cal.fit),
-        "provenance": _jsonable(cal.provenance),
+        "fit": jsonable(cal.fit),
+        "provenance": jsonable(cal.provenance),
     }
     return out
 
