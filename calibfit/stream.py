@@ -191,7 +191,7 @@ def _header(path: Path, name: str, group: Any) -> RecordingHeader:
     """read_hdf5's group checks that come before any sample is looked at."""
     import h5py
 
-    from calibfit.io.hdf5 import _attr_float, _attr_str, _printable
+    from calibfit.io.hdf5 import _attr_float, _attr_str, _checked_dataset, _printable
 
     def fail(fld: str, msg: str) -> RecordingError:
         return RecordingError(msg, file=path, recording=name, field=fld)
@@ -220,15 +220,7 @@ def _header(path: Path, name: str, group: Any) -> RecordingHeader:
     for key, kind in kinds.items():
         if key not in group:
             continue
-        obj = group[key]
-        if not isinstance(obj, h5py.Dataset):
-            raise fail(key, "must be a dataset, found a group")
-        if obj.shape is None:
-            raise fail(key, "is an empty (null) dataset")
-        if obj.dtype.kind not in kind:
-            raise fail(key, f"must be {'integer' if kind == 'iu' else 'numeric'}, "
-                       f"found dtype {obj.dtype}")
-        dsets[key] = obj
+        dsets[key] = _checked_dataset(group, key, fail, kind)
     reference = None
     if "reference" in dsets:
         try:

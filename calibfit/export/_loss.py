@@ -144,3 +144,14 @@ def compute_loss(
 def nonzero_terms(cal: Calibration, rows: range | list[int], ks: range | list[int]) -> list[str]:
     """``NAME.k`` of the non-zero terms among the given coefficient rows and powers."""
     return [f"{model.COEFF_NAMES[i]}.{k}" for i in rows for k in ks if cal.terms[i, k] != 0]
+
+
+def offset_scale_dropped(cal: Calibration) -> tuple[str, ...]:
+    """Terms an offset-and-diagonal-scale format (PX4, ArduPilot) cannot hold.
+
+    Every misalignment term, and the temperature terms of the scale factors
+    (their thermal compensation is offsets only).
+    """
+    return tuple(
+        nonzero_terms(cal, range(6), range(4)) + nonzero_terms(cal, range(6, 9), range(1, 4))
+    )

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from calibfit.calibration import Calibration
 from calibfit.errors import CalibfitError
 from calibfit.export import _common as c
-from calibfit.export._loss import nonzero_terms
+from calibfit.export._loss import offset_scale_dropped
 
 NAME = "px4"
 SUFFIX = ".params"
@@ -100,9 +100,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
         )
     elif cal.is_thermal:
         info.append("no bias temperature terms: thermal compensation written as disabled")
-    dropped = tuple(
-        nonzero_terms(cal, range(6), range(4)) + nonzero_terms(cal, range(6, 9), range(1, 4))
-    )
+    dropped = offset_scale_dropped(cal)
     head = c.comment_block(
         cal,
         "calibfit export --format px4 (QGroundControl parameter file)",

@@ -53,7 +53,8 @@ def _attr_float(value: Any, fail: Any, key: str, allow_vector: bool = False) -> 
     return f
 
 
-def _dataset(group: Any, key: str, fail: Any, kinds: str) -> np.ndarray:
+def _checked_dataset(group: Any, key: str, fail: Any, kinds: str) -> Any:
+    """``group[key]`` if it is a dataset of one of the dtype ``kinds``; else ``fail``."""
     import h5py
 
     obj = group[key]
@@ -64,6 +65,11 @@ def _dataset(group: Any, key: str, fail: Any, kinds: str) -> np.ndarray:
     if obj.dtype.kind not in kinds:
         what = "integer" if kinds == "iu" else "numeric"
         raise fail(key, f"must be {what}, found dtype {obj.dtype}")
+    return obj
+
+
+def _dataset(group: Any, key: str, fail: Any, kinds: str) -> np.ndarray:
+    obj = _checked_dataset(group, key, fail, kinds)
     try:
         return np.asarray(obj[()])
     except (OSError, ValueError, TypeError) as exc:
