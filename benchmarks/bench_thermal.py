@@ -152,10 +152,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--units", type=int, default=100, help="synthetic units per scenario")
     ap.add_argument("--seed", type=int, default=1000, help="seed of the first unit")
     ap.add_argument("--no-ramp", action="store_true", help="skip the ramp scenario")
+    ap.add_argument("--no-plateaus", action="store_true",
+                    help="skip the plateaus scenario and the speed run")
     args = ap.parse_args(argv)
-    scen = ["thermal-plateaus"] + ([] if args.no_ramp else ["thermal-ramp"])
+    scen = ([] if args.no_plateaus else ["thermal-plateaus"]) + (
+        [] if args.no_ramp else ["thermal-ramp"])
+    if not scen:
+        ap.error("--no-ramp and --no-plateaus leave nothing to run")
     results = {s: monte_carlo(s, args.units, args.seed) for s in scen}
-    secs = timing(args.seed)
+    secs = None if args.no_plateaus else timing(args.seed)
 
     cols = [(s, e) for s in scen for e in ("two-stage", "joint")]
     short = {"thermal-plateaus": "plateaus", "thermal-ramp": "ramp"}
@@ -178,7 +183,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| {label} over coefficients × temperatures | {row} |")
     print("\nUncertainty method: plateaus two-stage = emcee (mcmc); ramp two-stage = weighted "
           "least squares; joint = Laplace.")
-    print(f"\nSpeed: `calibfit fit` (MCMC on) on a 7-plateau × 26-pose file: {secs:.1f} s")
+    if secs is not None:
+        print(f"\nSpeed: `calibfit fit` (MCMC on) on a 7-plateau × 26-pose file: {secs:.1f} s")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ edges trimmed; without labels, windows are detected from the data
 Each window carries its mean raw output and an honest covariance of that
 mean: the sample covariance divided by the number of samples, inflated by
 the correlation of the noise when the data show any (estimated by batch
-means pooled over all windows of the recording, bias-corrected by a
+means, detrended, pooled over all windows of the recording, bias-corrected by a
 Richardson extrapolation over two batch sizes; see :func:`inflation_factors`).
 """
 
@@ -146,10 +146,31 @@ def _trim(time: NDArray[np.float64], start: int, stop: int, trim_s: float) -> tu
     return max(a, start), min(b, stop)
 
 
+def _detrended_ss(xb: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Sum of squares of ``xb`` (shape (k, 3)) about its least-squares line in the row index.
+
+    Under white noise of variance ``σ²`` per row it is ``σ²·χ²(k − 2)``, whatever the
+    line: a linear trend of the samples makes the batch means exactly linear in
+    the batch index, so it leaves no trace here.
+    """
+    k = xb.shape[0]
+    t = np.arange(k, dtype=float) - (k - 1) / 2.0
+    c = xb - xb.mean(axis=0)
+    slope = (t @ c) / float(t @ t)
+    e = c - t[:, None] * slope
+    return np.square(e).sum(axis=0)
+
+
 def _ratio_from_batch_means(
     xb: NDArray[np.float64], b: int, var: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Batch-means variance ratios at batch sizes ``b`` and ``2b`` (adjacent pairs merged).
+    """Detrended batch-means variance ratios at batch sizes ``b`` and ``2b`` (pairs merged).
+
+    The batch means are taken about their least-squares line in the batch
+    index (a steady drift inside the hold, such as the sensor's temperature
+    moving along a ramp, does not make the window mean noisier: the model
+    evaluates it at the window's mean temperature), with ``m − 2`` degrees
+    of freedom at ``m`` batches, so under white noise each row has expectation 1.
 
     Parameters
     ----------
@@ -157,19 +178,29 @@ def _ratio_from_batch_means(
         Means of ``m`` consecutive batches of ``b`` samples (``m`` even).
     b : int
     var : ndarray, shape (3,)
-        Per-sample variance of the window.
+        Per-sample variance of the window (not detrended: the same as the
+        window's ``sample_cov`` diagonal, which the factor multiplies).
 
     Returns
     -------
     ndarray, shape (2, 3)
-        Row 0: ``var(batch means)·b / var`` (≈ 1 if white); row 1 the same with
-        batches of ``2b``. NaN on an axis without variance.
+        Row 0: ``b·Σe²/(m − 2) / var`` over the residuals ``e`` of the ``m`` batch
+        means about their line (≈ 1 if white); row 1 the same with the ``m/2``
+        batches of ``2b`` (``m/2 − 2`` dof). NaN on an axis without variance;
+        row 0 NaN with fewer than 3 batches, row 1 when ``m/2 < 3`` (a line
+        through 2 points leaves nothing).
     """
     m = xb.shape[0] - xb.shape[0] % 2
-    x2 = xb[:m].reshape(m // 2, 2, 3).mean(axis=1)
+    h = m // 2
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.array([xb.var(axis=0, ddof=1) * b / var, x2.var(axis=0, ddof=1) * 2 * b / var])
-    return np.where(var > 0, r, np.nan)
+        k = xb.shape[0]
+        r1 = _detrended_ss(xb) / (k - 2) * b / var if k >= 3 else np.full(3, np.nan)
+        if h >= 3:
+            x2 = xb[:m].reshape(h, 2, 3).mean(axis=1)
+            r2 = _detrended_ss(x2) / (h - 2) * 2 * b / var
+        else:
+            r2 = np.full(3, np.nan)
+    return np.where(var > 0, np.array([r1, r2]), np.nan)
 
 
 def _batch_ratio(x: NDArray[np.float64], n_batches: int) -> NDArray[np.float64] | None:
@@ -188,12 +219,15 @@ def _batch_ratio(x: NDArray[np.float64], n_batches: int) -> NDArray[np.float64] 
 def _richardson_var(m: int) -> float:
     """Variance of ``2·R(2b) − R(b)`` per window axis under white noise (``m`` batches of b).
 
-    With ``Q ~ χ²(m/2 − 1)`` the spread of the pair means and ``P ~ χ²(m/2)``
-    their within-pair differences, ``R(b) = (Q + P)/(m − 1)`` and
-    ``R(2b) = Q/(m/2 − 1)``.
+    Detrended: the residuals of the ``h = m/2`` pair means about their line span
+    a subspace of the residuals of the ``m`` batch means about theirs
+    (orthogonal to the constant, the batch index and the within-pair
+    alternation), so with ``Q ~ χ²(h − 2)`` their sum of squares and
+    ``P ~ χ²(h)`` the rest, independent, ``R(b) = (Q + P)/(m − 2)`` and
+    ``R(2b) = Q/(h − 2)``.
     """
     h = m // 2
-    return (2.0 / (h - 1) - 1.0 / (m - 1)) ** 2 * 2 * (h - 1) + 2.0 * h / (m - 1) ** 2
+    return (2.0 / (h - 2) - 1.0 / (m - 2)) ** 2 * 2 * (h - 2) + 2.0 * h / (m - 2) ** 2
 
 
 def inflation_factors(
@@ -201,21 +235,28 @@ def inflation_factors(
 ) -> NDArray[np.float64]:
     """Noise-correlation factor of each window, from its batch-means ratios.
 
+    The ratios are detrended (:func:`_ratio_from_batch_means`): a steady
+    drift inside a window, a line in time, is not read as correlated noise.
+
     Detection: the ratios at ``n_batches`` batches, pooled over every window
     and axis, are compared with their white-noise value 1; unless the pooled
-    mean exceeds ``1 + 3·se`` (``se = √(2/(m−1)/K)`` over ``K`` ratios; false
-    alarm ≈ 0.0015) every factor is 1 exactly.
+    mean exceeds ``1 + 3·se`` (``se = √(2/(m−2)/K)`` over ``K`` ratios, each
+    ``χ²(m−2)/(m−2)`` under white noise; false alarm ≈ 0.0015) every factor is 1
+    exactly.
 
     Estimate: batch means of ``b`` samples are biased low by ``Γ/b`` for a
-    correlation of integrated moment ``Γ = Σ|k|·ρ_k`` (13.3 instead of 19 for an
-    AR(1) with φ = 0.9 and 16 batches of 32), so the factor is the Richardson
-    extrapolation ``2·R(2b) − R(b)``, pooled, which removes that term (bias
-    −3 % at φ = 0.9, < 1 % at φ ≤ 0.6, for 600-sample windows), at least 1.
+    correlation of integrated moment ``Γ = Σ|k|·ρ_k`` (detrended, 14.1 instead
+    of 19.3 for an AR(1) with φ = 0.9 and 16 batches of 37), so the factor is the
+    Richardson extrapolation ``2·R(2b) − R(b)``, pooled, which removes that term
+    (bias −2.2 % at φ = 0.9, < 0.4 % at φ ≤ 0.6, for 600-sample windows; the
+    line removes a little of the slowest noise), at least 1. Under white noise
+    ``R(b)`` and ``2·R(2b) − R(b)`` both have expectation 1.
 
-    A window whose own ``R(b)`` is far above the pooled one (one-sided test
-    at 10⁻³, Bonferroni over the windows: it drifted or moved during the
-    hold) is left out of the pool and keeps its own, larger factor, so one
-    bad window does not inflate all the others.
+    A window whose own ``R(b)`` is far above the pooled one (one-sided
+    ``χ²(k·(m−2))`` test over its ``k`` axes at 10⁻³, Bonferroni over the
+    windows: it wandered or moved during the hold) is left out of the pool
+    and keeps its own, larger factor, so one bad window does not inflate all
+    the others.
 
     Parameters
     ----------
@@ -236,16 +277,17 @@ def inflation_factors(
     if not have:
         return out
     m = n_batches - n_batches % 2
+    rich_ok = m // 2 >= 3  # R(2b) needs 3 pair means about their line
     r1 = [np.asarray(ratios[i])[0] for i in have]
     r2 = [np.asarray(ratios[i])[1] for i in have]
-    # per-window mean of R(b): under white noise ≈ χ²(k·(m−1))/(k·(m−1)), k finite axes
+    # per-window mean of R(b): under white noise ≈ χ²(k·(m−2))/(k·(m−2)), k finite axes
     own = np.array([float(np.nanmean(r)) for r in r1])
     k_ax = np.array([int(np.sum(np.isfinite(r))) for r in r1])
     keep = np.ones(len(have), bool)
     for _ in range(3):
         kept = [r for r, kp in zip(r1, keep, strict=True) if kp]
         pooled = float(np.nanmean(np.concatenate(kept)))
-        dof = k_ax * (n_batches - 1)
+        dof = k_ax * (n_batches - 2)
         limit = pooled * stats.chi2.isf(1e-3 / len(have), dof) / dof
         new_keep = own <= limit
         if new_keep.sum() == 0 or np.array_equal(new_keep, keep):
@@ -256,18 +298,18 @@ def inflation_factors(
     ok = np.isfinite(a1)
     if not ok.any():
         return out
-    se = np.sqrt(2.0 / (n_batches - 1) / ok.sum())
+    se = np.sqrt(2.0 / (n_batches - 2) / ok.sum())
     pooled = 1.0
     if float(np.mean(a1[ok])) > 1.0 + 3.0 * se:
         both = ok & np.isfinite(a2)
         rich = 2.0 * a2[both] - a1[both]
-        pooled = max(1.0, float(np.mean(rich)) if m >= 4 and rich.size else float(np.mean(a1[ok])))
+        pooled = max(1.0, float(np.mean(rich)) if rich_ok and rich.size else float(np.mean(a1[ok])))
     out[:] = pooled
     for j, i in enumerate(have):
         if not keep[j]:
             rr = np.asarray(ratios[i])
             fin = np.isfinite(rr[0]) & np.isfinite(rr[1])
-            rich = float(np.mean(2.0 * rr[1][fin] - rr[0][fin])) if m >= 4 and fin.any() else 1.0
+            rich = float(np.mean(2.0 * rr[1][fin] - rr[0][fin])) if rich_ok and fin.any() else 1.0
             out[i] = max(pooled, own[j], rich)
     return out
 

@@ -25,12 +25,16 @@ from calibfit.windows import WindowOptions
 
 N = 150_000  # one 26-pose cycle at 800 Hz
 SECOND_PASS_RTOL = 1e-9  # n·ε with n ≤ 1e5, with margin
+BIAS_RW_MG = 0.2  # mg/√s: over a 0.29 s batch ≈ 0.11 mg, against a batch mean's white 0.19 mg
 
 
 @pytest.fixture(scope="module")
 def ramp(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("stream") / "ramp.h5"
-    data_synth.write_long_ramp(path, n_samples=N, seed=5, unit_seed=5, chunk=30_000)
+    # a bias random walk 400× the default: correlated noise (not a line, which the detrended
+    # batch means ignore), so the windows' inflation path (factor ≈ 2.3) is exercised
+    data_synth.write_long_ramp(path, n_samples=N, seed=5, unit_seed=5, chunk=30_000,
+                               bias_rw_mg=BIAS_RW_MG)
     return path
 
 
@@ -86,7 +90,8 @@ def test_chunks_cover_every_sample_once_aligned_with_the_file(ramp: Path) -> Non
 @pytest.mark.parametrize("buffer", [None, 1500], ids=["buffered", "second-pass"])
 def test_labelled_windows_equal_in_memory(ramp: Path, ramp_rec, buffer: int | None) -> None:
     ref = _quiet(collect_windows, [ramp_rec])
-    assert ref[0].inflation > 1.0  # the synthetic noise is correlated: inflation is tested
+    # the fixture's bias random walk is correlated noise: the inflation path is tested
+    assert ref[0].inflation > 1.0
     got = _stream(ramp, chunk_samples=1, buffer_samples=buffer)
     # boundaries fall inside windows (and between them)
     cuts = _boundaries(ramp, 1)
