@@ -284,9 +284,9 @@ def _quant_floor(xj: NDArray[np.float64]) -> float:
 
 def _chi2_factor(q: float, dof: int) -> float:
     """q-quantile of χ²(dof)/dof: the expected ratio of that quantile of a variance to σ²."""
-    from scipy import stats
+    from calibfit import _stats as stats
 
-    return float(stats.chi2.ppf(q, dof) / dof)
+    return float(stats.chi2_ppf(q, dof) / dof)
 
 
 def _parse_noise_sd(rec: Recording, noise_sd: Any) -> NDArray[np.float64]:

@@ -170,34 +170,38 @@ def check_covariances(windows: Sequence[object]) -> None:
     """
     from calibfit.errors import IdentifiabilityError
 
-    for w in windows:
-        cov = np.asarray(w.cov_mean, dtype=float)  # type: ignore[attr-defined]
-        if not np.all(np.isfinite(w.mean)):  # type: ignore[attr-defined]
-            raise IdentifiabilityError(
-                f"static window {w.key} has a non-finite mean",  # type: ignore[attr-defined]
-                file=getattr(w, "source", None) or None,
-                recording=getattr(w, "recording", None),
-                field="raw",
-            )
-        diag = np.diag(cov)
-        ok = np.all(np.isfinite(cov)) and np.all(diag > 0)
-        if ok:  # Cholesky lets an exactly singular matrix pass by rounding: use eigenvalues
-            ev = np.linalg.eigvalsh(0.5 * (cov + cov.T))
-            ok = bool(ev[0] > 1e-12 * ev[-1])
-        if not ok:
-            axes = [a for a, d in zip("xyz", diag, strict=True) if not (np.isfinite(d) and d > 0)]
-            what = (
-                f"raw_{'/'.join(axes)} did not change at all"
-                if axes
-                else "the three axes move together exactly (a singular covariance)"
-            )
-            raise IdentifiabilityError(
-                f"static window {w.key}: {what}, so its noise cannot be "  # type: ignore[attr-defined]
-                "estimated (a stuck or saturated axis, or noise below the output resolution)",
-                file=getattr(w, "source", None) or None,
-                recording=getattr(w, "recording", None),
-                field="raw",
-            )
+    if not windows:
+        return
+    means = np.array([w.mean for w in windows], dtype=float)  # type: ignore[attr-defined]
+    covs = np.array([w.cov_mean for w in windows], dtype=float)  # type: ignore[attr-defined]
+    bad_mean = ~np.all(np.isfinite(means), axis=1)
+    diag = np.diagonal(covs, axis1=1, axis2=2)
+    ok = np.all(np.isfinite(covs), axis=(1, 2)) & np.all(diag > 0, axis=1) & ~bad_mean
+    # Cholesky lets an exactly singular matrix pass by rounding: use eigenvalues
+    if np.any(ok):
+        ev = np.linalg.eigvalsh(0.5 * (covs[ok] + np.swapaxes(covs[ok], 1, 2)))
+        ok[np.flatnonzero(ok)] = ev[:, 0] > 1e-12 * ev[:, -1]
+    if np.all(ok):
+        return
+    i = int(np.flatnonzero(~ok)[0])
+    w = windows[i]
+    where_ = {"file": getattr(w, "source", None) or None,
+              "recording": getattr(w, "recording", None), "field": "raw"}
+    if bad_mean[i]:
+        raise IdentifiabilityError(
+            f"static window {w.key} has a non-finite mean", **where_  # type: ignore[attr-defined]
+        )
+    axes = [a for a, d in zip("xyz", diag[i], strict=True) if not (np.isfinite(d) and d > 0)]
+    what = (
+        f"raw_{'/'.join(axes)} did not change at all"
+        if axes
+        else "the three axes move together exactly (a singular covariance)"
+    )
+    raise IdentifiabilityError(
+        f"static window {w.key}: {what}, so its noise cannot be "  # type: ignore[attr-defined]
+        "estimated (a stuck or saturated axis, or noise below the output resolution)",
+        **where_,
+    )
 
 
 def undetermined(

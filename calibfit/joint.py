@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
 
+from calibfit import _stats as stats
 from calibfit import model
 from calibfit.errors import FitQualityWarning
 from calibfit.fisher import jacobian_known, jacobian_norm
@@ -311,7 +311,7 @@ def fit_joint(
     dof = int(r.size - free.size)
     chi2 = float(r @ r)
     scale = 1.0
-    if dof > 0 and stats.chi2.sf(chi2, dof) < chi2_p_warn:
+    if dof > 0 and stats.chi2_sf(chi2, dof) < chi2_p_warn:
         msg = (f"joint thermal fit: residuals sit above the noise (χ²/dof = {chi2 / dof:.3g}); "
                "temperature lag, hysteresis, or a model order too low?")
         warnings.warn(msg, FitQualityWarning, stacklevel=2)

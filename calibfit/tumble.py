@@ -545,11 +545,11 @@ def _rivals(values, dvec, windows, known, drift, opts, worst, z, rank, t) -> lis
     ±x faces alone share S_X and B_X); then no window can be blamed. Only
     windows that are themselves significant are tried (the ten largest).
     """
-    from scipy import stats as st
+    from calibfit import _stats as st
 
     W = len(windows)
     q = 3 if known else 1
-    lim = st.chi2.isf(opts.outlier_alpha / W, np.maximum(rank, 1))
+    lim = st.chi2_isf(opts.outlier_alpha / W, np.maximum(rank, 1))
     order = [int(i) for i in np.argsort(-z) if i != worst and rank[i] > 0 and t[i] > lim[i]]
     out = []
     for i in order[:10]:
@@ -565,7 +565,7 @@ def _rivals(values, dvec, windows, known, drift, opts, worst, z, rank, t) -> lis
         d0 = np.zeros(drift2.n) if drift2.n else None
         v2, d2, _c = _solve(rest, known, drift2, values, d0)
         _, _, chi = _residuals(v2, d2, rest, known, drift2)
-        if st.chi2.sf(float(chi.sum()), dof) >= opts.chi2_p_warn:
+        if st.chi2_sf(float(chi.sum()), dof) >= opts.chi2_p_warn:
             out.append(i)
     return out
 
@@ -576,7 +576,7 @@ def _deleted_test(values, dvec, windows, known, drift, opts, worst):
     Returns None when the rest cannot be fitted (not identifiable, no degree
     of freedom), else (v2, d2, converged, drift2, stat, q, p_value, drop).
     """
-    from scipy import stats as st
+    from calibfit import _stats as st
 
     rest = [w for i, w in enumerate(windows) if i != worst]
     drift2 = _Drift.of(rest, opts.bias_drift)
@@ -603,8 +603,8 @@ def _deleted_test(values, dvec, windows, known, drift, opts, worst):
     _, _, chi_rest = _residuals(v2, d2, rest, known, drift2)
     s2 = float(chi_rest.sum()) / dof_rest  # the others' own scatter (1 when they fit)
     W = len(windows)
-    p_chi = float(st.chi2.sf(stat, q))
-    p_f = float(st.f.sf(stat / q / max(s2, 1e-300), q, dof_rest))
+    p_chi = float(st.chi2_sf(stat, q))
+    p_f = float(st.f_sf(stat / q / max(s2, 1e-300), q, dof_rest))
     drop = p_chi < opts.outlier_alpha / W and p_f < opts.outlier_alpha / W
     return v2, d2, c2, drift2, stat, q, max(p_chi, p_f), drop
 
@@ -627,7 +627,7 @@ def fit_tumble(windows: Sequence[StaticWindow], options: TumbleOptions | None = 
     IdentifiabilityError
         Too few or degenerate poses (also for the bias-drift terms, when asked).
     """
-    from scipy import stats
+    from calibfit import _stats as stats
 
     opts = options or TumbleOptions()
     windows = tuple(windows)
@@ -657,7 +657,7 @@ def fit_tumble(windows: Sequence[StaticWindow], options: TumbleOptions | None = 
 
     def chi2_fails(stat_: NDArray[np.float64], n_win: int, drift_: _Drift) -> bool:
         dof_ = q * n_win - n_coef - drift_.n
-        return dof_ > 0 and stats.chi2.sf(float(stat_.sum()), dof_) < opts.chi2_p_warn
+        return dof_ > 0 and stats.chi2_sf(float(stat_.sum()), dof_) < opts.chi2_p_warn
 
     while opts.drop_outliers and len(dropped) < max_drop and chi2_fails(stat, len(used), drift):
         t, rank = _studentized(values, dvec, used, known, drift)
@@ -732,7 +732,7 @@ def fit_tumble(windows: Sequence[StaticWindow], options: TumbleOptions | None = 
     dof = q * len(used) - n_coef - drift.n
     chi2 = float(stat.sum())
     cov_scale = 1.0
-    if dof > 0 and stats.chi2.sf(chi2, dof) < opts.chi2_p_warn:
+    if dof > 0 and stats.chi2_sf(chi2, dof) < opts.chi2_p_warn:
         noise_mg = float(np.sqrt(np.mean([np.trace(c) / 3 for c in covs]))) * np.mean(
             1 / np.abs(values[6:9])) / MG  # fmt: skip
         msg = (

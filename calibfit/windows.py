@@ -269,7 +269,7 @@ def inflation_factors(
     ndarray, shape (W,)
         ≥ 1; windows without ratios get the pooled factor.
     """
-    from scipy import stats
+    from calibfit import _stats as stats
 
     W = len(ratios)
     out = np.ones(W)
@@ -288,7 +288,7 @@ def inflation_factors(
         kept = [r for r, kp in zip(r1, keep, strict=True) if kp]
         pooled = float(np.nanmean(np.concatenate(kept)))
         dof = k_ax * (n_batches - 2)
-        limit = pooled * stats.chi2.isf(1e-3 / len(have), dof) / dof
+        limit = pooled * stats.chi2_isf(1e-3 / len(have), dof) / dof
         new_keep = own <= limit
         if new_keep.sum() == 0 or np.array_equal(new_keep, keep):
             break

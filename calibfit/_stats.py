@@ -1,0 +1,40 @@
+"""The χ² and F tail probabilities the fits need, from :mod:`scipy.special`.
+
+``scipy.stats`` takes about a second to import; these are the regularised
+incomplete gamma and beta functions its χ² and F distributions use, which
+import in a third of that.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["chi2_isf", "chi2_ppf", "chi2_sf", "f_sf"]
+
+
+def chi2_sf(x: Any, dof: Any) -> Any:
+    """``P(χ²(dof) > x)`` (``scipy.stats.chi2.sf``)."""
+    from scipy import special
+
+    return special.gammaincc(0.5 * dof, 0.5 * x)
+
+
+def chi2_isf(p: Any, dof: Any) -> Any:
+    """``x`` with ``P(χ²(dof) > x) = p`` (``scipy.stats.chi2.isf``)."""
+    from scipy import special
+
+    return 2.0 * special.gammainccinv(0.5 * dof, p)
+
+
+def chi2_ppf(q: Any, dof: Any) -> Any:
+    """``x`` with ``P(χ²(dof) ≤ x) = q`` (``scipy.stats.chi2.ppf``)."""
+    from scipy import special
+
+    return 2.0 * special.gammaincinv(0.5 * dof, q)  # exact in the lower tail too
+
+
+def f_sf(x: Any, dfn: Any, dfd: Any) -> Any:
+    """``P(F(dfn, dfd) > x)`` (``scipy.stats.f.sf``)."""
+    from scipy import special
+
+    return special.fdtrc(dfn, dfd, x)
