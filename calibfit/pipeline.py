@@ -322,17 +322,11 @@ def fit_windows(
     -------
     Calibration
     """
+    from calibfit import thermal
+
     opts = options or FitOptions()
     prov = dict(provenance or {})
-    import importlib
-
-    try:  # `from calibfit import thermal` would raise a bare ImportError when absent
-        thermal = importlib.import_module("calibfit.thermal")
-    except ModuleNotFoundError as exc:
-        if exc.name != "calibfit.thermal":
-            raise
-        thermal = None
-    if thermal is not None and thermal.wants_thermal(windows, opts.thermal):
+    if thermal.wants_thermal(windows, opts.thermal):
         return thermal.calibration_from_windows(windows, rec0, opts, provenance=prov)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -344,14 +338,13 @@ def fit_windows(
         "n_recordings": n_recordings,
         "n_temperatures": 1,
         **fit.diagnostics(),
-        "windows": [_window_row(w, fit) for w in fit.windows],
+        "windows": [_window_row(i, w, fit) for i, w in enumerate(fit.windows)],
         "warnings": [str(w.message) for w in caught],
     }
     return calibration_from_tumble(fit, rec0, fit_info=info, provenance=prov)
 
 
-def _window_row(w: StaticWindow, fit: TumbleFit) -> dict[str, Any]:
-    i = fit.windows.index(w)
+def _window_row(i: int, w: StaticWindow, fit: TumbleFit) -> dict[str, Any]:
     return {
         "recording": w.recording,
         "start": w.start,
