@@ -75,12 +75,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
     for verb in VERBS:
-        try:
-            mod = importlib.import_module(f"calibfit.commands.{verb}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"calibfit.commands.{verb}":
-                continue  # verb not part of this build
-            raise
+        mod = importlib.import_module(f"calibfit.commands.{verb}")
         if chosen is None or verb == chosen or not hasattr(mod, "HELP"):
             mod.register(sub)
         else:
