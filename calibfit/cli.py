@@ -76,7 +76,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     sub.required = True
     for verb in VERBS:
         mod = importlib.import_module(f"calibfit.commands.{verb}")
-        if chosen is None or verb == chosen or not hasattr(mod, "HELP"):
+        if chosen is None or verb == chosen:
             mod.register(sub)
         else:
             sub.add_parser(verb, help=mod.HELP, description=mod.HELP + ".")
