@@ -16,7 +16,6 @@ appear in the error line (the file's name is always checked).
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -277,10 +276,6 @@ COEFF_CASES: list[Case] = [
 
 
 # ----------------------------------------------------------------- verbs
-def _verb_exists(verb: str) -> bool:
-    return importlib.util.find_spec(f"calibfit.commands.{verb}") is not None
-
-
 # verb -> (reads recordings?, reads coefficients?, argv builder(coeffs, recordings, out))
 VERBS: dict[str, tuple[bool, bool, Callable[[Path, Path, Path], list[str]]]] = {
     "apply": (True, True, lambda c, r, o: ["apply", c, r, "-o", o]),
@@ -296,12 +291,11 @@ WRITES = ("apply", "fit", "export", "report")
 def _params() -> list[object]:
     out = []
     for verb, (reads_rec, reads_coeff, _) in VERBS.items():
-        marks = [] if _verb_exists(verb) else [pytest.mark.skip(reason=f"no verb {verb} yet")]
         for kind, cases, reads in (("rec", RECORDING_CASES, reads_rec),
                                    ("coeff", COEFF_CASES, reads_coeff)):
             for case in cases:
                 if reads and (case.verbs is None or verb in case.verbs):
-                    out.append(pytest.param(verb, kind, case, id=f"{verb}-{case.id}", marks=marks))
+                    out.append(pytest.param(verb, kind, case, id=f"{verb}-{case.id}"))
     return out
 
 

@@ -1,6 +1,6 @@
 """Reliability on good input: inputs read-only, outputs only where asked, usage errors clean.
 
-Every verb that exists runs on valid files (``synth``, ``fit`` with and
+Every verb runs on valid files (``synth``, ``fit`` with and
 without MCMC, ``apply``, ``validate`` with and without ``--json``,
 ``export`` to every format, ``report`` to HTML, PDF and text, ``run`` and
 ``batch`` when their modules exist). Afterwards every input file has its
@@ -21,7 +21,6 @@ a NaN cell, a repeated header): a fit or a clean refusal, never exit 1.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
@@ -42,10 +41,6 @@ data_synth = pytest.importorskip("data_synth")
 
 REPO = Path(__file__).resolve().parents[1]
 RECIPES = REPO / "recipes"
-
-
-def _verb_exists(verb: str) -> bool:
-    return importlib.util.find_spec(f"calibfit.commands.{verb}") is not None
 
 
 # ----------------------------------------------------------------- shared good inputs
@@ -138,12 +133,10 @@ JOBS: list[Job] = [
     Job("report-text", ("rig.json",), lambda: ["report", "in/rig.json"], ()),
     Job("run-recipe", ("six_face_check.toml",),
         lambda: ["run", "in/six_face_check.toml", "--base-dir", "out/recipe"], (),
-        writes_under="recipe",
-        marks=() if _verb_exists("run") else (pytest.mark.skip(reason="no run verb"),)),
+        writes_under="recipe"),
     Job("batch", ("rig.h5", "thermal.h5"),
         lambda: ["batch", "in/rig.h5", "in/thermal.h5", "-o", "out/fleet", "--no-mcmc",
-                 "--workers", "1", "--quiet", "--no-report"], (), writes_under="fleet",
-        marks=() if _verb_exists("batch") else (pytest.mark.skip(reason="no batch verb"),)),
+                 "--workers", "1", "--quiet", "--no-report"], (), writes_under="fleet"),
 ]
 
 
@@ -470,9 +463,6 @@ RUN_BATCH_BAD: dict[str, Callable[[Path, Path], list[object]]] = {
 
 @pytest.mark.parametrize("case", list(RUN_BATCH_BAD))
 def test_run_and_batch_bad_input(case: str, base: Path, cli, tmp_path: Path) -> None:
-    verb = case.split("-")[0]
-    if not _verb_exists(verb):
-        pytest.skip(f"no {verb} verb in this build")
     argv = RUN_BATCH_BAD[case](base, tmp_path)
     before = {p: snapshot_file(p) for p in tmp_path.rglob("*") if p.is_file()}
     listing = _listing(tmp_path)
