@@ -2,7 +2,7 @@
 
 40 synthetic ``rig26`` units (one file per unit, written once to
 ``/tmp/calibfit-bench-batch/units``; reused when present) are fitted with
-:func:`calibfit.batch.fit_fleet` (per-unit report included unless
+:func:`calibfit.app.batch.fit_fleet` (per-unit report included unless
 ``--no-report``) on a local cluster of 1 and of 2 single-threaded worker
 processes, every run refitting everything (``force``) into a fresh folder.
 
@@ -54,7 +54,7 @@ def _warm(client) -> None:
     def imports() -> None:
         import importlib
 
-        for mod in ("calibfit.pipeline", "calibfit.report", "matplotlib.figure"):
+        for mod in ("calibfit.app.pipeline", "calibfit.outputs.report", "matplotlib.figure"):
             importlib.import_module(mod)
 
     client.run(imports)
@@ -71,7 +71,7 @@ def run_once(paths, workers: int, report: bool, cold: bool) -> tuple[float, floa
 
     from dask.distributed import Client, LocalCluster
 
-    from calibfit.batch import fit_fleet
+    from calibfit.app.batch import fit_fleet
 
     out = Path(tempfile.mkdtemp(prefix="out-", dir=ROOT))
     try:

@@ -8,7 +8,7 @@ generated once and cached in ``/tmp``. Three processes are timed, each under
 (a) ``read``  a tiny ``python -c`` script that reads every dataset of the
               file once with h5py (the floor any reader pays: decompression);
 (b) ``fit``   ``calibfit fit FILE --no-mcmc -o c.json`` (streams on its own
-              above ``calibfit.stream.STREAM_THRESHOLD`` samples);
+              above ``calibfit.app.stream.STREAM_THRESHOLD`` samples);
 (c) ``apply`` ``calibfit apply c.json FILE -o out.h5``.
 
 Accuracy is of the fitted model against the true one on a grid: the 26
@@ -77,7 +77,7 @@ def _best(cmd: list[str], repeat: int) -> tuple[float, float, float]:
 
 
 def _grid_error_mg(fit_path: Path, truth_path: Path) -> tuple[float, float, tuple[float, float]]:
-    from calibfit import model
+    from calibfit.core import model
     from calibfit.io.coefficients import read_coefficients
     from data_synth.schedules import schedule
 

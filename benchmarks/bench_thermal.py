@@ -9,7 +9,7 @@ Over ``--units`` synthetic units (data_synth scenarios ``thermal-plateaus``,
   coefficient (pooled over the temperatures);
 - RMSE of C(T) over the fitted range (7 temperatures spanning it) divided by
   the Cramér–Rao bound of C(T) from the full 48-term Fisher information
-  (:func:`calibfit.joint.thermal_fisher` at the truth, weighted by the true
+  (:func:`calibfit.fit.joint.thermal_fisher` at the truth, weighted by the true
   window-mean covariance ``sigma_raw²/n``, white noise and quantization);
   the noise is white (``bias_rw_mg=0``) so that bound is exact; the median
   over coefficients and temperatures is printed;
@@ -18,8 +18,8 @@ Over ``--units`` synthetic units (data_synth scenarios ``thermal-plateaus``,
 - speed: the whole ``calibfit fit`` command, MCMC on, on a 7-plateau × 26-pose
   file written by ``calibfit synth``, as a subprocess.
 
-The Monte Carlo calls the library directly (:func:`calibfit.thermal.fit_thermal`
-on the windows of :func:`calibfit.pipeline.collect_windows`) with the default
+The Monte Carlo calls the library directly (:func:`calibfit.fit.thermal.fit_thermal`
+on the windows of :func:`calibfit.app.pipeline.collect_windows`) with the default
 MCMC settings of ``calibfit fit``. Run: ``nice python benchmarks/bench_thermal.py``.
 """
 
@@ -36,11 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
-from calibfit import model
-from calibfit.errors import CalibfitWarning
-from calibfit.joint import free_terms, thermal_fisher
-from calibfit.pipeline import collect_windows
-from calibfit.thermal import ThermalOptions, fit_thermal
+from calibfit.app.pipeline import collect_windows
+from calibfit.core import model
+from calibfit.core.errors import CalibfitWarning
+from calibfit.fit.joint import free_terms, thermal_fisher
+from calibfit.fit.thermal import ThermalOptions, fit_thermal
 from data_synth.scenarios import make_scenario
 
 COVER_T = (-40.0, -10.0, 25.0, 60.0, 85.0)

@@ -38,9 +38,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibfit import model
-from calibfit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
-from calibfit.pipeline import FitOptions, collect_windows, fit_recordings
+from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
+from calibfit.core import model
+from calibfit.fit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
 
 EXPERIMENTS = {
     "a": ("rig26", "26-pose rig, known orientation"),

@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 
-from calibfit.recording import Recording
+from calibfit.core.recording import Recording
 
 __all__ = ["recording_csv"]
 

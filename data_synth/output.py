@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from calibfit.calibration import Calibration
+from calibfit.core.calibration import Calibration
 from calibfit.io.atomic import atomic_path
 from calibfit.io.coefficients import write_coefficients
 from calibfit.io.hdf5 import write_hdf5

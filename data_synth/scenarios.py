@@ -18,9 +18,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibfit import __version__ as calibfit_version
-from calibfit.calibration import Calibration
-from calibfit.gravity import STANDARD_GRAVITY, normal_gravity
-from calibfit.recording import Recording
+from calibfit.core.calibration import Calibration
+from calibfit.core.gravity import STANDARD_GRAVITY, normal_gravity
+from calibfit.core.recording import Recording
 from data_synth import navigation as nav
 from data_synth.options import resolve_options
 from data_synth.schedules import rotate, schedule, tilt

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from calibfit import model
-from calibfit.calibration import Calibration
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
 from data_synth.truth import MG
 
 __all__ = ["RawRenderer", "white_sigma_raw"]

@@ -16,9 +16,9 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from calibfit import model
-from calibfit.calibration import Calibration
-from calibfit.gravity import STANDARD_GRAVITY
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.gravity import STANDARD_GRAVITY
 
 __all__ = [
     "COUNTS_PER_G",

@@ -25,8 +25,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import data_synth as ds
-from calibfit import model
-from calibfit.pipeline import FitOptions, collect_windows, fit_recordings
+from calibfit.core import model
+from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
 
 np.set_printoptions(precision=4, suppress=True)"""
 
@@ -219,9 +219,9 @@ soak: rotate `A` into North-East-Down with the orientation matrix, remove gravit
 integrate twice with the trapezoidal rule. The drift of velocity and position, before
 and after calibration, is the check a navigation engineer believes."""),
     new_code_cell(SETUP + """
-from calibfit import navigation
-from calibfit.calibration import Calibration
-from calibfit.validate import format_validation, validate_recordings"""),
+from calibfit.checks import navigation
+from calibfit.core.calibration import Calibration
+from calibfit.checks.validate import format_validation, validate_recordings"""),
     new_code_cell("""\
 unit = 5
 fit_rec = ds.make_scenario("rig26", seed=1, unit_seed=unit).recordings
@@ -282,7 +282,7 @@ for label, sol in runs.items():
           f" m/s, position {np.linalg.norm(sol.position[-1]):.3f} m")"""),
     new_markdown_cell("""\
 The same check from the command line: `calibfit validate coeffs.json soak.h5 --attitude
-dataset --nominal datasheet.json`, or `calibfit.navigation.drift_check` in Python, which
+dataset --nominal datasheet.json`, or `calibfit.checks.navigation.drift_check` in Python, which
 also reports the drift expected from noise alone."""),
     new_code_cell("""\
 drift = navigation.drift_check(cal, srec, attitude="dataset", times=(10.0, 29.0),

@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibfit import model
-from calibfit.calibration import Calibration
-from calibfit.recording import Recording
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.recording import Recording
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 #: Nominal specific force of the six faces, in g (label p is row p).
@@ -142,7 +142,7 @@ def result_or_calibfit_error(fn: Callable[..., object], *args: object, **kwargs:
     Any other exception (a crash on bad input) propagates and fails the test,
     with a note saying which call it was.
     """
-    from calibfit.errors import CalibfitError
+    from calibfit.core.errors import CalibfitError
 
     try:
         return fn(*args, **kwargs)

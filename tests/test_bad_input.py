@@ -32,7 +32,7 @@ from conftest import (
     write_recording_file,
 )
 
-from calibfit.errors import CoefficientFileError, RecordingError
+from calibfit.core.errors import CoefficientFileError, RecordingError
 from calibfit.io.coefficients import calibration_to_dict, read_coefficients
 from calibfit.io.readers import read_recordings
 

@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 
 import data_synth as ds
-from calibfit import batch, fleet
+from calibfit.app import batch
+from calibfit.app.pipeline import FitOptions, file_sha256, fit_files
 from calibfit.io.coefficients import calibration_to_dict, read_coefficients
 from calibfit.io.hdf5 import write_hdf5
-from calibfit.pipeline import FitOptions, file_sha256, fit_files
+from calibfit.outputs import fleet
 
 SEED = 11
 #: Nominal |S| of data_synth's counts sensor: 2048 counts/g.
@@ -144,7 +145,7 @@ def test_batch_matches_single_fits_and_reports_failures(client, fleet_dir, tmp_p
     assert all(float(r["S_X.0"]) < 0 and int(r["windows"]) == 26 for r in ok)
     assert all(r["input_sha256"] == file_sha256(r["inputs"]) for r in rows)
     doc = _doc(out / "fleet.json")
-    assert doc["format"] == "calibfit.fleet" and doc["counts"] == {"ok": 2, "skipped": 0,
+    assert doc["format"] == "calibfit.outputs.fleet" and doc["counts"] == {"ok": 2, "skipped": 0,
                                                                    "failed": 2}  # fmt: skip
     page = (out / "fleet.html").read_text(encoding="utf-8")
     assert "data:image/png;base64," in page and "src='http" not in page
@@ -280,7 +281,7 @@ def test_cli_exit_status(cli, tmp_path, client):
     out = tmp_path / "out"
     argv = ["batch", str(units), "-o", str(out), "--seed", "3", "--no-report"]
     from calibfit.cli import build_parser
-    from calibfit.commands.batch import options_from_args
+    from calibfit.cli.commands.batch import options_from_args
 
     options = options_from_args(build_parser().parse_args(argv))
     batch.fit_fleet([units], out, options, client=client, seed=3, progress=False, report=False)
@@ -303,7 +304,7 @@ def test_cli_exit_status(cli, tmp_path, client):
 
 
 def batch_exit_failed() -> int:
-    from calibfit.commands.batch import EXIT_UNIT_FAILED
+    from calibfit.cli.commands.batch import EXIT_UNIT_FAILED
 
     return EXIT_UNIT_FAILED
 

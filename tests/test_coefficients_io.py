@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from conftest import assert_unchanged, good_calibration, snapshot_file
 
-from calibfit import model
-from calibfit.calibration import Calibration
-from calibfit.errors import CoefficientFileError
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.errors import CoefficientFileError
 from calibfit.io.coefficients import (
     FORMAT,
     FORMAT_VERSION,

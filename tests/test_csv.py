@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibfit.errors import RecordingError
+from calibfit.core.errors import RecordingError
 from calibfit.io.csv import FACE_REFERENCE, IMUCAL_FACES, detect_dialect, read_csv
 from calibfit.io.hdf5 import read_hdf5, write_hdf5
 from calibfit.io.readers import read_recordings

@@ -1,4 +1,4 @@
-"""Static-window detection from the data (calibfit.detect)."""
+"""Static-window detection from the data (calibfit.windows.detect)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from calibfit import model
-from calibfit.detect import (
+from calibfit.core import model
+from calibfit.core.errors import CalibfitError, IdentifiabilityError
+from calibfit.core.recording import Recording
+from calibfit.fit.tumble import MG, TumbleOptions, fit_tumble
+from calibfit.windows.detect import (
     DEFAULT_SWEEP,
     analyse_static,
     detect_static,
@@ -19,10 +22,7 @@ from calibfit.detect import (
     match_windows,
     moving_variance,
 )
-from calibfit.errors import CalibfitError, IdentifiabilityError
-from calibfit.recording import Recording
-from calibfit.tumble import MG, TumbleOptions, fit_tumble
-from calibfit.windows import WindowOptions, find_windows
+from calibfit.windows.static import WindowOptions, find_windows
 
 G = 9.80665
 RATE = 100.0
@@ -369,7 +369,7 @@ def test_imucal_session_parts() -> None:
         fit_tumble(wins, TumbleOptions(orientation="unknown"))
     # known orientation: each detected window inside a face gets that face's reference
     rec_ref = dataclasses.replace(rec, reference=FACE_REFERENCE)
-    from calibfit.windows import window_stats
+    from calibfit.windows.static import window_stats
 
     ranges = []
     for w in wins:

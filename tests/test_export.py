@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 from test_export_common import K_NOMINAL, make_cal
 
-from calibfit import model
 from calibfit.cli import main
-from calibfit.errors import CalibfitError
-from calibfit.export import (
+from calibfit.core import model
+from calibfit.core.errors import CalibfitError
+from calibfit.io.coefficients import read_coefficients, write_coefficients
+from calibfit.outputs.export import (
     FORMATS,
     ExportOptions,
     ExportWarning,
     export_calibration,
     format_module,
 )
-from calibfit.io.coefficients import read_coefficients, write_coefficients
 
 
 @pytest.fixture
@@ -72,7 +72,7 @@ def test_csv_uses_mcmc_quantiles_when_the_fit_has_them():
         for i, n in enumerate(model.COEFF_NAMES)
         for k in range(4)
     }
-    from calibfit.calibration import Calibration
+    from calibfit.core.calibration import Calibration
 
     cal = Calibration(
         cal.sensor_id,
@@ -100,7 +100,7 @@ def test_hdf5_export_with_samples(tmp_path, capsys):
     samples = tmp_path / "post.h5"
     with h5py.File(samples, "w") as fh:
         fh.create_dataset("chain", data=chain)
-    from calibfit.calibration import Calibration
+    from calibfit.core.calibration import Calibration
 
     cal = Calibration(
         cal.sensor_id,
@@ -234,7 +234,7 @@ def test_hdf5_export_copies_the_thermal_fit_posterior(cli, tmp_path) -> None:
     """calibfit fit with MCMC writes one chain per coefficient; export joins them."""
     import json
 
-    from calibfit.export import hdf5_file
+    from calibfit.outputs.export import hdf5_file
 
     data = tmp_path / "t.h5"
     status, _, err = cli("synth", "--scenario", "thermal-plateaus", "--seed", "3", "-o", data,

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from test_export_common import K_NOMINAL, U32, make_cal
 
-from calibfit import model
-from calibfit.calibration import Calibration
-from calibfit.errors import CalibfitError
-from calibfit.export import ExportOptions, export_calibration, format_module, render_checked
-from calibfit.export._common import MG
-from calibfit.export._loss import G0
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.errors import CalibfitError
+from calibfit.outputs.export import ExportOptions, export_calibration, format_module, render_checked
+from calibfit.outputs.export._common import MG
+from calibfit.outputs.export._loss import G0
 
 DRIVER = ("px4", "ardupilot", "vectornav")
 OPTS = ExportOptions(nominal_scale=K_NOMINAL)
@@ -132,7 +132,7 @@ def test_px4_thermal_parameters_and_clamping():
 
 
 def test_ardupilot_reexpansion_about_35c_is_exact():
-    from calibfit.export.ardupilot import shifted_terms
+    from calibfit.outputs.export.ardupilot import shifted_terms
 
     rng = np.random.default_rng(5)
     c = rng.normal(size=(3, 4))
@@ -160,7 +160,7 @@ def test_ardupilot_instance_names_and_limits(tmp_path):
 
 
 def test_vectornav_checksum_matches_the_manual_example():
-    from calibfit.export.vectornav import checksum
+    from calibfit.outputs.export.vectornav import checksum
 
     # UM001 register 25 example: $VNRRG,25,1,0,0,0,1,0,0,0,1,0,0,0*75; Write Settings $VNWNV*57
     assert checksum("VNRRG,25,1,0,0,0,1,0,0,0,1,0,0,0") == "75"

@@ -1,4 +1,4 @@
-"""The C header: compiles warning-free as C99 and matches calibfit.model.forward."""
+"""The C header: compiles warning-free as C99 and matches calibfit.core.model.forward."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from test_export_common import make_cal
 
-from calibfit import model
-from calibfit.export import format_module, render_checked
-from calibfit.export._loss import G0, sphere_directions
+from calibfit.core import model
+from calibfit.outputs.export import format_module, render_checked
+from calibfit.outputs.export._loss import G0, sphere_directions
 
 CC = shutil.which("gcc") or shutil.which("cc")
 FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
@@ -159,7 +159,7 @@ def test_header_round_trips_the_doubles(built):
 
 def test_hostile_sensor_id_stays_inside_comments_and_strings(tmp_path):
     cal = make_cal(22)
-    from calibfit.calibration import Calibration
+    from calibfit.core.calibration import Calibration
 
     cal = Calibration(
         'x*/ "q"\\ ??= é',

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibfit import model
-from calibfit.calibration import Calibration
-from calibfit.export._common import MG
-from calibfit.export._loss import G0, compute_loss, sphere_directions
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.outputs.export._common import MG
+from calibfit.outputs.export._loss import G0, compute_loss, sphere_directions
 
 #: float32 unit roundoff.
 U32 = 2.0**-24

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from conftest import assert_unchanged, snapshot_file
 
-from calibfit import model
-from calibfit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
-from calibfit.gravity import STANDARD_GRAVITY, normal_gravity
+from calibfit.core import model
+from calibfit.core.gravity import STANDARD_GRAVITY, normal_gravity
+from calibfit.fit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.hdf5 import write_hdf5
 from calibfit.io.readers import read_recordings
@@ -30,7 +30,7 @@ from calibfit.io.readers import read_recordings
 data_synth = pytest.importorskip("data_synth")
 
 K_SIGMA = 4.5  # see the module docstring
-HAVE_DETECT = importlib.util.find_spec("calibfit.detect") is not None
+HAVE_DETECT = importlib.util.find_spec("calibfit.windows.detect") is not None
 
 
 def scenario_file(tmp_path: Path, name: str, seed: int, **overrides):
@@ -116,7 +116,7 @@ def test_fit_recovers_truth(cli, tmp_path: Path, name: str, seed: int) -> None:
     assert doc["uncertainty"]["method"] == "laplace"
 
 
-@pytest.mark.skipif(not HAVE_DETECT, reason="calibfit.detect (static detection) not available")
+@pytest.mark.skipif(not HAVE_DETECT, reason="static detection not available")
 def test_fit_hand_unlabelled_with_detection(cli, tmp_path: Path) -> None:
     sc, path = scenario_file(tmp_path, "hand18-unlabelled", 7)
     out = tmp_path / "c.json"
@@ -129,7 +129,7 @@ def test_fit_hand_unlabelled_with_detection(cli, tmp_path: Path) -> None:
     assert_recovered(cal, sc)
 
 
-@pytest.mark.skipif(not HAVE_DETECT, reason="calibfit.detect (static detection) not available")
+@pytest.mark.skipif(not HAVE_DETECT, reason="static detection not available")
 def test_detect_flag_ignores_labels(cli, tmp_path: Path) -> None:
     sc, path = scenario_file(tmp_path, "hand18", 8)
     out = tmp_path / "c.json"
@@ -369,7 +369,7 @@ def test_coverage_rig26_data_synth() -> None:
 
     from test_tumble import _check_coverage
 
-    from calibfit.pipeline import fit_recordings
+    from calibfit.app.pipeline import fit_recordings
 
     n_units = 400 if os.environ.get("CALIBFIT_FULL") == "1" else 40
     zs, d2 = [], []

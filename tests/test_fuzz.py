@@ -21,12 +21,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from calibfit.errors import CalibfitError
+from calibfit.core.errors import CalibfitError
+from calibfit.core.recording import Recording
 from calibfit.io.coefficients import calibration_from_dict, calibration_to_dict, read_coefficients
 from calibfit.io.csv import read_csv
 from calibfit.io.hdf5 import write_hdf5
 from calibfit.io.readers import read_recordings
-from calibfit.recording import Recording
 
 #: Examples per fuzz test; raise it for a long hunt: CALIBFIT_FUZZ_EXAMPLES=5000 pytest ...
 FUZZ_EXAMPLES = int(os.environ.get("CALIBFIT_FUZZ_EXAMPLES", "80"))

@@ -4,8 +4,8 @@ Designs are drawn by hypothesis: 1 to 40 static windows whose directions are
 random, nearly coplanar, leave one axis barely loaded, or repeat a few poses;
 noise from zero (a logger that repeats one count) to far above the signal;
 known orientation (rig ``reference``) or unknown; ``B_D`` of 0, mid-scale of
-16 bits or of 24 bits. Each goes through :func:`calibfit.tumble.fit_tumble`
-(windows built directly) and :func:`calibfit.pipeline.fit_recordings`
+16 bits or of 24 bits. Each goes through :func:`calibfit.fit.tumble.fit_tumble`
+(windows built directly) and :func:`calibfit.app.pipeline.fit_recordings`
 (recordings with samples, static windows from pose labels), and the thermal
 path with 1 to 8 temperature groups and MCMC off.
 
@@ -32,13 +32,13 @@ from conftest import result_or_calibfit_error
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from calibfit import model
-from calibfit.calibration import Calibration
-from calibfit.errors import CalibfitError
-from calibfit.pipeline import FitOptions, fit_recordings
-from calibfit.recording import Recording
-from calibfit.tumble import TumbleFit, TumbleOptions, fit_tumble
-from calibfit.windows import StaticWindow, WindowOptions
+from calibfit.app.pipeline import FitOptions, fit_recordings
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.errors import CalibfitError
+from calibfit.core.recording import Recording
+from calibfit.fit.tumble import TumbleFit, TumbleOptions, fit_tumble
+from calibfit.windows.static import StaticWindow, WindowOptions
 
 FUZZ_EXAMPLES = int(os.environ.get("CALIBFIT_FUZZ_EXAMPLES", "40"))
 FUZZ = settings(max_examples=FUZZ_EXAMPLES, deadline=None, derandomize=False,
@@ -258,7 +258,7 @@ def test_fit_recordings_on_random_designs(terms, u, sd, known, b_d, quantize, se
 
 
 # ----------------------------------------------------------------- thermal
-thermal = pytest.importorskip("calibfit.thermal")
+thermal = pytest.importorskip("calibfit.fit.thermal")
 
 
 @FUZZ

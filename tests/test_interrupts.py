@@ -201,7 +201,7 @@ def test_interrupt_mid_write_leaves_nothing(verb: str, existing: bool, rig_base:
         assert_unchanged(p, snap)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("calibfit.commands.batch") is None,
+@pytest.mark.skipif(importlib.util.find_spec("calibfit.cli.commands.batch") is None,
                     reason="no batch verb in this build")
 @pytest.mark.xfail(strict=False, reason="intermittent: on Ctrl-C, distributed sometimes logs a "
                    "traceback (comm/tcp.py read) on stderr while the cluster closes; see the "

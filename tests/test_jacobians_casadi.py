@@ -1,7 +1,7 @@
 """calibfit's hand-written Jacobians against casadi's automatic differentiation.
 
-The fits use exact analytic derivatives of the window model (calibfit.fisher
-for the 12 coefficient values, calibfit.joint for the 48 thermal terms), in
+The fits use exact analytic derivatives of the window model (calibfit.fit.fisher
+for the 12 coefficient values, calibfit.fit.joint for the 48 thermal terms), in
 numpy because that is what measured fastest. casadi (the project's chosen
 tool for exact derivatives) builds the same model symbolically from the
 seed's equations, independently of that code, and differentiates it: the two
@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibfit import model
-from calibfit.fisher import jacobian_known, jacobian_norm
-from calibfit.joint import _powers, _residuals_known, _residuals_norm
+from calibfit.core import model
+from calibfit.fit.fisher import jacobian_known, jacobian_norm
+from calibfit.fit.joint import _powers, _residuals_known, _residuals_norm
 
 ca = pytest.importorskip("casadi")
 
@@ -81,7 +81,7 @@ def test_joint_jacobian_matches_casadi(known: bool) -> None:
 
 
 def test_fisher_jacobians_match_casadi() -> None:
-    """calibfit.fisher's 12-value Jacobians (the CRLB's) against casadi at ΔT = 0."""
+    """calibfit.fit.fisher's 12-value Jacobians (the CRLB's) against casadi at ΔT = 0."""
     rng = np.random.default_rng(12)
     terms = _unit(rng)
     terms[:, 1:] = 0.0

@@ -15,8 +15,8 @@ import warnings
 import numpy as np
 import pytest
 
-from calibfit.errors import FitQualityWarning
-from calibfit.mcmc import MCMCOptions, sample_linear, wls
+from calibfit.core.errors import FitQualityWarning
+from calibfit.fit.mcmc import MCMCOptions, sample_linear, wls
 
 T = np.array([-40.0, -20.0, 0.0, 25.0, 45.0, 65.0, 85.0]) - 25.0
 X = np.vander(T, 4, increasing=True)

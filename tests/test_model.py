@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from calibfit import model
+from calibfit.core import model
 
 EPS = np.finfo(float).eps
 K_ROUND = 32.0

@@ -1,4 +1,4 @@
-"""The seed's navigation chain (calibfit.navigation) and the drift check of validate.
+"""The seed's navigation chain (calibfit.checks.navigation) and the drift check of validate.
 
 Bounds: white noise of σ per sample and component, integrated by the
 trapezoidal rule with step Δt, gives velocity σ_v(t) = σ·√(t·Δt) and
@@ -19,11 +19,7 @@ import pytest
 from conftest import good_calibration, write_recording_file
 from scipy import stats
 
-from calibfit import model
-from calibfit.calibration import Calibration
-from calibfit.errors import CalibfitError
-from calibfit.io.coefficients import write_coefficients
-from calibfit.navigation import (
+from calibfit.checks.navigation import (
     attitude_from_specific_force,
     dcm_from_quaternion,
     dcm_from_ypr,
@@ -37,7 +33,11 @@ from calibfit.navigation import (
     to_ned,
     ypr_from_dcm,
 )
-from calibfit.recording import Recording
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.errors import CalibfitError
+from calibfit.core.recording import Recording
+from calibfit.io.coefficients import write_coefficients
 
 G = 9.80665
 MG = G * 1e-3

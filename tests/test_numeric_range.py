@@ -25,11 +25,11 @@ import numpy as np
 import pytest
 from test_fit_cli import K_SIGMA, assert_contract_output, crlb_of_fit
 
-from calibfit import model
+from calibfit.core import model
+from calibfit.core.recording import saturated_mask
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.hdf5 import write_hdf5
 from calibfit.io.readers import read_recordings
-from calibfit.recording import saturated_mask
 
 data_synth = pytest.importorskip("data_synth")
 

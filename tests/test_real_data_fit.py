@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibfit import model
+from calibfit.core import model
+from calibfit.fit.tumble import MG
 from calibfit.io.coefficients import read_coefficients
-from calibfit.tumble import MG
 
 pytestmark = pytest.mark.real_data
 
@@ -93,8 +93,8 @@ def test_imucal_session_as_exact_faces(cli, real_data_dir: Path, tmp_path: Path)
           f"|S|/K_a − 1 = {np.round(np.abs(S) / k_a - 1, 5)}")
 
 
-@pytest.mark.skipif(importlib.util.find_spec("calibfit.detect") is None,
-                    reason="calibfit.detect (static detection) not available")  # fmt: skip
+@pytest.mark.skipif(importlib.util.find_spec("calibfit.windows.detect") is None,
+                    reason="calibfit.windows.detect (static detection) not available")  # fmt: skip
 def test_mpu6050_session_detected_unknown_orientation(cli, real_data_dir: Path,
                                                       tmp_path: Path) -> None:  # fmt: skip
     src = real_data_dir / MPU / "calibration_session.csv"

@@ -23,9 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibfit import model
-from calibfit.io.coefficients import read_coefficients
-from calibfit.recipe import (
+from calibfit.app.recipe import (
     RecipeError,
     apply_metadata,
     check_recipe,
@@ -33,6 +31,8 @@ from calibfit.recipe import (
     parse_recipe,
     run_recipe,
 )
+from calibfit.core import model
+from calibfit.io.coefficients import read_coefficients
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 #: Overrides that keep each recipe's data small (the recipe itself is unchanged).
@@ -211,7 +211,7 @@ def test_check_prints_the_commands_and_writes_nothing(tmp_path: Path, cli) -> No
 
 # ----------------------------------------------------------------------------- metadata
 def test_metadata_overrides_in_memory_only(tmp_path: Path) -> None:
-    from calibfit.gravity import normal_gravity
+    from calibfit.core.gravity import normal_gravity
     from calibfit.io.readers import read_recordings
 
     recipe = load_recipe(RECIPES / "six_face_check.toml", base_dir=tmp_path, overrides=[

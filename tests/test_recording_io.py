@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from conftest import six_face_recording, write_recording_file
 
-from calibfit.errors import RecordingError
-from calibfit.gravity import normal_gravity
+from calibfit.core.errors import RecordingError
+from calibfit.core.gravity import normal_gravity
+from calibfit.core.recording import Recording, saturated_mask
 from calibfit.io.hdf5 import read_hdf5, write_hdf5
 from calibfit.io.readers import read_recordings
-from calibfit.recording import Recording, saturated_mask
 
 
 def _write_raw(path: Path, raw: np.ndarray, **attrs: object) -> Path:

@@ -33,8 +33,8 @@ import numpy as np
 import pytest
 from conftest import assert_unchanged, snapshot_file
 
-from calibfit.export import FORMATS
 from calibfit.io.coefficients import read_coefficients
+from calibfit.outputs.export import FORMATS
 
 data_synth = pytest.importorskip("data_synth")
 

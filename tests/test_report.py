@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from conftest import good_calibration, six_face_recording, write_recording_file
 
-from calibfit import model
-from calibfit.calibration import Calibration
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
 from calibfit.io.coefficients import read_coefficients, write_coefficients
-from calibfit.report import collect, fit_report, render_html
-from calibfit.report._format import fmt_pair
-from calibfit.report.tables import (
+from calibfit.outputs.report import collect, fit_report, render_html
+from calibfit.outputs.report._format import fmt_pair
+from calibfit.outputs.report.tables import (
     Z95,
     band_from_covariance,
     band_from_samples,
@@ -55,7 +55,7 @@ def _gauge_calibration() -> Calibration:
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A thermal fit of six-face tumbles at 4 temperatures, and a held-out tumble."""
-    from calibfit.pipeline import FitOptions, fit_files
+    from calibfit.app.pipeline import FitOptions, fit_files
 
     d = tmp_path_factory.mktemp("report")
     recs = [six_face_recording(f"t{i}", seed=10 + i, n_per_pose=150, temperature_c=t)
@@ -322,8 +322,8 @@ def test_cli_text_html_pdf_and_errors(fitted: dict[str, Path], cli, tmp_path: Pa
 
 # ----------------------------------------------------------------------------- real chain
 _CHAIN = (importlib.util.find_spec("data_synth.scenarios") is not None
-          and importlib.util.find_spec("calibfit.commands.fit") is not None
-          and importlib.util.find_spec("calibfit.commands.synth") is not None)  # fmt: skip
+          and importlib.util.find_spec("calibfit.cli.commands.fit") is not None
+          and importlib.util.find_spec("calibfit.cli.commands.synth") is not None)  # fmt: skip
 
 
 @pytest.mark.skipif(not _CHAIN, reason="data_synth or the fit/synth verbs are not available")
@@ -344,7 +344,7 @@ def test_synth_fit_report_chain(cli, tmp_path: Path) -> None:
     _check_table_against_json(page, c)
     assert 'id="posterior"' in page and "corner plot of" in page
     assert "stage-1 residuals from the cubic" in page
-    assert ("Overall verdict" in page) == (importlib.util.find_spec("calibfit.validate")
+    assert ("Overall verdict" in page) == (importlib.util.find_spec("calibfit.checks.validate")
                                            is not None)  # fmt: skip
     for w in cal.fit.get("warnings", []):
         assert _html_escape(w) in page
@@ -365,9 +365,9 @@ def test_cross_validation_section_shows_every_plateau(cli, tmp_path: Path) -> No
     """--cross-validate: one row per plateau, the numbers of an independent refit."""
     import warnings
 
-    from calibfit.holdout import cross_validate_temperatures
+    from calibfit.app.pipeline import FitOptions, collect_windows
+    from calibfit.checks.holdout import cross_validate_temperatures
     from calibfit.io.readers import read_recordings
-    from calibfit.pipeline import FitOptions, collect_windows
 
     data = tmp_path / "t.h5"
     status, _, err = cli("synth", "--scenario", "thermal-plateaus", "--seed", "2", "-o", data,

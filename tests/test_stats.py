@@ -1,11 +1,11 @@
-"""calibfit._stats (scipy.special) agrees with scipy.stats, which it replaces for speed."""
+"""calibfit.core.stats (scipy.special) agrees with scipy.stats, which it replaces for speed."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy import stats
 
-from calibfit import _stats
+from calibfit.core import stats as _stats
 
 
 def test_tails_agree_with_scipy_stats() -> None:

@@ -1,4 +1,4 @@
-"""Streaming long recordings (calibfit.stream) against the in-memory path.
+"""Streaming long recordings (calibfit.app.stream) against the in-memory path.
 
 The streamed and the in-memory paths run the same arithmetic on the same
 samples, so buffered windows must agree exactly; windows summarised by the
@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 import data_synth
-from calibfit import pipeline, stream
-from calibfit.errors import CalibfitWarning, RecordingError
+from calibfit.app import pipeline, stream
+from calibfit.app.pipeline import FitOptions, collect_windows
+from calibfit.core.errors import CalibfitWarning, RecordingError
 from calibfit.io.hdf5 import read_hdf5, write_hdf5
-from calibfit.pipeline import FitOptions, collect_windows
-from calibfit.windows import WindowOptions
+from calibfit.windows.static import WindowOptions
 
 N = 150_000  # one 26-pose cycle at 800 Hz
 SECOND_PASS_RTOL = 1e-9  # n·ε with n ≤ 1e5, with margin

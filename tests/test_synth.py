@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 import data_synth as ds
-from calibfit import model
+from calibfit.core import model
+from calibfit.core.recording import saturated_mask
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import read_recordings
-from calibfit.recording import saturated_mask
 from data_synth.truth import MG
 
 FAST = {"hold_s": 1.0, "transition_s": 1.0}
@@ -149,7 +149,7 @@ def _check_holds_against_reference(scen, accel_by_name, skip=()):
 def test_apply_truth_gives_back_g_reference(name, tmp_path):
     import h5py
 
-    from calibfit.pipeline import apply_file
+    from calibfit.app.pipeline import apply_file
 
     kw = {"temperatures": [-40, 25, 85], "soak_s": 40.0} if name == "thermal-plateaus" else {}
     scen = ds.make_scenario(name, seed=7, **kw)
@@ -420,7 +420,7 @@ def test_bias_soak_windows_sit_on_settled_plateaus():
 def test_every_option_and_flag_is_documented():
     from pathlib import Path
 
-    from calibfit.commands import synth
+    from calibfit.cli.commands import synth
 
     doc = (Path(__file__).parents[1] / "docs" / "synthetic-data.md").read_text(encoding="utf-8")
     assert [k for k in ds.OPTIONS if f"`{k}`" not in doc] == []

@@ -1,7 +1,7 @@
 """Thermal calibration: grouping, order rules, two-stage and joint recovery, bias-only.
 
 Recovery tolerances come from the Cramér–Rao bound of the experiment: the
-Fisher information of the 48 thermal terms (:func:`calibfit.joint.thermal_fisher`,
+Fisher information of the 48 thermal terms (:func:`calibfit.fit.joint.thermal_fisher`,
 the Jacobian of every window-mean model weighted by the *true* window-mean
 covariance ``sigma_raw²/n`` — white noise and quantization; the scenarios are
 run with ``bias_rw_mg=0`` so the bound is exact — at the true coefficients). For an
@@ -20,15 +20,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from calibfit import model
-from calibfit.errors import (
+from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
+from calibfit.core import model
+from calibfit.core.errors import (
     ExtrapolationWarning,
     FitQualityWarning,
     IdentifiabilityError,
 )
-from calibfit.joint import free_terms, thermal_fisher
-from calibfit.pipeline import FitOptions, collect_windows, fit_recordings
-from calibfit.thermal import (
+from calibfit.fit.joint import free_terms, thermal_fisher
+from calibfit.fit.thermal import (
     ThermalOptions,
     fit_bias_only,
     fit_thermal,
@@ -211,9 +211,9 @@ def test_bias_only_needs_soak(plateaus) -> None:
 
 
 def test_cli_samples_seed_and_extrapolation(tmp_path, cli) -> None:
+    from calibfit.app.pipeline import apply_file
+    from calibfit.core.recording import Recording
     from calibfit.io.hdf5 import write_hdf5
-    from calibfit.pipeline import apply_file
-    from calibfit.recording import Recording
 
     sc = make_scenario("thermal-plateaus", seed=8, temperatures=(-10.0, 20.0, 50.0, 80.0),
                        poses=18)
@@ -231,7 +231,7 @@ def test_cli_samples_seed_and_extrapolation(tmp_path, cli) -> None:
     import h5py
 
     with h5py.File(tmp_path / "a.samples.h5", "r") as fh:
-        assert fh.attrs["format"] == "calibfit.samples"
+        assert fh.attrs["format"] == "calibfit.io.samples"
         s = fh["posterior/S_X/samples"][()]
         assert s.shape[1] == 4 and s.shape[0] > 1000
         np.testing.assert_allclose(np.median(s, axis=0), da["coefficients"]["S_X"])

@@ -26,11 +26,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from calibfit import model
-from calibfit.errors import FitQualityWarning, IdentifiabilityError
-from calibfit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
-from calibfit.tumble import TumbleOptions, fit_tumble
-from calibfit.windows import StaticWindow
+from calibfit.core import model
+from calibfit.core.errors import FitQualityWarning, IdentifiabilityError
+from calibfit.fit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
+from calibfit.fit.tumble import TumbleOptions, fit_tumble
+from calibfit.windows.static import StaticWindow
 
 G0 = 9.80665
 #: Per-sample noise, counts (a VN-100-class part at 200 Hz, 2048 counts/g: ~1.4 mg).
@@ -406,7 +406,7 @@ def test_poorly_conditioned_design_warns_and_names_coefficients() -> None:
     """Ten hand poses bunched around +z and the x axis (like a hand session with few poses)."""
     import warnings as _w
 
-    from calibfit.errors import FitQualityWarning
+    from calibfit.core.errors import FitQualityWarning
 
     rng = np.random.default_rng(7)
     base = np.array([[0, 0, -1.0], [1, 0, 0], [-1, 0, 0], [0, 0, 1.0]])
@@ -469,7 +469,7 @@ def test_studentized_deleted_residual_false_drop_rate_on_clean_data() -> None:
     a 10⁻³ false-failure rate. The fit itself (gated by the global χ² test,
     α = 10⁻³) must drop nothing beyond its binomial bound either.
     """
-    import calibfit.tumble as T
+    import calibfit.fit.tumble as T
 
     rng = np.random.default_rng(808)
     alpha, n_units = 0.05, _n_units(60, 400)
@@ -540,7 +540,7 @@ def test_six_face_rig_bumped_face_is_detected_but_not_attributed() -> None:
     share S_X and B_X), so no window is dropped: the χ² warning fires, the
     covariance is scaled, and a warning says the design cannot tell which.
     """
-    import calibfit.tumble as T
+    import calibfit.fit.tumble as T
 
     rng = np.random.default_rng(91)
     truth = draw_unit(rng)

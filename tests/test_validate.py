@@ -1,8 +1,8 @@
-"""Held-out validation (calibfit.validate), the held-out options of fit and cross-validation.
+"""Held-out validation (calibfit.checks.validate), the held-out options of fit and cross-validation.
 
 Bounds: a residual of a perfect calibration is noise. Each window's norm
 residual has the standard deviation ``expected_norm_mg`` that
-:func:`calibfit.validate.validate_windows` derives from the window's
+:func:`calibfit.checks.validate.validate_windows` derives from the window's
 covariance; the tests check that claim against the simulated noise (whose
 σ they know) and then use χ² bands on ``Σ (r/σ)²`` (``W`` degrees of
 freedom, two-sided 99.9 %), so a wrong σ, a wrong model or a wrong
@@ -23,10 +23,8 @@ import pytest
 from conftest import good_calibration, write_recording_file
 from scipy import stats
 
-from calibfit import model
-from calibfit.calibration import Calibration
-from calibfit.errors import CalibfitError, ExtrapolationWarning
-from calibfit.holdout import (
+from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
+from calibfit.checks.holdout import (
     HoldoutSpec,
     add_holdout_arguments,
     cross_validate_temperatures,
@@ -34,16 +32,18 @@ from calibfit.holdout import (
     holdout_from_args,
     split_windows,
 )
-from calibfit.io.coefficients import write_coefficients
-from calibfit.pipeline import FitOptions, collect_windows, fit_recordings
-from calibfit.recording import Recording
-from calibfit.validate import (
+from calibfit.checks.validate import (
     MG,
     AcceptanceLimits,
     format_validation,
     group_temperatures,
     validate_windows,
 )
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.errors import CalibfitError, ExtrapolationWarning
+from calibfit.core.recording import Recording
+from calibfit.io.coefficients import write_coefficients
 
 G = 9.80665
 #: 6 faces and 8 corners: a well-conditioned 14-pose design.
@@ -362,7 +362,7 @@ def test_fit_with_holdout_reports_validation_of_held_windows() -> None:
 
 
 def test_fit_verb_holdout_options(tmp_path: Path, cli) -> None:
-    from calibfit.commands import fit as fit_cmd
+    from calibfit.cli.commands import fit as fit_cmd
 
     p = argparse.ArgumentParser()
     fit_cmd.add_arguments(p)
@@ -406,7 +406,7 @@ def test_cross_validation_needs_two_plateaus() -> None:
 
 
 def test_cross_validation_thermal_interior_plateaus() -> None:
-    pytest.importorskip("calibfit.thermal")
+    pytest.importorskip("calibfit.fit.thermal")
     truth = exact_cal(good_calibration())
     terms = np.array(truth.terms)
     _, S, _ = model.unpack(model.coefficients_at(truth.terms, 25.0))
@@ -438,9 +438,9 @@ def test_sensor_frame_calibration_is_aligned_to_the_rig_for_reference_residuals(
     import warnings as _w
 
     import data_synth
-    from calibfit.pipeline import FitOptions, fit_recordings
-    from calibfit.tumble import TumbleOptions
-    from calibfit.validate import validate_recordings
+    from calibfit.app.pipeline import FitOptions, fit_recordings
+    from calibfit.checks.validate import validate_recordings
+    from calibfit.fit.tumble import TumbleOptions
 
     kw = {"unit_seed": 77, "bias_rw_mg": 0, "temperature_c": 25.0}
     fit_on = data_synth.make_scenario("rig26", seed=1, **kw)

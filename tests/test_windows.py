@@ -1,4 +1,4 @@
-"""Noise-correlation inflation of the static windows (``calibfit.windows``).
+"""Noise-correlation inflation of the static windows (``calibfit.windows.static``).
 
 Tolerances
 ----------
@@ -29,7 +29,7 @@ expectation ``tr(Q·A·T·Aᵀ)·γ₀`` and the sample variance
 ratio of expectations) and its residual bias against the true factor
 ``1ᵀT1/n/(E s²/γ₀)`` (≈ (1+φ)/(1−φ)) follow exactly. Its spread is
 bounded by the white-noise variance of the Richardson combination
-(:func:`calibfit.windows._richardson_var`) over ``K`` window axes; the
+(:func:`calibfit.windows.static._richardson_var`) over ``K`` window axes; the
 check is ``|estimate − E| ≤ 4·sd`` (false failure 6e-5 per φ), and the
 residual bias itself must stay below 4 % of the true factor.
 """
@@ -40,8 +40,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from calibfit.recording import Recording
-from calibfit.windows import WindowOptions, _batch_ratio, _richardson_var, window_stats
+from calibfit.core.recording import Recording
+from calibfit.windows.static import WindowOptions, _batch_ratio, _richardson_var, window_stats
 
 RATE = 200.0
 

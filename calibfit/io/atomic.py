@@ -34,7 +34,7 @@ def atomic_path(destination: str | os.PathLike[str]) -> Iterator[Path]:
     """
     dest = Path(destination)
     if dest.exists() and not dest.is_file():
-        from calibfit.errors import CalibfitError
+        from calibfit.core.errors import CalibfitError
 
         # renaming over a device, fifo or folder (as root: /dev/null) would replace it
         raise CalibfitError("output exists and is not a regular file; give a file path", file=dest)

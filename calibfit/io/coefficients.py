@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from calibfit import model
-from calibfit.calibration import FRAMES, Calibration
-from calibfit.errors import CoefficientFileError
+from calibfit.core import model
+from calibfit.core.calibration import FRAMES, Calibration
+from calibfit.core.errors import CoefficientFileError
 from calibfit.io.atomic import atomic_write_text
 
 __all__ = [

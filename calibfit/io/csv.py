@@ -10,7 +10,7 @@
 
 The dialect is detected from the first lines unless given. The exact rules
 are in ``docs/recording-format.md``; every broken rule is a
-:class:`~calibfit.errors.RecordingError` naming the file, the recording, the
+:class:`~calibfit.core.errors.RecordingError` naming the file, the recording, the
 column (field) and the line.
 """
 
@@ -27,8 +27,8 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from calibfit.errors import RecordingError
-from calibfit.recording import NAME_PATTERN, Recording, resolve_g_local
+from calibfit.core.errors import RecordingError
+from calibfit.core.recording import NAME_PATTERN, Recording, resolve_g_local
 
 __all__ = [
     "DIALECTS",

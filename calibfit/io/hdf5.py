@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from calibfit.errors import RecordingError
+from calibfit.core.errors import RecordingError
+from calibfit.core.recording import NAME_PATTERN, RAW_DTYPES, Recording, resolve_g_local
 from calibfit.io.atomic import atomic_path
-from calibfit.recording import NAME_PATTERN, RAW_DTYPES, Recording, resolve_g_local
 
 __all__ = ["read_hdf5", "write_hdf5"]
 

@@ -6,8 +6,8 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from calibfit.errors import RecordingError
-from calibfit.recording import Recording
+from calibfit.core.errors import RecordingError
+from calibfit.core.recording import Recording
 
 __all__ = ["CSV_SUFFIXES", "HDF5_SUFFIXES", "read_recordings"]
 

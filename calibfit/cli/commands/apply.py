@@ -1,0 +1,27 @@
+"""``calibfit apply COEFFS.json INPUT -o OUTPUT.h5``: calibrated specific force."""
+
+from __future__ import annotations
+
+import argparse
+
+from calibfit.cli.commands._common import add_output, check_output_path
+
+HELP = "apply a coefficient file to every recording of INPUT (writes accel in m/s²)"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``apply`` sub-parser."""
+    p = sub.add_parser("apply", help=HELP, description=HELP + ".")
+    p.add_argument("coeffs", metavar="COEFFS.json", help="contract coefficient file")
+    p.add_argument("input", metavar="INPUT", help="recording file (HDF5 or CSV)")
+    add_output(p, "output HDF5: /recordings/<name>/accel [N,3] in m/s², with time and temperature")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Apply the calibration; see :func:`calibfit.app.pipeline.apply_file`."""
+    from calibfit.app.pipeline import apply_file
+
+    out = check_output_path(args.output, [args.coeffs, args.input])
+    apply_file(args.coeffs, args.input, out)
+    return 0

@@ -1,0 +1,124 @@
+"""``calibfit validate COEFFS.json INPUT... [--json]``: residuals on held-out recordings.
+
+Static windows are found exactly as ``fit`` finds them (same ``--detect``,
+``--trim``, ``--min-duration``), the forward model is run on each, and the
+norm and reference residuals are reported in mg per recording, per
+temperature and per window against acceptance limits
+(:mod:`calibfit.checks.validate`). With ``--attitude`` the navigation drift check
+(:mod:`calibfit.checks.navigation`) is added. Exit status 1 with ``--strict`` when
+the check fails; 2 on bad input (other raw units, no static window, …).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from calibfit.cli.commands._common import float_list, non_negative_float
+
+HELP = "check coefficients on held-out recordings: residuals in mg, acceptance, drift"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``validate`` sub-parser."""
+    from calibfit.core.options import AcceptanceLimits, WindowOptions
+
+    wd, lim = WindowOptions(), AcceptanceLimits()
+    p = sub.add_parser("validate", help=HELP, description=HELP + ".")
+    p.add_argument("coeffs", metavar="COEFFS.json", help="contract coefficient file")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="held-out recording files")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--strict", action="store_true", help="exit with status 1 when the check fails")
+    p.add_argument("--windows", action="store_true", help="also list every window in the table")
+    p.add_argument("--detect", action="store_true",
+                   help="detect static windows from the data even when pose labels exist")
+    p.add_argument("--trim", type=non_negative_float, default=wd.trim_s, metavar="SECONDS",
+                   help=f"seconds cut from each end of every static window (default {wd.trim_s})")
+    p.add_argument("--min-duration", type=non_negative_float, default=wd.min_duration_s,
+                   metavar="SECONDS", help="static windows shorter than this after trimming are "
+                   f"dropped (default {wd.min_duration_s})")
+    p.add_argument("--max-norm-mg", type=non_negative_float, default=lim.max_norm_mg, metavar="MG",
+                   help=f"acceptance limit on the RMS of |A| - g (default {lim.max_norm_mg:g} mg)")
+    p.add_argument("--max-reference-mg", type=non_negative_float, default=lim.max_reference_mg,
+                   metavar="MG", help="acceptance limit on the RMS of |A - g·reference| "
+                   f"(default {lim.max_reference_mg:g} mg)")
+    p.add_argument("--noise-factor", type=non_negative_float, default=lim.noise_factor, metavar="K",
+                   help="a limit never lies below K × the RMS expected from the data's noise "
+                   f"and the stated uncertainty (default {lim.noise_factor:g}; 0: off)")
+    p.add_argument("--temperature-tolerance", type=non_negative_float, default=2.0, metavar="DEG_C",
+                   help="windows within this many °C form one plateau in the per-temperature "
+                   "rows (default 2)")
+    p.add_argument("--attitude", choices=("dataset", "level", "window"), default=None,
+                   help="add the drift check: orientation from the recording's attitude "
+                   "dataset, a level attitude, or levelled from each static window")
+    p.add_argument("--drift-times", type=float_list(positive=True), default=(10.0, 60.0),
+                   metavar="T1,T2,...",
+                   help="seconds after the start at which drift is reported (default 10,60)")
+    p.add_argument("--nominal", metavar="NOMINAL.json", default=None,
+                   help="coefficients for the 'before' drift (e.g. datasheet values)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validate; print the table or the JSON object; status 1 on failure with ``--strict``."""
+    from calibfit.checks.navigation import drift_check, format_drift, read_navigation_truth
+    from calibfit.checks.validate import (
+        AcceptanceLimits,
+        check_units,
+        format_validation,
+        validate_recordings,
+    )
+    from calibfit.core.options import WindowOptions
+    from calibfit.io.coefficients import read_coefficients
+    from calibfit.io.readers import read_recordings
+
+    if args.nominal is not None and args.attitude is None:
+        from calibfit.core.errors import CalibfitError
+
+        raise CalibfitError("--nominal is used by the drift check; give --attitude too",
+                            field="--nominal")
+    cal = read_coefficients(args.coeffs)
+    nominal = read_coefficients(args.nominal) if args.nominal else None
+    recs = read_recordings(args.inputs)
+    opts = WindowOptions(trim_s=args.trim, min_duration_s=args.min_duration,
+                         detect=True if args.detect else None)
+    limits = AcceptanceLimits(max_norm_mg=args.max_norm_mg,
+                              max_reference_mg=args.max_reference_mg,
+                              noise_factor=args.noise_factor)
+    result = validate_recordings(cal, recs, window_options=opts, limits=limits,
+                                 coeffs_file=args.coeffs,
+                                 temperature_tolerance_c=args.temperature_tolerance)
+    drifts = {}
+    if args.attitude is not None:
+        for rec in recs:
+            if nominal is not None:
+                check_units(nominal, rec, args.nominal)
+            rows = [w for w in result.windows if w.recording == rec.name and w.source == rec.source]
+            truth = read_navigation_truth(rec.source, rec.name) if rec.source else None
+            drifts[(rec.source, rec.name)] = drift_check(
+                cal, rec, attitude=args.attitude, times=args.drift_times, nominal=nominal,
+                truth=truth, windows=rows)
+    if args.json:
+        doc = result.to_dict()
+        doc["coefficients"] = {"path": str(args.coeffs), "sensor_id": cal.sensor_id,
+                               "frame": cal.frame,
+                               "valid_temperature_c": (None if cal.valid_temperature_c is None
+                                                       else list(cal.valid_temperature_c))}
+        if args.nominal:
+            doc["nominal"] = str(args.nominal)
+        keys = dict(zip(((r.source, r.name) for r in result.recordings), doc["recordings"],
+                        strict=True))
+        for k, d in drifts.items():
+            doc["recordings"][keys[k]]["drift"] = d.to_dict()
+        from calibfit.io.coefficients import jsonable
+
+        print(json.dumps(jsonable(doc), indent=2, allow_nan=False))
+    else:
+        valid = ("" if cal.valid_temperature_c is None else
+                 f", fitted {cal.valid_temperature_c[0]:.1f}…{cal.valid_temperature_c[1]:.1f} °C")
+        print(f"coefficients {args.coeffs} (sensor {cal.sensor_id}, frame {cal.frame}{valid})")
+        print(format_validation(result, windows=args.windows))
+        for d in drifts.values():
+            print()
+            print(format_drift(d))
+    return 1 if args.strict and not result.passed else 0

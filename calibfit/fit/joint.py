@@ -1,0 +1,381 @@
+"""Joint thermal fit: all 48 polynomial terms on every static window at once.
+
+Each window ``w`` at its own mean sensor temperature ``T_w`` contributes
+
+- known orientation (rig ``reference`` ``r_w``): three residuals, whitened by
+  the window-mean covariance ``Σ_w = L_w·L_wᵀ``,
+  ``L_w⁻¹·(v_w − [B_D + B(T_w) − S(T_w)∘(M(T_w)⁻¹·g·r_w)])``;
+- unknown orientation: one residual ``(|K(T_w)·(B_D + B(T_w) − v_w)| − g)/σ_w``
+  with ``σ_w² = uᵀ·K·Σ_w·Kᵀ·u`` (the variance of the norm to first order,
+  re-evaluated at the current estimate between Gauss–Newton passes) and the
+  gauge terms ``M_XY, M_XZ, M_YZ`` fixed to 0 at every temperature.
+
+The residuals and their exact Jacobian are evaluated with numpy for all
+windows at once: the derivatives with respect to the 12 coefficient values
+are those of :mod:`calibfit.fit.fisher` (each window at its own values), and the
+chain rule to the 48 terms multiplies them by the powers of ``ΔT_w``. (An
+earlier version generated them with casadi, a mapped symbolic window and the
+MX Jacobian of the map: building that Jacobian took 9 s and each evaluation
+1 s for 3845 windows, 680 MB in all; numpy takes 20 ms per evaluation and a
+few MB, the dense 11535×48 Jacobian itself.) The minimum of the sum of
+squares is found by Levenberg–Marquardt on column-scaled normal equations. The Laplace
+covariance is ``(JᵀJ)⁻¹`` at the solution (the whitened Jacobian), scaled by
+χ²/dof only when the χ² test fails. This is the maximum-likelihood estimate
+of the thermal model and the right one for ramps, where the windows of one
+temperature bin sit at different temperatures.
+
+:func:`thermal_fisher` gives the Fisher information of the 48 terms (the
+Cramér–Rao bound) by the independent numpy Jacobians of :mod:`calibfit.fit.fisher`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibfit.core import model
+from calibfit.core import stats as stats
+from calibfit.core.errors import FitQualityWarning
+from calibfit.fit.fisher import jacobian_known, jacobian_norm
+from calibfit.windows.static import StaticWindow
+
+__all__ = ["JointFit", "fit_joint", "free_terms", "thermal_fisher"]
+
+_NC = len(model.COEFF_NAMES)
+_NT = _NC * model.N_TERMS
+_M_INDEX = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))  # M_XY … M_ZY in COEFF_NAMES
+
+
+@dataclass(frozen=True)
+class JointFit:
+    """Result of the joint thermal fit.
+
+    Attributes
+    ----------
+    terms : ndarray, shape (12, 4)
+    covariance : ndarray, shape (48, 48)
+        Laplace covariance over :data:`calibfit.core.model.TERM_NAMES` (zero rows
+        for fixed terms).
+    orders : tuple of int
+        Polynomial order of each coefficient.
+    known : bool
+        Known orientation (three residuals per window) or norm residuals.
+    chi2 : float
+    dof : int
+    covariance_scale : float
+    n_iterations : int
+    converged : bool
+    warnings : tuple of str
+    """
+
+    terms: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+    orders: tuple[int, ...]
+    known: bool
+    chi2: float
+    dof: int
+    covariance_scale: float
+    n_iterations: int
+    converged: bool
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def std(self) -> NDArray[np.float64]:
+        """Standard deviation of each term, shape (12, 4)."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0, None)).reshape(_NC, model.N_TERMS)
+
+    def diagnostics(self) -> dict[str, Any]:
+        """JSON-ready record of the fit."""
+        return {
+            "chi2": self.chi2,
+            "dof": self.dof,
+            "chi2_per_dof": self.chi2 / self.dof if self.dof > 0 else None,
+            "covariance_scale": self.covariance_scale,
+            "iterations": self.n_iterations,
+            "converged": self.converged,
+            "residuals": "window-mean (3 per window)" if self.known else "gravity norm",
+        }
+
+
+def free_terms(orders: Sequence[int], known: bool) -> NDArray[np.int64]:
+    """Indices (into the 48 flattened terms) that a fit estimates.
+
+    Parameters
+    ----------
+    orders : sequence of 12 int
+        Polynomial order of each coefficient (−1: not fitted at all).
+    known : bool
+        False fixes the gauge terms ``M_XY, M_XZ, M_YZ`` to 0.
+
+    Returns
+    -------
+    ndarray of int
+    """
+    idx = []
+    for i, name in enumerate(model.COEFF_NAMES):
+        if not known and name in model.GAUGE_FIXED:
+            continue
+        idx.extend(i * model.N_TERMS + k for k in range(orders[i] + 1))
+    return np.array(idx, dtype=np.int64)
+
+
+def _powers(dt: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.vander(np.asarray(dt, float), model.N_TERMS, increasing=True)
+
+
+def _stack(windows: Sequence[StaticWindow]) -> dict[str, NDArray[np.float64]]:
+    means = np.array([w.mean for w in windows])
+    covs = np.array([w.cov_mean for w in windows])
+    return {
+        "v": means,
+        "cov": covs,
+        "dt": np.array([w.temperature_c for w in windows]) - model.REFERENCE_TEMPERATURE_C,
+        "g": np.array([w.g_local for w in windows]),
+        "bd": np.array([w.b_d for w in windows]),
+    }
+
+
+def _values(theta: NDArray[np.float64], P: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The 12 coefficient values at every window's temperature, shape (W, 12)."""
+    return P @ theta.reshape(_NC, model.N_TERMS).T
+
+
+def _residuals_known(
+    theta: NDArray[np.float64], d: dict[str, NDArray[np.float64]], P: NDArray[np.float64],
+    gr: NDArray[np.float64], wh: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Whitened residuals (W·3,) and their Jacobian (W·3, 48), known orientation.
+
+    The per-window Jacobian with respect to the 12 values is that of
+    :func:`calibfit.fit.fisher.jacobian_known`, evaluated for all windows at once
+    (each at its own coefficient values); the chain rule to the 48 terms is a
+    product with the powers of ΔT.
+    """
+    vals = _values(theta, P)
+    M, S, B = model.unpack(vals)
+    Minv = np.linalg.inv(M)  # (W,3,3)
+    u = np.einsum("wij,wj->wi", Minv, gr)  # M⁻¹·g·r
+    pred = d["bd"] + B - S * u
+    res = np.einsum("wij,wj->wi", wh, d["v"] - pred)
+    W = vals.shape[0]
+    jac = np.zeros((W, 3, _NC))  # d pred / d values
+    SMinv = S[:, :, None] * Minv
+    for k, (a, b) in enumerate(_M_INDEX):
+        jac[:, :, k] = SMinv[:, :, a] * u[:, b, None]
+    for j in range(3):
+        jac[:, j, 6 + j] = -u[:, j]
+        jac[:, j, 9 + j] = 1.0
+    jr = -np.einsum("wij,wjc->wic", wh, jac)  # d res / d values
+    J = (jr[:, :, :, None] * P[:, None, None, :]).reshape(W * 3, _NT)
+    return res.reshape(-1), J
+
+
+def _residuals_norm(
+    theta: NDArray[np.float64], d: dict[str, NDArray[np.float64]], P: NDArray[np.float64],
+    sd: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Norm residuals (W,) and their Jacobian (W, 48), unknown orientation.
+
+    The per-window Jacobian is that of :func:`calibfit.fit.fisher.jacobian_norm`,
+    for all windows at once.
+    """
+    vals = _values(theta, P)
+    M, S, B = model.unpack(vals)
+    K = model.k_from_ms(M, S)
+    w = d["bd"] + B - d["v"]
+    a = np.einsum("wij,wj->wi", K, w)
+    norm = np.linalg.norm(a, axis=1)
+    u = a / norm[:, None]
+    jac = np.zeros((vals.shape[0], _NC))
+    for k, (i, j) in enumerate(_M_INDEX):
+        jac[:, k] = u[:, i] * w[:, j] / S[:, j]
+    jac[:, 6:9] = -np.einsum("wi,wij->wj", u, M) * w / S**2
+    jac[:, 9:12] = np.einsum("wi,wij->wj", u, K)
+    res = (norm - d["g"]) / sd
+    J = (jac / sd[:, None])[:, :, None] * P[:, None, :]
+    return res, J.reshape(vals.shape[0], _NT)
+
+
+def _norm_sd(theta: NDArray[np.float64], d: dict[str, NDArray[np.float64]],
+             P: NDArray[np.float64]) -> NDArray[np.float64]:
+    """First-order standard deviation of each window's specific-force norm."""
+    M, S, B = model.unpack(_values(theta, P))  # (W, 12): each window at its own ΔT
+    K = model.k_from_ms(M, S)
+    a = np.einsum("wij,wj->wi", K, d["bd"] + B - d["v"])
+    u = a / np.linalg.norm(a, axis=1, keepdims=True)
+    dv = -np.einsum("wi,wij->wj", u, K)
+    return np.sqrt(np.einsum("wi,wij,wj->w", dv, d["cov"], dv))
+
+
+def fit_joint(
+    windows: Sequence[StaticWindow],
+    init_terms: NDArray[np.float64],
+    orders: Sequence[int],
+    *,
+    known: bool,
+    chi2_p_warn: float = 1e-3,
+    scale_covariance: bool = True,
+    max_iterations: int = 60,
+) -> JointFit:
+    """Maximum-likelihood fit of all thermal terms on every static window.
+
+    Parameters
+    ----------
+    windows : sequence of StaticWindow
+        Every static window, each at its own mean temperature.
+    init_terms : ndarray, shape (12, 4)
+        Start (the two-stage solution, or constant terms of one tumble fit).
+    orders : sequence of 12 int
+        Polynomial order of each coefficient; higher terms are fixed to 0.
+    known : bool
+        Known orientation (every window has a reference) or not.
+    chi2_p_warn : float
+        Warn (and, with ``scale_covariance``, inflate the covariance by
+        χ²/dof) when the χ² test's p-value is below this.
+    scale_covariance : bool
+    max_iterations : int
+
+    Returns
+    -------
+    JointFit
+    """
+    windows = tuple(windows)
+    d = _stack(windows)
+    free = free_terms(orders, known)
+    theta = np.array(init_terms, float).reshape(-1).copy()
+    mask = np.zeros(_NT, bool)
+    mask[free] = True
+    theta[~mask] = 0.0
+    P = _powers(d["dt"])  # (W, 4)
+    if known:
+        gr = np.array([w.g_local * w.reference for w in windows])
+        wh = np.linalg.inv(np.linalg.cholesky(d["cov"]))  # (W,3,3) L⁻¹
+
+    def evaluate(th: NDArray[np.float64], sd_: NDArray[np.float64] | None
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if known:
+            r, J = _residuals_known(th, d, P, gr, wh)
+        else:
+            r, J = _residuals_norm(th, d, P, sd_)  # type: ignore[arg-type]
+        return r, J[:, free]
+
+    notes: list[str] = []
+    n_pass = 1 if known else 3
+    it_total = 0
+    converged = False
+    sd = None
+    for _ in range(n_pass):
+        if not known:
+            sd = _norm_sd(theta, d, P)
+        r, J = evaluate(theta, sd)
+        cost = float(r @ r)
+        lam = 1e-3
+        converged = False
+        for _it in range(max_iterations):
+            it_total += 1
+            D = np.sqrt(np.sum(J**2, axis=0))
+            D[D == 0] = 1.0
+            Js = J / D
+            A = Js.T @ Js
+            gvec = Js.T @ r
+            while True:
+                step_s = -np.linalg.solve(A + lam * np.diag(np.diag(A)), gvec)
+                trial = theta.copy()
+                trial[free] += step_s / D
+                r2, J2 = evaluate(trial, sd)
+                cost2 = float(r2 @ r2)
+                if np.isfinite(cost2) and cost2 <= cost:
+                    break
+                lam *= 10.0
+                if lam > 1e12:
+                    break
+            if not (np.isfinite(cost2) and cost2 <= cost):
+                converged = float(np.max(np.abs(step_s))) < 1e-6
+                break
+            theta, r, J = trial, r2, J2
+            small = float(np.max(np.abs(step_s))) < 1e-9 or cost - cost2 <= 1e-14 * max(cost, 1)
+            cost = cost2
+            lam = max(lam / 10.0, 1e-12)
+            if small:
+                converged = True
+                break
+    D = np.sqrt(np.sum(J**2, axis=0))
+    D[D == 0] = 1.0
+    Js = J / D
+    cov_free = np.linalg.inv(Js.T @ Js) / np.outer(D, D)
+    dof = int(r.size - free.size)
+    chi2 = float(r @ r)
+    scale = 1.0
+    if dof > 0 and stats.chi2_sf(chi2, dof) < chi2_p_warn:
+        msg = (f"joint thermal fit: residuals sit above the noise (χ²/dof = {chi2 / dof:.3g}); "
+               "temperature lag, hysteresis, or a model order too low?")
+        warnings.warn(msg, FitQualityWarning, stacklevel=2)
+        notes.append(msg)
+        if scale_covariance:
+            scale = chi2 / dof
+    if not converged:
+        msg = "joint thermal fit: Levenberg–Marquardt did not converge"
+        warnings.warn(msg, FitQualityWarning, stacklevel=2)
+        notes.append(msg)
+    cov = np.zeros((_NT, _NT))
+    cov[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T) * scale
+    return JointFit(
+        terms=theta.reshape(_NC, model.N_TERMS),
+        covariance=cov,
+        orders=tuple(int(o) for o in orders),
+        known=known,
+        chi2=chi2,
+        dof=dof,
+        covariance_scale=scale,
+        n_iterations=it_total,
+        converged=converged,
+        warnings=tuple(notes),
+    )
+
+
+def thermal_fisher(
+    terms: NDArray[np.float64], windows: Sequence[StaticWindow], *, known: bool
+) -> NDArray[np.float64]:
+    """Fisher information of the window means about the 48 thermal terms.
+
+    The Jacobian of each window's mean (known orientation) or norm (unknown)
+    with respect to the 12 coefficient values at the window's temperature,
+    times the powers of ΔT, weighted by the window-mean covariance.
+
+    Parameters
+    ----------
+    terms : ndarray, shape (12, 4)
+        Where to evaluate (the truth, for a Cramér–Rao bound).
+    windows : sequence of StaticWindow
+    known : bool
+
+    Returns
+    -------
+    ndarray, shape (48, 48)
+        Over :data:`calibfit.core.model.TERM_NAMES`; rows and columns of the gauge
+        terms are zero when ``known`` is False.
+    """
+    F = np.zeros((_NT, _NT))
+    for w in windows:
+        vals = model.coefficients_at(terms, w.temperature_c)
+        p = _powers(np.array([w.temperature_c - model.REFERENCE_TEMPERATURE_C]))[0]
+        if known:
+            _, J = jacobian_known(vals, (w.g_local * w.reference)[None, :])
+            J48 = np.einsum("ic,k->ick", J[0], p).reshape(3, _NT)
+            F += J48.T @ np.linalg.solve(w.cov_mean, J48)
+        else:
+            _, J, dv = jacobian_norm(vals, w.mean[None, :], w.b_d)
+            var = float(dv[0] @ w.cov_mean @ dv[0])
+            J48 = np.einsum("c,k->ck", J[0], p).reshape(1, _NT)
+            F += J48.T @ J48 / var
+    if not known:
+        for name in model.GAUGE_FIXED:
+            i = model.COEFF_NAMES.index(name) * model.N_TERMS
+            F[i : i + 4, :] = 0.0
+            F[:, i : i + 4] = 0.0
+    return F

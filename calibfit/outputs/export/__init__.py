@@ -1,0 +1,171 @@
+"""Coefficients in other formats: one module per target, a registry, one loss check.
+
+>>> from calibfit.outputs.export import export_calibration, FORMATS
+>>> result = export_calibration(cal, "px4", "unit.params")     # doctest: +SKIP
+>>> result.loss.worst_mg                                       # doctest: +SKIP
+
+A format module defines ``NAME``, ``SUFFIX``, ``SUMMARY``, ``OPTIONS`` (the
+:class:`ExportOptions` fields it uses), ``LOSSY`` and ``DRIVER_UNITS``, and
+either ``write(cal, path, opts) -> notes`` (binary files) or
+``render(cal, opts) -> (text, notes, dropped)`` with ``parse(text)``. A lossy
+module also has ``correct(params, x, temperature_c)``: its target firmware's
+equation on the numbers parsed back from the text. :func:`export_calibration`
+renders, parses the text back, measures the loss against calibfit's model
+(:mod:`calibfit.outputs.export._loss`), writes the loss into the file's header, and
+writes the file atomically.
+
+Modules are imported only when used, so the registry is cheap for the CLI.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import warnings
+from pathlib import Path
+from types import ModuleType
+from typing import Final
+
+from calibfit.core.errors import CalibfitError
+from calibfit.outputs.export._common import ExportOptions, ExportResult, ExportWarning
+
+__all__ = [
+    "FORMATS",
+    "ExportOptions",
+    "ExportResult",
+    "ExportWarning",
+    "export_calibration",
+    "format_module",
+    "render_checked",
+]
+
+#: Format name → module of :mod:`calibfit.outputs.export`, in the order ``--help`` lists them.
+FORMATS: Final = {
+    "json": "json_file",
+    "hdf5": "hdf5_file",
+    "csv": "csv_table",
+    "c-header": "c_header",
+    "px4": "px4",
+    "ardupilot": "ardupilot",
+    "vectornav": "vectornav",
+}
+
+_OPTION_FLAGS: Final = {
+    "nominal_scale": "--nominal-scale",
+    "temperature_c": "--temperature",
+    "temperature_range_c": "--temperature-range",
+    "instance": "--instance",
+    "device_id": "--device-id",
+    "samples": "--samples",
+}
+
+
+def format_module(name: str) -> ModuleType:
+    """The module of format ``name``.
+
+    Raises
+    ------
+    CalibfitError
+        Unknown format; the message lists the known ones.
+    """
+    if name not in FORMATS:
+        raise CalibfitError(
+            f"unknown export format {name!r}; known formats: {', '.join(FORMATS)}", field="--format"
+        )
+    return importlib.import_module(f"calibfit.outputs.export.{FORMATS[name]}")
+
+
+def _check_options(mod: ModuleType, opts: ExportOptions) -> None:
+    defaults = ExportOptions()
+    for fld, flag in _OPTION_FLAGS.items():
+        if getattr(opts, fld) != getattr(defaults, fld) and fld not in mod.OPTIONS:
+            users = [n for n in FORMATS if fld in format_module(n).OPTIONS]
+            raise CalibfitError(
+                f"{flag} does not apply to --format {mod.NAME} (only to {', '.join(users)})"
+            )
+
+
+def render_checked(cal, fmt: str, opts: ExportOptions | None = None):
+    """Render a text format, parse it back and measure its loss; write nothing.
+
+    Returns
+    -------
+    text : str
+        The file content, loss included in its header for lossy formats.
+    notes : list of str
+    loss : Loss or None
+    """
+    from calibfit.outputs.export import _common, _loss
+
+    mod = format_module(fmt)
+    opts = opts or ExportOptions()
+    _check_options(mod, opts)
+    text, notes, dropped = mod.render(cal, opts)
+    loss = None
+    if mod.LOSSY:
+        params = mod.parse(text)
+        k = _common.nominal_scale(cal, opts, fmt) if mod.DRIVER_UNITS else 1.0
+
+        def correct(raw, t):
+            x = _common.driver_input(raw, cal, k) if mod.DRIVER_UNITS else raw
+            return mod.correct(params, x, t)
+
+        loss = _loss.compute_loss(cal, correct, dropped)
+        first, _, rest = text.partition("\n")
+        text = first + "\n" + f"# loss: {loss.summary()}\n" + rest
+    return text, list(notes), loss
+
+
+def export_calibration(
+    cal,
+    fmt: str,
+    path: str | os.PathLike[str],
+    opts: ExportOptions | None = None,
+    *,
+    coeffs_path: str | os.PathLike[str] | None = None,
+) -> ExportResult:
+    """Write ``cal`` in format ``fmt`` to ``path``, atomically.
+
+    Parameters
+    ----------
+    cal : Calibration
+    fmt : str
+        One of :data:`FORMATS`.
+    path
+        Destination; an existing file is replaced only once the new one is whole.
+    opts : ExportOptions, optional
+    coeffs_path
+        The coefficient file ``cal`` came from (relative sample-file names
+        resolve against its folder).
+
+    Returns
+    -------
+    ExportResult
+        With the loss for lossy formats. Each note is also issued as an
+        :class:`ExportWarning`.
+
+    Raises
+    ------
+    CalibfitError
+        Unknown format, an option the format does not use, or a calibration the
+        format cannot express (for example missing ``--nominal-scale``).
+    """
+    from calibfit.io.atomic import atomic_write_text
+
+    mod = format_module(fmt)
+    opts = opts or ExportOptions()
+    _check_options(mod, opts)
+    dest = Path(path)
+    if dest.exists() and not dest.is_file():
+        # an atomic rename would replace a device or fifo with a regular file
+        raise CalibfitError("output exists and is not a regular file", file=dest)
+    loss = None
+    if hasattr(mod, "write"):
+        kw = {"coeffs_path": coeffs_path} if fmt == "hdf5" else {}
+        notes = mod.write(cal, path, opts, **kw)
+    else:
+        text, notes, loss = render_checked(cal, fmt, opts)
+        atomic_write_text(path, text)
+    for note in notes:
+        warnings.warn(f"export {fmt}: {note}", ExportWarning, stacklevel=2)
+    return ExportResult(format=fmt, path=str(path), loss=loss, notes=tuple(notes))

@@ -1,0 +1,268 @@
+"""Gather what a report shows: the calibration plus, optionally, data and held-out checks.
+
+:func:`collect` is the only place that reads files for a report; the HTML
+and PDF writers render the frozen :class:`ReportData` it returns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from calibfit.core.calibration import Calibration
+from calibfit.core.recording import Recording
+from calibfit.io.samples import Posterior, load_posterior, samples_path
+from calibfit.outputs.report.tables import WindowResidual, stage1_points, window_residuals
+
+__all__ = ["ReportData", "collect", "validation_summary", "window_options_of"]
+
+
+@dataclass(frozen=True)
+class ReportData:
+    """Everything one report shows.
+
+    Attributes
+    ----------
+    cal : Calibration
+    coeffs_path : str
+        The coefficient file ('' for an in-memory calibration).
+    coeffs_sha256 : str
+    recordings : tuple of Recording
+        The ``--data`` recordings (may be empty).
+    windows : tuple of StaticWindow
+        Their static windows, found as the fit found them.
+    residuals : tuple of WindowResidual
+        The calibration on those windows.
+    heldout_windows, heldout_residuals : tuple
+        The same for the ``--validate`` recordings.
+    validation : dict or None
+        ``calibfit.checks.validate``'s result as a dict (the ``validate --json``
+        layout) when that module is available and held-out data was given.
+    stage1 : dict
+        Per-temperature stage-1 values by coefficient (may be empty).
+    posterior : Posterior or None
+        Samples named by ``fit`` (None when absent).
+    inputs : tuple of (path, sha256)
+        Files read for the report (``--data`` and ``--validate``).
+    notes : tuple of str
+        What could not be shown and why, and warnings raised while building.
+    cross_validation : dict or None
+        Leave-one-temperature-out cross-validation of the ``--data`` windows
+        (:func:`calibfit.checks.holdout.cross_validate_temperatures`, ``to_dict``
+        layout), when asked.
+    """
+
+    cal: Calibration
+    coeffs_path: str = ""
+    coeffs_sha256: str = ""
+    recordings: tuple[Recording, ...] = ()
+    windows: tuple[Any, ...] = ()
+    residuals: tuple[WindowResidual, ...] = ()
+    heldout: tuple[Recording, ...] = ()
+    heldout_windows: tuple[Any, ...] = ()
+    heldout_residuals: tuple[WindowResidual, ...] = ()
+    validation: Mapping[str, Any] | None = None
+    stage1: Mapping[str, Any] = field(default_factory=dict)
+    posterior: Posterior | None = None
+    inputs: tuple[tuple[str, str], ...] = ()
+    notes: tuple[str, ...] = ()
+    cross_validation: Mapping[str, Any] | None = None
+
+
+def window_options_of(cal: Calibration) -> Any:
+    """The :class:`~calibfit.windows.static.WindowOptions` the fit used (from its provenance).
+
+    Unknown or missing keys fall back to the defaults, so the report finds
+    the same static windows as the fit whenever the provenance says how.
+
+    Parameters
+    ----------
+    cal : Calibration
+
+    Returns
+    -------
+    WindowOptions
+    """
+    from calibfit.windows.static import WindowOptions
+
+    opts = cal.provenance.get("options")
+    stored = opts.get("windows") if isinstance(opts, Mapping) else None
+    if not isinstance(stored, Mapping):
+        return WindowOptions()
+    names = {f.name for f in dataclasses.fields(WindowOptions)}
+    kw = {k: v for k, v in stored.items() if k in names}
+    if isinstance(kw.get("detector"), Mapping):
+        kw["detector"] = dict(kw["detector"])
+    try:
+        return WindowOptions(**kw)
+    except TypeError:
+        return WindowOptions()
+
+
+def _as_dict(obj: Any) -> Mapping[str, Any] | None:
+    for meth in ("to_dict", "as_dict", "to_json_dict", "summary"):
+        f = getattr(obj, meth, None)
+        if callable(f):
+            try:
+                out = f()
+            except TypeError:
+                continue
+            if isinstance(out, Mapping):
+                return out
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
+    return obj if isinstance(obj, Mapping) else None
+
+
+def validation_summary(
+    cal: Calibration, windows: Sequence[Any], recordings: Sequence[Recording] = ()
+) -> tuple[Mapping | None, str]:
+    """Run :func:`calibfit.checks.validate.validate_windows` when this build has it.
+
+    Parameters
+    ----------
+    cal : Calibration
+    windows : sequence of StaticWindow
+        Held-out windows.
+    recordings : sequence of Recording
+        Their recordings (for windows whose temperature varies).
+
+    Returns
+    -------
+    (dict or None, str)
+        The result as a dict, and a note ('' when it ran).
+    """
+    try:
+        from calibfit.checks.validate import validate_windows
+    except ImportError:
+        return None, ("calibfit.checks.validate is not part of this build: held-out residuals are "
+                      "shown, but no pass/fail verdict")  # fmt: skip
+    result = validate_windows(cal, windows, recordings=recordings)
+    d = _as_dict(result)
+    if d is None:
+        return None, f"validation result of type {type(result).__name__} could not be shown"
+    return d, ""
+
+
+def _sha(path: str | os.PathLike[str]) -> str:
+    from calibfit.app.pipeline import file_sha256
+
+    return file_sha256(path)
+
+
+def collect(
+    cal: Calibration,
+    *,
+    coeffs_path: str | os.PathLike[str] | None = None,
+    data: Sequence[str | os.PathLike[str]] = (),
+    heldout: Sequence[str | os.PathLike[str]] = (),
+    recordings: Sequence[Recording] = (),
+    heldout_recordings: Sequence[Recording] = (),
+    cross_validate: bool = False,
+) -> ReportData:
+    """Read the data a report needs and compute what it shows.
+
+    Parameters
+    ----------
+    cal : Calibration
+    coeffs_path : path, optional
+        The coefficient file (for its hash and to find a samples file).
+    data, heldout : sequence of path
+        Recording files: the fit's data, and held-out data to validate on.
+    recordings, heldout_recordings : sequence of Recording
+        Recordings already in memory (added to those read from files).
+    cross_validate : bool
+        Also refit the ``data`` windows with each temperature plateau left
+        out and predict it (Laplace uncertainty, no MCMC: one fit per plateau).
+
+    Returns
+    -------
+    ReportData
+    """
+    from calibfit.app.pipeline import collect_windows
+    from calibfit.io.readers import read_recordings
+
+    notes: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        recs = tuple(read_recordings(list(data))) + tuple(recordings) if data else tuple(
+            recordings)  # fmt: skip
+        held = (tuple(read_recordings(list(heldout))) if heldout else ()) + tuple(
+            heldout_recordings)  # fmt: skip
+        wopts = window_options_of(cal)
+        wins = collect_windows(recs, wopts) if recs else ()
+        hwins = collect_windows(held, wopts) if held else ()
+        res = window_residuals(cal, wins)
+        hres = window_residuals(cal, hwins)
+        validation = None
+        if hwins:
+            validation, note = validation_summary(cal, hwins, held)
+            if note:
+                notes.append(note)
+        elif held:
+            notes.append("the held-out recordings have no static window: nothing to validate")
+        cv = _cross_validation(cal, wins, recs, wopts, notes) if cross_validate else None
+    for w in caught:
+        msg = str(w.message)
+        if msg not in notes:
+            notes.append(msg)
+    base = Path(coeffs_path).parent if coeffs_path else None
+    post = None
+    sp = samples_path(cal.fit, base)
+    if sp is not None:
+        post = load_posterior(sp)
+        if post is None:
+            notes.append(f"posterior samples file {sp} is missing or unreadable: bands from the "
+                         "covariance, no corner plot")  # fmt: skip
+    stage1 = stage1_points(cal.fit)
+    if cal.is_thermal and not stage1:
+        notes.append("the fit stored no per-temperature (stage-1) values: the thermal plots show "
+                     "the fitted cubics only")  # fmt: skip
+    inputs = tuple((str(p), _sha(p)) for p in [*data, *heldout])
+    return ReportData(
+        cal=cal,
+        coeffs_path="" if coeffs_path is None else str(coeffs_path),
+        coeffs_sha256="" if coeffs_path is None else _sha(coeffs_path),
+        recordings=recs,
+        windows=tuple(wins),
+        residuals=res,
+        heldout=held,
+        heldout_windows=tuple(hwins),
+        heldout_residuals=hres,
+        validation=validation,
+        stage1=stage1,
+        posterior=post,
+        inputs=inputs,
+        notes=tuple(notes),
+        cross_validation=cv,
+    )
+
+
+def _cross_validation(
+    cal: Calibration,
+    wins: Sequence[Any],
+    recs: Sequence[Recording],
+    wopts: Any,
+    notes: list[str],
+) -> Mapping[str, Any] | None:
+    from calibfit.app.pipeline import FitOptions
+    from calibfit.checks.holdout import cross_validate_temperatures
+    from calibfit.core.errors import CalibfitError
+
+    if not wins:
+        notes.append("cross-validation needs --data with static windows")
+        return None
+    try:
+        cv = cross_validate_temperatures(
+            wins, FitOptions(windows=wopts, mcmc=False, progress=False),
+            sensor=recs[0], recordings=recs,
+        )
+    except CalibfitError as exc:
+        notes.append(f"no cross-validation: {exc}")
+        return None
+    return cv.to_dict()

@@ -1,0 +1,67 @@
+"""The PDF report: the text report on the first pages, then every figure (PdfPages)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+
+from calibfit.outputs.report.build import ReportData
+
+__all__ = ["write_pdf"]
+
+_LINES_PER_PAGE = 62
+
+
+def write_pdf(
+    d: ReportData, path: str | os.PathLike[str], *, min_correl: float = 0.5,
+    corner: Iterable[str] = (),
+) -> None:  # fmt: skip
+    """Write the report as a PDF, atomically.
+
+    Parameters
+    ----------
+    d : ReportData
+    path : path
+        Destination.
+    min_correl : float
+        Correlation threshold of the text part.
+    corner : iterable of str
+        Coefficients to draw corner plots of (when samples exist).
+    """
+    from matplotlib.backends.backend_pdf import PdfPages
+
+    from calibfit.io.atomic import atomic_path
+    from calibfit.outputs.report import plots
+    from calibfit.outputs.report.html import _default_corner
+    from calibfit.outputs.report.tables import coefficient_rows
+    from calibfit.outputs.report.text import fit_report
+
+    text = fit_report(d.cal, min_correl=min_correl)
+    if d.notes:
+        text += "[[Notes on this report]]\n" + "".join(f"    {n}\n" for n in d.notes)
+    lines = text.splitlines()
+    figs = []
+    if d.recordings:
+        figs.append(plots.timeline_figure(d.recordings, d.windows))
+        if d.residuals:
+            figs.append(plots.residual_figure(d.residuals))
+    flat = d.posterior.flat if d.posterior is not None else None
+    if d.cal.is_thermal or d.stage1:
+        figs.append(plots.thermal_figure(d.cal, d.stage1, flat))
+    if flat:
+        for n in list(corner) or _default_corner(d.cal, flat):
+            if n in flat:
+                units = [r.unit for r in coefficient_rows(d.cal) if r.name == n]
+                figs.append(plots.corner_figure(flat[n], n, units))
+    if d.heldout_residuals:
+        figs.append(plots.residual_figure(d.heldout_residuals,
+                                          "Held-out data: norm residual per window"))
+    with atomic_path(path) as tmp, PdfPages(tmp) as pdf:
+        for start in range(0, len(lines), _LINES_PER_PAGE):
+            page = plots.text_page("\n".join(lines[start : start + _LINES_PER_PAGE]))
+            pdf.savefig(page)
+        for fig in figs:
+            pdf.savefig(fig)
+        info = pdf.infodict()
+        info["Title"] = f"Calibration report: {d.cal.sensor_id}"
+        info["Creator"] = "calibfit"
