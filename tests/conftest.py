@@ -27,10 +27,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.recording import Recording
+
+# Hypothesis: the suite is deterministic by default (same examples on every run
+# and machine), so a CI run never fails by chance; HYPOTHESIS_PROFILE=explore
+# draws fresh random examples, ten times as many, to hunt for new failures.
+settings.register_profile("deterministic", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True,
+                          max_examples=10 * settings.default.max_examples)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 #: Nominal specific force of the six faces, in g (label p is row p).

@@ -41,7 +41,7 @@ from calibfit.fit.tumble import TumbleFit, TumbleOptions, fit_tumble
 from calibfit.windows.static import StaticWindow, WindowOptions
 
 FUZZ_EXAMPLES = int(os.environ.get("CALIBFIT_FUZZ_EXAMPLES", "40"))
-FUZZ = settings(max_examples=FUZZ_EXAMPLES, deadline=None, derandomize=False,
+FUZZ = settings(max_examples=FUZZ_EXAMPLES, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 #: A fit of at most 8 × 40 windows that takes longer than this is a hang.
 TIME_LIMIT_S = 30.0

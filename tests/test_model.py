@@ -6,6 +6,14 @@ each with a relative error of a few ε = 2.2e-16 on the magnitudes it
 combines; the 3×3 solve amplifies by the condition number of ``M``. The
 bounds below are those magnitudes times ε times a constant of 32 (a few
 operations per step, each at most ½ ulp, summed with margin).
+
+Two details keep the bounds valid for tiny values (hypothesis finds them):
+vector magnitudes are bounded by ``√3 · max|x|`` instead of
+``numpy.linalg.norm``, whose squares underflow to 0 below 1e-154; and a
+product or quotient that underflows carries an absolute error of up to half
+the smallest subnormal (IEEE 754 gradual underflow) on top of its relative
+error, so each bound has the absolute floor ``K_ROUND · η · cond(M) ·
+max(1, 1/|S|)`` with η = ``finfo(float).smallest_subnormal``.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from hypothesis.extra import numpy as hnp
 from calibfit.core import model
 
 EPS = np.finfo(float).eps
+ETA = np.finfo(float).smallest_subnormal
 K_ROUND = 32.0
 DT_MAX = 95.0  # |T − 25| for T in −60 … 120 °C
 
@@ -74,6 +83,16 @@ def model_case(draw: st.DrawFn) -> tuple:
     return n, terms, b_d, temp
 
 
+def _norm_bound(x: np.ndarray) -> np.ndarray:
+    """√3 · max|x| per row: an upper bound of the 2-norm of 3-vectors that cannot underflow."""
+    return np.sqrt(3.0) * np.max(np.abs(x), axis=-1)
+
+
+def _underflow_floor(S: np.ndarray, cond: np.ndarray) -> np.ndarray:
+    """Absolute error budget of underflowing products and quotients, per row."""
+    return K_ROUND * ETA * cond[:, None] * np.maximum(1.0, 1.0 / np.abs(S))
+
+
 def _bound_parts(terms, temp, b_d, n):
     vals = model.coefficients_at(terms, temp)
     vals = np.broadcast_to(vals, (n, 12))
@@ -93,7 +112,8 @@ def test_inverse_of_forward_is_identity(case: tuple, data: st.DataObject) -> Non
     _, S, B, cond, bd = _bound_parts(terms, temp, b_d, n)
     u = (bd + np.abs(B) + np.abs(V)) / np.abs(S)  # |(B_D + B − V)/S| bound before cancellation
     tol = K_ROUND * EPS * (bd + np.abs(B) + np.abs(V)
-                           + np.abs(S) * cond[:, None] * np.linalg.norm(u, axis=1)[:, None])
+                           + np.abs(S) * cond[:, None] * _norm_bound(u)[:, None])
+    tol = tol + _underflow_floor(S, cond)
     assert np.all(np.abs(V2 - V) <= tol)
 
 
@@ -106,9 +126,9 @@ def test_forward_of_inverse_is_identity(case: tuple, data: st.DataObject) -> Non
     A2 = model.forward(V, terms, temp, b_d)
     _, S, B, cond, bd = _bound_parts(terms, temp, b_d, n)
     # V carries absolute rounding of its magnitudes; forward divides by S and mixes by M
-    mag = bd + np.abs(B) + np.abs(V) + np.abs(S) * cond[:, None] * np.linalg.norm(
-        A, axis=1)[:, None]
+    mag = bd + np.abs(B) + np.abs(V) + np.abs(S) * cond[:, None] * _norm_bound(A)[:, None]
     tol = K_ROUND * EPS * cond[:, None] * np.max(mag / np.abs(S), axis=1)[:, None] * 3
+    tol = tol + _underflow_floor(S, cond)
     assert np.all(np.abs(A2 - A) <= tol)
 
 
