@@ -12,8 +12,9 @@ from scipy import stats
 
 from calibfit.core import model
 from calibfit.core.errors import CalibfitError, IdentifiabilityError
+from calibfit.core.gravity import MG
 from calibfit.core.recording import Recording
-from calibfit.fit.tumble import MG, TumbleOptions, fit_tumble
+from calibfit.fit.tumble import TumbleOptions, fit_tumble
 from calibfit.windows.detect import (
     DEFAULT_SWEEP,
     analyse_static,

@@ -34,7 +34,7 @@ import numpy as np
 import pytest
 
 from calibfit.core import model
-from calibfit.fit.tumble import MG
+from calibfit.core.gravity import MG
 from calibfit.io.coefficients import read_coefficients
 
 pytestmark = pytest.mark.real_data

@@ -28,8 +28,11 @@ from scipy import stats
 
 from calibfit.core import model
 from calibfit.core.errors import FitQualityWarning, IdentifiabilityError
+from calibfit.fit.design import Design, check_identifiable
 from calibfit.fit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
+from calibfit.fit.outliers import studentized
 from calibfit.fit.tumble import TumbleOptions, fit_tumble
+from calibfit.fit.window_model import evaluate
 from calibfit.windows.static import StaticWindow
 
 G0 = 9.80665
@@ -469,8 +472,6 @@ def test_studentized_deleted_residual_false_drop_rate_on_clean_data() -> None:
     a 10⁻³ false-failure rate. The fit itself (gated by the global χ² test,
     α = 10⁻³) must drop nothing beyond its binomial bound either.
     """
-    import calibfit.fit.tumble as T
-
     rng = np.random.default_rng(808)
     alpha, n_units = 0.05, _n_units(60, 400)
     flagged = drops = 0
@@ -481,9 +482,8 @@ def test_studentized_deleted_residual_false_drop_rate_on_clean_data() -> None:
         ws = make_windows(truth, dirs, rng, known=known)
         fit = fit_tumble(ws)
         drops += len(fit.dropped) > 0
-        drift = T._Drift.of(ws, "none")
         dvec = np.zeros(0)
-        t, rank = T._studentized(fit.values, dvec, list(fit.windows), known, drift)
+        t, rank = studentized(Design.of(fit.windows, known, "none"), fit.values, dvec)
         lim = stats.chi2.isf(alpha / len(ws), np.maximum(rank, 1))
         flagged += bool(np.any((rank > 0) & (t > lim)))
     assert flagged <= stats.binom.isf(1e-3, n_units, alpha), flagged
@@ -540,21 +540,18 @@ def test_six_face_rig_bumped_face_is_detected_but_not_attributed() -> None:
     share S_X and B_X), so no window is dropped: the χ² warning fires, the
     covariance is scaled, and a warning says the design cannot tell which.
     """
-    import calibfit.fit.tumble as T
-
     rng = np.random.default_rng(91)
     truth = draw_unit(rng)
     ws = make_windows(truth, faces6(), rng, known=True)
-    drift = T._Drift.of(ws, "none")
     fit0 = fit_quietly(ws)
-    _, J, _ = T._model(fit0.values, np.zeros(0), ws, True, drift)
+    _, J, _ = evaluate(Design.of(ws, True, "none"), fit0.values, np.zeros(0))
     Jf = J.reshape(-1, 12)
     H = Jf @ np.linalg.solve(Jf.T @ Jf, Jf.T)
     lev = np.array([np.linalg.eigvalsh(np.eye(3) - H[3 * w : 3 * w + 3, 3 * w : 3 * w + 3])
                     for w in range(6)])  # fmt: skip
     assert lev.sum() == pytest.approx(6.0)
     assert np.all((lev > 0.2) & (lev < 0.5)), lev
-    T.check_identifiable(ws[1:], True)  # five faces still determine every coefficient
+    check_identifiable(ws[1:], True)  # five faces still determine every coefficient
     for comp in ([1.0, 0.0, 0.0], [0.0, 1.0, 1.0]):  # along the face's own axis, and across
         bump = np.radians(3.0) * G0 * np.abs(truth[6:9]) * np.array(comp)
         ws = make_windows(truth, faces6(), rng, known=True, offsets={0: bump})

@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["STANDARD_GRAVITY", "normal_gravity"]
+__all__ = ["MG", "STANDARD_GRAVITY", "normal_gravity"]
 
 #: Standard gravity, m/s² (the default when neither g_local nor a site is known).
 STANDARD_GRAVITY = 9.80665
+#: One milli-g in m/s² (``STANDARD_GRAVITY / 1000``): the unit of every residual in mg.
+MG = STANDARD_GRAVITY * 1e-3
 
 _A = 6378137.0  # semi-major axis, m
 _F = 1.0 / 298.257223563  # flattening
