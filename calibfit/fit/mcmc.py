@@ -40,15 +40,19 @@ import signal
 import threading
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.errors import FitQualityWarning
+from calibfit.io.samples import CoefficientPosterior
 
-__all__ = ["MCMCOptions", "Posterior", "sample_linear", "wls"]
+if TYPE_CHECKING:  # pragma: no cover
+    import emcee
+
+__all__ = ["MCMCOptions", "sample_linear", "wls"]
 
 
 @dataclass(frozen=True)
@@ -74,86 +78,6 @@ class MCMCOptions:
     tau_factor: float = 50.0
     max_steps: int = 20000
     min_acceptance: float = 0.1
-
-
-@dataclass(frozen=True)
-class Posterior:
-    """Samples of one linear model's posterior and how they were obtained.
-
-    Attributes
-    ----------
-    names : tuple of str
-        Parameter names (the polynomial terms, then ``'scatter'`` if sampled).
-    samples : ndarray, shape (n, k)
-        Independent-ish draws after burn-in and thinning, in the model's own
-        units (the scatter as ``s``, not ``log s``).
-    mean_wls, cov_wls : ndarray
-        The weighted least-squares solution and covariance of the terms
-        (the exact posterior without scatter).
-    tau : ndarray, shape (k,)
-        Integrated autocorrelation time of each sampled parameter, steps.
-    acceptance : float
-        Mean acceptance fraction of the walkers.
-    n_walkers, n_steps, burn_in, thin : int
-    n_effective : float
-        ``n_walkers · (n_steps − burn_in) / max τ``.
-    converged : bool
-        ``n_steps ≥ tau_factor · max τ``.
-    warnings : tuple of str
-    """
-
-    names: tuple[str, ...]
-    samples: NDArray[np.float64]
-    mean_wls: NDArray[np.float64]
-    cov_wls: NDArray[np.float64]
-    tau: NDArray[np.float64]
-    acceptance: float
-    n_walkers: int
-    n_steps: int
-    burn_in: int
-    thin: int
-    n_effective: float
-    converged: bool
-    warnings: tuple[str, ...] = field(default=())
-
-    @property
-    def n_terms(self) -> int:
-        """Number of polynomial terms (parameters other than the scatter)."""
-        return self.mean_wls.shape[0]
-
-    @property
-    def median(self) -> NDArray[np.float64]:
-        """Posterior median of each parameter."""
-        return np.median(self.samples, axis=0)
-
-    @property
-    def std(self) -> NDArray[np.float64]:
-        """Posterior standard deviation of each parameter."""
-        return self.samples.std(axis=0, ddof=1)
-
-    def quantiles(self, q: tuple[float, ...] = (0.025, 0.975)) -> NDArray[np.float64]:
-        """Posterior quantiles, shape (len(q), k)."""
-        return np.quantile(self.samples, q, axis=0)
-
-    def diagnostics(self) -> dict[str, Any]:
-        """JSON-ready convergence record."""
-        lo, hi = self.quantiles()
-        return {
-            "parameters": list(self.names),
-            "median": self.median.tolist(),
-            "std": self.std.tolist(),
-            "q025": lo.tolist(),
-            "q975": hi.tolist(),
-            "tau": self.tau.tolist(),
-            "acceptance": self.acceptance,
-            "n_walkers": self.n_walkers,
-            "n_steps": self.n_steps,
-            "burn_in": self.burn_in,
-            "thin": self.thin,
-            "n_samples": int(self.samples.shape[0]),
-            "n_effective": self.n_effective,
-            "converged": self.converged,
-        }
 
 
 def wls(
@@ -234,6 +158,54 @@ def _signals_between_steps() -> Iterator[list[int]]:
         raise KeyboardInterrupt
 
 
+def _checked(X: NDArray[np.float64], y: NDArray[np.float64], var: NDArray[np.float64]
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    X = np.asarray(X, float)
+    y = np.asarray(y, float)
+    var = np.asarray(var, float)
+    G, _k = X.shape
+    if y.shape != (G,) or var.shape != (G,):
+        raise ValueError(f"y and var must have shape ({G},), got {y.shape} and {var.shape}")
+    if not np.all(var > 0) or not np.all(np.isfinite(var)):
+        raise ValueError("var must be finite and positive")
+    return X, y, var
+
+
+def _run(sampler: emcee.EnsembleSampler, state: NDArray[np.float64],
+         opts: MCMCOptions) -> NDArray[np.float64]:
+    """Extend the chain until it is ``tau_factor · max τ`` long (or ``max_steps``); τ."""
+    import emcee  # heavy (~0.3 s): only sampling needs it
+
+    target = opts.initial_steps
+    while True:
+        n_more = target - sampler.iteration
+        if n_more > 0:
+            with _signals_between_steps() as pending:
+                for step in sampler.sample(state, iterations=n_more):
+                    state = step
+                    if pending:
+                        break
+        chain = sampler.get_chain()
+        tau = emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True)
+        tau = np.where(np.isfinite(tau), tau, float(sampler.iteration))
+        need = math.ceil(opts.tau_factor * float(tau.max()))
+        if sampler.iteration >= need or sampler.iteration >= opts.max_steps:
+            return tau
+        target = min(opts.max_steps, math.ceil(1.2 * need))
+
+
+def _quality_notes(label: str, n_steps: int, tau: NDArray[np.float64], acceptance: float,
+                   opts: MCMCOptions) -> list[str]:
+    notes = []
+    if not n_steps >= opts.tau_factor * float(tau.max()):
+        notes.append(f"{label}: MCMC chain of {n_steps} steps is only {n_steps / tau.max():.0f} "
+                     f"autocorrelation times long (τ = {tau.max():.0f}; {opts.tau_factor:.0f} "
+                     "asked): poorly converged, intervals are approximate")
+    if acceptance < opts.min_acceptance:
+        notes.append(f"{label}: MCMC acceptance fraction {acceptance:.2f} is low")
+    return notes
+
+
 def sample_linear(
     X: NDArray[np.float64],
     y: NDArray[np.float64],
@@ -244,7 +216,7 @@ def sample_linear(
     extra_scatter: bool = False,
     options: MCMCOptions | None = None,
     label: str = "",
-) -> Posterior:
+) -> CoefficientPosterior:
     """Sample the posterior of ``y = X·β + e``, ``e ~ N(0, var + s²)``, with emcee.
 
     Parameters
@@ -265,19 +237,14 @@ def sample_linear(
 
     Returns
     -------
-    Posterior
+    CoefficientPosterior
+        Its ``warnings`` are also issued as :class:`FitQualityWarning`.
     """
-    import emcee
+    import emcee  # heavy (~0.3 s): only sampling needs it
 
     opts = options or MCMCOptions()
-    X = np.asarray(X, float)
-    y = np.asarray(y, float)
-    var = np.asarray(var, float)
+    X, y, var = _checked(X, y, var)
     G, k = X.shape
-    if y.shape != (G,) or var.shape != (G,):
-        raise ValueError(f"y and var must have shape ({G},), got {y.shape} and {var.shape}")
-    if not np.all(var > 0) or not np.all(np.isfinite(var)):
-        raise ValueError("var must be finite and positive")
     notes: list[str] = []
     if extra_scatter and G - k < 2:
         msg = (f"{label}: extra scatter not sampled: {G} temperatures leave {G - k} degree(s) "
@@ -299,36 +266,10 @@ def sample_linear(
     if extra_scatter:
         # start the scatter well inside the data's range: a tenth of the noise ± a factor e
         p0[:, k] = math.log(0.1 * scatter_scale) + p0[:, k]
-
-    target = opts.initial_steps
-    state = p0
-    tau = np.full(ndim, np.nan)
-    while True:
-        n_more = target - sampler.iteration
-        if n_more > 0:
-            with _signals_between_steps() as pending:
-                for step in sampler.sample(state, iterations=n_more):
-                    state = step
-                    if pending:
-                        break
-        chain = sampler.get_chain()
-        tau = emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True)
-        tau = np.where(np.isfinite(tau), tau, float(sampler.iteration))
-        need = math.ceil(opts.tau_factor * float(tau.max()))
-        if sampler.iteration >= need or sampler.iteration >= opts.max_steps:
-            break
-        target = min(opts.max_steps, math.ceil(1.2 * need))
+    tau = _run(sampler, p0, opts)
     n_steps = sampler.iteration
-    converged = bool(n_steps >= opts.tau_factor * float(tau.max()))
-    if not converged:
-        msg = (f"{label}: MCMC chain of {n_steps} steps is only {n_steps / tau.max():.0f} "
-               f"autocorrelation times long (τ = {tau.max():.0f}; {opts.tau_factor:.0f} "
-               "asked): poorly converged, intervals are approximate")
-        warnings.warn(msg, FitQualityWarning, stacklevel=2)
-        notes.append(msg)
     acceptance = float(np.mean(sampler.acceptance_fraction))
-    if acceptance < opts.min_acceptance:
-        msg = f"{label}: MCMC acceptance fraction {acceptance:.2f} is low"
+    for msg in _quality_notes(label, n_steps, tau, acceptance, opts):
         warnings.warn(msg, FitQualityWarning, stacklevel=2)
         notes.append(msg)
     burn = min(math.ceil(2.0 * tau.max()), n_steps // 2)
@@ -339,18 +280,9 @@ def sample_linear(
     if extra_scatter:
         samples = np.column_stack([samples, np.exp(z[:, k])])
         all_names = (*all_names, "scatter")
-    return Posterior(
-        names=all_names,
-        samples=samples,
-        mean_wls=beta0,
-        cov_wls=cov0,
-        tau=np.asarray(tau, float),
-        acceptance=acceptance,
-        n_walkers=nw,
-        n_steps=int(n_steps),
-        burn_in=int(burn),
-        thin=int(thin),
-        n_effective=float(nw * (n_steps - burn) / tau.max()),
-        converged=converged,
-        warnings=tuple(notes),
+    return CoefficientPosterior(
+        names=all_names, samples=samples, mean_wls=beta0, cov_wls=cov0,
+        tau=np.asarray(tau, float), acceptance=acceptance, n_walkers=nw, n_steps=int(n_steps),
+        burn_in=int(burn), thin=int(thin), n_effective=float(nw * (n_steps - burn) / tau.max()),
+        converged=bool(n_steps >= opts.tau_factor * float(tau.max())), warnings=tuple(notes),
     )

@@ -1,22 +1,28 @@
-"""Posterior samples and MCMC diagnostics named by a coefficient file's ``fit``.
+"""The posterior of the thermal stage 2, and the samples file that holds it.
 
-The thermal fit may write its emcee chains to a file and name it in ``fit``
-(``fit['samples_file']`` or ``fit['mcmc']['samples_file']``, a path relative
-to the coefficient file). This module reads it when it is there, and returns
-None, with a note, when it is not: a report never fails for want of samples.
+The thermal fit samples, for each coefficient, the polynomial terms of its
+temperature dependence with emcee (:mod:`calibfit.fit.mcmc`); one
+coefficient's draws and diagnostics are a :class:`CoefficientPosterior`, all
+of them (with the stage-1 values they were fitted to) a :class:`Posterior`.
+:func:`write_samples` writes a :class:`Posterior` to HDF5, atomically, and
+:func:`load_posterior` reads it back; the coefficient file names the samples
+file in ``fit['samples_file']`` (relative to its folder, :func:`samples_path`).
 
-Accepted layouts (HDF5 or ``.npz``):
+Layout (the only one; ``format = 'calibfit.io.samples'``, ``format_version = 1``)::
 
-- the thermal fit's ``calibfit.io.samples`` file
-  (:func:`calibfit.fit.thermal.write_samples`): a group ``posterior/<NAME>`` per
-  sampled coefficient with dataset ``samples`` [n, k] whose columns the
-  attribute ``names`` calls ``NAME.0 … NAME.k`` (then ``scatter``, ignored);
-  terms above the fitted order are 0;
-- one dataset per coefficient, ``<NAME>`` or ``samples/<NAME>`` or
-  ``chains/<NAME>``, of shape ``(steps, walkers, 4)`` (an emcee chain) or
-  ``(n, 4)`` (flat draws);
-- one dataset ``chain`` or ``samples`` of shape ``(steps, walkers, 48)`` or
-  ``(n, 48)`` over :data:`calibfit.core.model.TERM_NAMES`.
+    /                        attrs format, format_version, sensor_id, estimate,
+                                   coefficient_names (COEFF_NAMES order)
+    /groups/temperature_c    [G]      stage-1 group temperatures, °C
+    /groups/values           [G, 12]  stage-1 coefficient values
+    /groups/std              [G, 12]  their standard deviations
+    /posterior/<NAME>/samples [n, k]  one group per sampled coefficient; columns
+                                      NAME.0 … (then 'scatter' when sampled)
+        attrs names, tau, acceptance, n_walkers, n_steps, burn_in, thin,
+              converged, mean_wls, cov_wls
+
+A file of any other layout (or a newer format version) is refused with a
+:class:`~calibfit.core.errors.CalibfitError`; a missing file reads as None, so
+that a report never fails for want of samples.
 """
 
 from __future__ import annotations
@@ -24,35 +30,154 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core import model
+from calibfit.core.errors import CalibfitError
+from calibfit.io.atomic import atomic_path
 
-__all__ = ["Posterior", "load_posterior", "mcmc_diagnostics", "samples_path"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "CoefficientPosterior",
+    "Posterior",
+    "load_posterior",
+    "mcmc_diagnostics",
+    "samples_path",
+    "write_samples",
+]
+
+#: ``format`` attribute of a samples file.
+FORMAT: Final = "calibfit.io.samples"
+#: Its layout version (a newer one is refused).
+FORMAT_VERSION: Final = 1
+_ATTRS: Final = ("acceptance", "n_walkers", "n_steps", "burn_in", "thin", "converged")
+
+
+@dataclass(frozen=True)
+class CoefficientPosterior:
+    """Samples of one coefficient's polynomial terms and how they were obtained.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Parameter names (the polynomial terms ``NAME.k``, then ``'scatter'`` if sampled).
+    samples : ndarray, shape (n, k)
+        Independent-ish draws after burn-in and thinning, in the model's own
+        units (the scatter as ``s``, not ``log s``).
+    mean_wls, cov_wls : ndarray
+        The weighted least-squares solution and covariance of the terms
+        (the exact posterior without scatter).
+    tau : ndarray, shape (k,)
+        Integrated autocorrelation time of each sampled parameter, steps.
+    acceptance : float
+        Mean acceptance fraction of the walkers.
+    n_walkers, n_steps, burn_in, thin : int
+    n_effective : float
+        ``n_walkers · (n_steps − burn_in) / max τ``.
+    converged : bool
+        ``n_steps ≥ tau_factor · max τ``.
+    warnings : tuple of str
+        Raised while sampling (not stored in the samples file: the
+        coefficient file's ``fit.warnings`` holds them).
+    """
+
+    names: tuple[str, ...]
+    samples: NDArray[np.float64]
+    mean_wls: NDArray[np.float64]
+    cov_wls: NDArray[np.float64]
+    tau: NDArray[np.float64]
+    acceptance: float
+    n_walkers: int
+    n_steps: int
+    burn_in: int
+    thin: int
+    n_effective: float
+    converged: bool
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def n_terms(self) -> int:
+        """Number of polynomial terms (parameters other than the scatter)."""
+        return self.mean_wls.shape[0]
+
+    @property
+    def median(self) -> NDArray[np.float64]:
+        """Posterior median of each parameter."""
+        return np.median(self.samples, axis=0)
+
+    @property
+    def std(self) -> NDArray[np.float64]:
+        """Posterior standard deviation of each parameter."""
+        return self.samples.std(axis=0, ddof=1)
+
+    def quantiles(self, q: tuple[float, ...] = (0.025, 0.975)) -> NDArray[np.float64]:
+        """Posterior quantiles, shape (len(q), k)."""
+        return np.quantile(self.samples, q, axis=0)
+
+    def terms(self) -> NDArray[np.float64]:
+        """Draws of the 4 terms ``C0…C3``, shape (n, 4): terms above the order are 0."""
+        out = np.zeros((self.samples.shape[0], model.N_TERMS))
+        out[:, : self.n_terms] = self.samples[:, : self.n_terms]
+        return out
+
+    def diagnostics(self) -> dict[str, Any]:
+        """JSON-ready convergence record."""
+        lo, hi = self.quantiles()
+        return {
+            "parameters": list(self.names),
+            "median": self.median.tolist(),
+            "std": self.std.tolist(),
+            "q025": lo.tolist(),
+            "q975": hi.tolist(),
+            "tau": self.tau.tolist(),
+            "acceptance": self.acceptance,
+            "n_walkers": self.n_walkers,
+            "n_steps": self.n_steps,
+            "burn_in": self.burn_in,
+            "thin": self.thin,
+            "n_samples": int(self.samples.shape[0]),
+            "n_effective": self.n_effective,
+            "converged": self.converged,
+        }
 
 
 @dataclass(frozen=True)
 class Posterior:
-    """Posterior draws of each coefficient's 4 terms.
+    """The stage-2 posterior of a thermal fit: what a samples file holds.
 
     Attributes
     ----------
-    flat : dict
-        ``name -> ndarray (n, 4)`` of draws (burn-in already removed by the
-        writer, or the whole chain).
-    chains : dict
-        ``name -> ndarray (steps, walkers, 4)`` when the file kept the chain.
+    coefficients : mapping of str to CoefficientPosterior
+        By coefficient name (only the sampled ones).
+    group_temperature_c : ndarray, shape (G,)
+        Stage-1 group temperatures, °C.
+    group_values, group_std : ndarray, shape (G, 12)
+        Stage-1 coefficient values and standard deviations.
+    sensor_id : str
+    estimate : str
+        The thermal fit's estimate ('two-stage').
     path : str
-        The file read.
+        The file it was read from ('' when built in memory).
     """
 
-    flat: Mapping[str, NDArray[np.float64]]
-    chains: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
+    coefficients: Mapping[str, CoefficientPosterior]
+    group_temperature_c: NDArray[np.float64]
+    group_values: NDArray[np.float64]
+    group_std: NDArray[np.float64]
+    sensor_id: str = ""
+    estimate: str = "two-stage"
     path: str = ""
+
+    @cached_property
+    def flat(self) -> dict[str, NDArray[np.float64]]:
+        """``name -> ndarray (n, 4)``: draws of each sampled coefficient's terms (no scatter)."""
+        return {name: p.terms() for name, p in self.coefficients.items()}
 
 
 def samples_path(fit: Mapping[str, Any], base: str | os.PathLike[str] | None) -> Path | None:
@@ -80,95 +205,131 @@ def samples_path(fit: Mapping[str, Any], base: str | os.PathLike[str] | None) ->
     return p
 
 
-def _split(arr: NDArray[np.float64], out_flat: dict, out_chain: dict, names: tuple) -> None:
-    if arr.ndim == 3:
-        for i, n in enumerate(names):
-            c = arr[..., i * model.N_TERMS : (i + 1) * model.N_TERMS]
-            out_chain[n] = c
-            out_flat[n] = c.reshape(-1, model.N_TERMS)
-    elif arr.ndim == 2:
-        for i, n in enumerate(names):
-            out_flat[n] = arr[:, i * model.N_TERMS : (i + 1) * model.N_TERMS]
+def write_samples(path: str | os.PathLike[str], posterior: Posterior) -> None:
+    """Write a posterior to an HDF5 samples file, atomically (layout in the module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+    posterior : Posterior
+    """
+    import h5py  # heavy (~0.2 s): only the samples file needs it
+
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as fh:
+        fh.attrs["format"] = FORMAT
+        fh.attrs["format_version"] = FORMAT_VERSION
+        fh.attrs["sensor_id"] = posterior.sensor_id
+        fh.attrs["estimate"] = posterior.estimate
+        fh.attrs["coefficient_names"] = list(model.COEFF_NAMES)
+        g = fh.create_group("groups")
+        g.create_dataset("temperature_c", data=posterior.group_temperature_c)
+        g.create_dataset("values", data=posterior.group_values)
+        g.create_dataset("std", data=posterior.group_std)
+        root = fh.create_group("posterior")
+        for name, p in posterior.coefficients.items():
+            pg = root.create_group(name)
+            pg.create_dataset("samples", data=p.samples, compression="gzip")
+            pg.attrs["names"] = list(p.names)
+            for key in _ATTRS:
+                pg.attrs[key] = getattr(p, key)
+            pg.attrs["tau"] = p.tau
+            pg.attrs["mean_wls"] = p.mean_wls
+            pg.attrs["cov_wls"] = p.cov_wls
 
 
-def _terms_of(arr: NDArray[np.float64], names: Any, coeff: str) -> NDArray[np.float64] | None:
-    """Columns ``coeff.k`` of ``arr`` as an (n, 4) array (absent terms 0)."""
-    if arr.ndim != 2:
-        return None
-    out = np.zeros((arr.shape[0], model.N_TERMS))
-    labels = [n.decode() if isinstance(n, bytes) else str(n) for n in names]
-    found = False
-    for col, lab in enumerate(labels):
-        head, _, k = lab.rpartition(".")
-        if head == coeff and k.isdigit() and int(k) < model.N_TERMS and col < arr.shape[1]:
-            out[:, int(k)] = arr[:, col]
-            found = True
-    return out if found else None
+def _text(x: Any) -> str:
+    return x.decode("utf-8", errors="replace") if isinstance(x, bytes) else str(x)
 
 
-def _from_mapping(get: Any, keys: set[str], attrs: Any = None) -> tuple[dict, dict]:
-    flat: dict = {}
-    chains: dict = {}
-    if attrs is not None:
-        for n in model.COEFF_NAMES:
-            key = f"posterior/{n}/samples"
-            if key in keys:
-                names = attrs(f"posterior/{n}").get("names")
-                arr = np.asarray(get(key), dtype=float)
-                t = _terms_of(arr, names if names is not None else [], n)
-                if t is not None:
-                    flat[n] = t
-        if flat:
-            return flat, chains
-    for prefix in ("", "samples/", "chains/", "posterior/"):
-        for n in model.COEFF_NAMES:
-            key = prefix + n
-            if key in keys and n not in flat:
-                arr = np.asarray(get(key), dtype=float)
-                if arr.shape[-1] == model.N_TERMS and arr.ndim in (2, 3):
-                    _split(arr, flat, chains, (n,))
-    if not flat:
-        for key in ("chain", "samples", "posterior/chain", "posterior/samples"):
-            if key in keys:
-                arr = np.asarray(get(key), dtype=float)
-                if arr.shape[-1] == len(model.TERM_NAMES) and arr.ndim in (2, 3):
-                    _split(arr, flat, chains, model.COEFF_NAMES)
-                    break
-    return flat, chains
+def _check_header(fh: Any, path: Path) -> None:
+    fmt = _text(fh.attrs.get("format", ""))
+    if fmt != FORMAT:
+        raise CalibfitError(f"is not a calibfit samples file (format {fmt!r}, expected "
+                            f"{FORMAT!r}: the file calibfit fit writes with MCMC)",
+                            file=path, field="format")  # fmt: skip
+    version = fh.attrs.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CalibfitError(f"has format_version {version!r}; this calibfit reads version "
+                            f"{FORMAT_VERSION}", file=path, field="format_version")  # fmt: skip
+    for key in ("groups/temperature_c", "groups/values", "groups/std", "posterior"):
+        if key not in fh:
+            raise CalibfitError("is damaged: missing", file=path, field=key)
+
+
+def _read_coefficient(g: Any, name: str, path: Path) -> CoefficientPosterior:
+    where = f"posterior/{name}"
+    try:
+        samples = np.asarray(g["samples"][()], dtype=float)
+        names = tuple(_text(n) for n in g.attrs["names"])
+        a = {key: g.attrs[key] for key in (*_ATTRS, "tau", "mean_wls", "cov_wls")}
+    except KeyError as exc:
+        raise CalibfitError(f"is damaged: missing {exc.args[0]}", file=path, field=where) from None
+    k = len(np.atleast_1d(a["mean_wls"]))
+    expected = tuple(f"{name}.{i}" for i in range(k))
+    if samples.ndim != 2 or names[:k] != expected or len(names) != samples.shape[1] or (
+            names[k:] not in ((), ("scatter",))):
+        raise CalibfitError(f"samples of shape {samples.shape} named {list(names)} do not match "
+                            f"the terms {list(expected)} (then 'scatter')",
+                            file=path, field=f"{where}/samples")  # fmt: skip
+    if not np.all(np.isfinite(samples)):
+        raise CalibfitError("has NaN or infinite samples", file=path, field=f"{where}/samples")
+    tau = np.asarray(a["tau"], dtype=float)
+    n_walkers, n_steps, burn = int(a["n_walkers"]), int(a["n_steps"]), int(a["burn_in"])
+    return CoefficientPosterior(
+        names=names, samples=samples, mean_wls=np.asarray(a["mean_wls"], dtype=float),
+        cov_wls=np.asarray(a["cov_wls"], dtype=float), tau=tau,
+        acceptance=float(a["acceptance"]), n_walkers=n_walkers, n_steps=n_steps,
+        burn_in=burn, thin=int(a["thin"]), n_effective=float(n_walkers * (n_steps - burn)
+                                                              / tau.max()),
+        converged=bool(a["converged"]),
+    )
 
 
 def load_posterior(path: str | os.PathLike[str]) -> Posterior | None:
-    """Read posterior draws; None when the file is absent or of no known layout.
+    """Read a samples file written by :func:`write_samples`.
 
     Parameters
     ----------
     path : path
-        HDF5 or ``.npz``.
 
     Returns
     -------
     Posterior or None
+        None when the file does not exist.
+
+    Raises
+    ------
+    CalibfitError
+        Not a readable HDF5 file, not of the samples layout (or of a newer
+        version), or damaged.
     """
+    import h5py  # heavy (~0.2 s): only the samples file needs it
+
     p = Path(path)
     if not p.is_file():
         return None
-    if p.suffix == ".npz":
-        with np.load(p) as z:
-            flat, chains = _from_mapping(lambda k: z[k], set(z.files))
-    else:
-        import h5py
-
-        try:
-            with h5py.File(p, "r") as fh:
-                keys: set[str] = set()
-                fh.visititems(lambda name, obj: keys.add(name) if hasattr(obj, "shape") else None)
-                flat, chains = _from_mapping(lambda k: fh[k][()], keys,
-                                             lambda k: dict(fh[k].attrs))  # fmt: skip
-        except OSError:
-            return None
-    if not flat:
-        return None
-    return Posterior(flat=flat, chains=chains, path=str(p))
+    try:
+        fh = h5py.File(p, "r")
+    except (OSError, ValueError) as exc:
+        reason = str(exc).split("(")[0].strip() or exc.__class__.__name__
+        raise CalibfitError(f"is not a readable HDF5 samples file ({reason})", file=p) from None
+    with fh:
+        _check_header(fh, p)
+        coeffs = {}
+        for name, g in fh["posterior"].items():
+            if name not in model.COEFF_NAMES or not isinstance(g, h5py.Group):
+                raise CalibfitError("is not a coefficient's posterior", file=p,
+                                    field=f"posterior/{name}")  # fmt: skip
+            coeffs[name] = _read_coefficient(g, name, p)
+        return Posterior(
+            coefficients=coeffs,
+            group_temperature_c=np.asarray(fh["groups/temperature_c"][()], dtype=float),
+            group_values=np.asarray(fh["groups/values"][()], dtype=float),
+            group_std=np.asarray(fh["groups/std"][()], dtype=float),
+            sensor_id=_text(fh.attrs.get("sensor_id", "")),
+            estimate=_text(fh.attrs.get("estimate", "")),
+            path=str(p),
+        )
 
 
 def mcmc_diagnostics(fit: Mapping[str, Any]) -> dict[str, Any]:

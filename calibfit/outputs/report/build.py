@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from calibfit.core.calibration import Calibration
+from calibfit.core.errors import CalibfitError
 from calibfit.core.recording import Recording
 from calibfit.io.samples import Posterior, load_posterior, samples_path
 from calibfit.outputs.report.tables import WindowResidual, stage1_points, window_residuals
@@ -215,7 +216,10 @@ def collect(
     post = None
     sp = samples_path(cal.fit, base)
     if sp is not None:
-        post = load_posterior(sp)
+        try:
+            post = load_posterior(sp)
+        except CalibfitError:  # not a samples file, or damaged: the report goes on without
+            post = None
         if post is None:
             notes.append(f"posterior samples file {sp} is missing or unreadable: bands from the "
                          "covariance, no corner plot")  # fmt: skip

@@ -480,8 +480,7 @@ def render_html(d: ReportData, *, min_correl: float = 0.5, corner: Iterable[str]
                     body += _figure(plots.corner_figure(d.posterior.flat[n], n, units),
                                     f"Posterior draws of {n}'s terms: histograms on the "
                                     "diagonal, pair densities below.", f"corner plot of {n}")
-                    chain = d.posterior.chains.get(n)
-                    tr = chain if chain is not None else d.posterior.flat[n][:, None, :]
+                    tr = d.posterior.flat[n][:, None, :]  # the samples file keeps no chains
                     body += _figure(plots.trace_figure(tr, n),
                                     "Traces should look like stationary noise: no drift, no "
                                     "stuck stretches.",

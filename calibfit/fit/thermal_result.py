@@ -1,0 +1,99 @@
+"""The result of a thermal fit (:class:`ThermalFit`), as every thermal estimate returns it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibfit.fit.grouping import TemperatureGroup, temperatures
+from calibfit.fit.joint import JointFit
+from calibfit.fit.tumble import TumbleFit
+from calibfit.io.samples import CoefficientPosterior, Posterior
+from calibfit.windows.static import StaticWindow
+
+__all__ = ["ThermalFit"]
+
+
+@dataclass(frozen=True)
+class ThermalFit:
+    """The thermal model and everything it was made from.
+
+    Attributes
+    ----------
+    terms, std : ndarray, shape (12, 4)
+    covariance : ndarray, shape (48, 48)
+    frame : str
+    grouping : str
+        'plateaus' or 'bins' (as resolved).
+    groups : tuple of TemperatureGroup
+    stage1 : tuple of TumbleFit
+    orders : tuple of int
+        Polynomial order per coefficient (−1 for gauge-fixed terms).
+    estimate : str
+        'two-stage' or 'joint'.
+    uncertainty_method : str
+        'mcmc' or 'laplace'.
+    posteriors : dict of str to CoefficientPosterior
+        Stage-2 posteriors by coefficient name (empty without MCMC).
+    joint : JointFit or None
+    band : dict
+        Posterior band of C(T) (JSON-ready).
+    warnings : tuple of str
+    windows_used : tuple of StaticWindow
+        Every window the fit used (outliers dropped in stage 1 left out).
+    extra : dict
+        Mode-specific diagnostics (bias-only: the soak), merged into ``fit``.
+    """
+
+    terms: NDArray[np.float64]
+    std: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+    frame: str
+    grouping: str
+    groups: tuple[TemperatureGroup, ...]
+    stage1: tuple[TumbleFit, ...]
+    orders: tuple[int, ...]
+    estimate: str
+    uncertainty_method: str
+    posteriors: dict[str, CoefficientPosterior] = field(default_factory=dict)
+    joint: JointFit | None = None
+    band: dict[str, Any] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
+    windows_used: tuple[StaticWindow, ...] = ()
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def temperature_range(self) -> tuple[float, float]:
+        """Lowest and highest sensor temperature of the windows used (each window's span in)."""
+        t = temperatures(self.windows_used)
+        span = np.array([w.temperature_span_c for w in self.windows_used])
+        return float(np.min(t - span / 2)), float(np.max(t + span / 2))
+
+    def group_rows(self) -> list[dict[str, Any]]:
+        """JSON-ready stage-1 rows (``fit.groups`` of the coefficient file)."""
+        rows = []
+        for g, f in zip(self.groups, self.stage1, strict=True):
+            rows.append({
+                "temperature_c": g.temperature_c,
+                "range_c": [g.low_c, g.high_c],
+                "n_windows": len(f.windows),
+                "windows_dropped": [w.key for w in f.dropped],
+                "values": f.values.tolist(),
+                "std": f.std.tolist(),
+                "chi2_per_dof": f.chi2_per_dof,
+                "norm_residual_mg_rms": float(np.sqrt(np.mean(f.norm_residual_mg**2))),
+            })
+        return rows
+
+    def posterior(self, sensor_id: str = "") -> Posterior:
+        """The stage-2 posterior as the samples file holds it (with the stage-1 values)."""
+        return Posterior(
+            coefficients=dict(self.posteriors),
+            group_temperature_c=np.array([f.temperature_c for f in self.stage1]),
+            group_values=np.array([f.values for f in self.stage1]),
+            group_std=np.array([f.std for f in self.stage1]),
+            sensor_id=sensor_id,
+            estimate=self.estimate,
+        )
