@@ -15,7 +15,7 @@ import pytest
 
 from calibfit.core import model
 from calibfit.fit.fisher import jacobian_known, jacobian_norm
-from calibfit.fit.joint import _powers, _residuals_known, _residuals_norm
+from calibfit.fit.joint import WindowArrays, _powers, _residuals_known, _residuals_norm
 
 ca = pytest.importorskip("casadi")
 
@@ -61,8 +61,8 @@ def test_joint_jacobian_matches_casadi(known: bool) -> None:
     g = np.full(W, 9.80665)
     v = np.array([model.inverse(g[i] * dirs[i], terms, temps[i], bd[i]) for i in range(W)])
     v += rng.normal(0, 0.5, v.shape)
-    d = {"v": v, "cov": np.tile(np.eye(3), (W, 1, 1)), "dt": temps - 25.0, "g": g, "bd": bd}
-    P = _powers(d["dt"])
+    d = WindowArrays(v=v, cov=np.tile(np.eye(3), (W, 1, 1)), dt=temps - 25.0, g=g, bd=bd)
+    P = _powers(d.dt)
     f = _symbolic_window(known)
     theta = terms.reshape(-1)
     if known:
@@ -73,7 +73,7 @@ def test_joint_jacobian_matches_casadi(known: bool) -> None:
         res, J = _residuals_norm(theta, d, P, np.ones(W))
     for i in range(W):
         extra = gr[i] if known else g[i]
-        r_ca, j_ca = (np.array(x) for x in f(theta, v[i], d["dt"][i], bd[i], extra))
+        r_ca, j_ca = (np.array(x) for x in f(theta, v[i], d.dt[i], bd[i], extra))
         np.testing.assert_allclose(res[i], r_ca.reshape(res[i].shape), rtol=1e-9, atol=1e-9)
         scale = np.abs(j_ca).max()
         np.testing.assert_allclose(J[i], j_ca.reshape(J[i].shape), rtol=1e-8,

@@ -31,7 +31,7 @@ Cramér–Rao bound) by the independent numpy Jacobians of :mod:`calibfit.fit.fi
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,7 +44,7 @@ from calibfit.core.errors import FitQualityWarning
 from calibfit.fit.fisher import jacobian_known, jacobian_norm
 from calibfit.windows.static import StaticWindow
 
-__all__ = ["JointFit", "fit_joint", "free_terms", "thermal_fisher"]
+__all__ = ["JointFit", "WindowArrays", "fit_joint", "free_terms", "thermal_fisher"]
 
 _NC = len(model.COEFF_NAMES)
 _NT = _NC * model.N_TERMS
@@ -128,16 +128,40 @@ def _powers(dt: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.vander(np.asarray(dt, float), model.N_TERMS, increasing=True)
 
 
-def _stack(windows: Sequence[StaticWindow]) -> dict[str, NDArray[np.float64]]:
-    means = np.array([w.mean for w in windows])
-    covs = np.array([w.cov_mean for w in windows])
-    return {
-        "v": means,
-        "cov": covs,
-        "dt": np.array([w.temperature_c for w in windows]) - model.REFERENCE_TEMPERATURE_C,
-        "g": np.array([w.g_local for w in windows]),
-        "bd": np.array([w.b_d for w in windows]),
-    }
+@dataclass(frozen=True)
+class WindowArrays:
+    """What the joint fit reads of every window, stacked.
+
+    Attributes
+    ----------
+    v : ndarray, shape (W, 3)
+        Raw window means.
+    cov : ndarray, shape (W, 3, 3)
+        Their covariances.
+    dt : ndarray, shape (W,)
+        ΔT of each window, °C.
+    g : ndarray, shape (W,)
+        Field magnitude of each window (local gravity).
+    bd : ndarray, shape (W, 3)
+        B_D of each window's recording.
+    """
+
+    v: NDArray[np.float64]
+    cov: NDArray[np.float64]
+    dt: NDArray[np.float64]
+    g: NDArray[np.float64]
+    bd: NDArray[np.float64]
+
+    @staticmethod
+    def of(windows: Sequence[StaticWindow]) -> WindowArrays:
+        """Stack ``windows``."""
+        return WindowArrays(
+            v=np.array([w.mean for w in windows]),
+            cov=np.array([w.cov_mean for w in windows]),
+            dt=np.array([w.temperature_c for w in windows]) - model.REFERENCE_TEMPERATURE_C,
+            g=np.array([w.g_local for w in windows]),
+            bd=np.array([w.b_d for w in windows]),
+        )
 
 
 def _values(theta: NDArray[np.float64], P: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -146,7 +170,7 @@ def _values(theta: NDArray[np.float64], P: NDArray[np.float64]) -> NDArray[np.fl
 
 
 def _residuals_known(
-    theta: NDArray[np.float64], d: dict[str, NDArray[np.float64]], P: NDArray[np.float64],
+    theta: NDArray[np.float64], d: WindowArrays, P: NDArray[np.float64],
     gr: NDArray[np.float64], wh: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Whitened residuals (W·3,) and their Jacobian (W·3, 48), known orientation.
@@ -160,8 +184,8 @@ def _residuals_known(
     M, S, B = model.unpack(vals)
     Minv = np.linalg.inv(M)  # (W,3,3)
     u = np.einsum("wij,wj->wi", Minv, gr)  # M⁻¹·g·r
-    pred = d["bd"] + B - S * u
-    res = np.einsum("wij,wj->wi", wh, d["v"] - pred)
+    pred = d.bd + B - S * u
+    res = np.einsum("wij,wj->wi", wh, d.v - pred)
     W = vals.shape[0]
     jac = np.zeros((W, 3, _NC))  # d pred / d values
     SMinv = S[:, :, None] * Minv
@@ -176,7 +200,7 @@ def _residuals_known(
 
 
 def _residuals_norm(
-    theta: NDArray[np.float64], d: dict[str, NDArray[np.float64]], P: NDArray[np.float64],
+    theta: NDArray[np.float64], d: WindowArrays, P: NDArray[np.float64],
     sd: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Norm residuals (W,) and their Jacobian (W, 48), unknown orientation.
@@ -187,7 +211,7 @@ def _residuals_norm(
     vals = _values(theta, P)
     M, S, B = model.unpack(vals)
     K = model.k_from_ms(M, S)
-    w = d["bd"] + B - d["v"]
+    w = d.bd + B - d.v
     a = np.einsum("wij,wj->wi", K, w)
     norm = np.linalg.norm(a, axis=1)
     u = a / norm[:, None]
@@ -196,20 +220,92 @@ def _residuals_norm(
         jac[:, k] = u[:, i] * w[:, j] / S[:, j]
     jac[:, 6:9] = -np.einsum("wi,wij->wj", u, M) * w / S**2
     jac[:, 9:12] = np.einsum("wi,wij->wj", u, K)
-    res = (norm - d["g"]) / sd
+    res = (norm - d.g) / sd
     J = (jac / sd[:, None])[:, :, None] * P[:, None, :]
     return res, J.reshape(vals.shape[0], _NT)
 
 
-def _norm_sd(theta: NDArray[np.float64], d: dict[str, NDArray[np.float64]],
+def _norm_sd(theta: NDArray[np.float64], d: WindowArrays,
              P: NDArray[np.float64]) -> NDArray[np.float64]:
     """First-order standard deviation of each window's specific-force norm."""
     M, S, B = model.unpack(_values(theta, P))  # (W, 12): each window at its own ΔT
     K = model.k_from_ms(M, S)
-    a = np.einsum("wij,wj->wi", K, d["bd"] + B - d["v"])
+    a = np.einsum("wij,wj->wi", K, d.bd + B - d.v)
     u = a / np.linalg.norm(a, axis=1, keepdims=True)
     dv = -np.einsum("wi,wij->wj", u, K)
-    return np.sqrt(np.einsum("wi,wij,wj->w", dv, d["cov"], dv))
+    return np.sqrt(np.einsum("wi,wij,wj->w", dv, d.cov, dv))
+
+
+_Evaluate = Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]]
+
+
+def _lm_pass(evaluate: _Evaluate, theta: NDArray[np.float64], free: NDArray[np.int64],
+             max_iterations: int) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                           NDArray[np.float64], int, bool]:
+    """Levenberg–Marquardt on column-scaled normal equations, from ``theta``.
+
+    Returns the solution, its residuals and Jacobian (free columns), the
+    iterations taken and whether the last step was negligible.
+    """
+    r, J = evaluate(theta)
+    cost = float(r @ r)
+    lam = 1e-3
+    converged = False
+    iterations = 0
+    for _it in range(max_iterations):
+        iterations += 1
+        D = np.sqrt(np.sum(J**2, axis=0))
+        D[D == 0] = 1.0
+        Js = J / D
+        A = Js.T @ Js
+        gvec = Js.T @ r
+        while True:
+            step_s = -np.linalg.solve(A + lam * np.diag(np.diag(A)), gvec)
+            trial = theta.copy()
+            trial[free] += step_s / D
+            r2, J2 = evaluate(trial)
+            cost2 = float(r2 @ r2)
+            if np.isfinite(cost2) and cost2 <= cost:
+                break
+            lam *= 10.0
+            if lam > 1e12:
+                break
+        if not (np.isfinite(cost2) and cost2 <= cost):
+            converged = float(np.max(np.abs(step_s))) < 1e-6
+            break
+        theta, r, J = trial, r2, J2
+        small = float(np.max(np.abs(step_s))) < 1e-9 or cost - cost2 <= 1e-14 * max(cost, 1)
+        cost = cost2
+        lam = max(lam / 10.0, 1e-12)
+        if small:
+            converged = True
+            break
+    return theta, r, J, iterations, converged
+
+
+def _laplace(r: NDArray[np.float64], J: NDArray[np.float64], free: NDArray[np.int64], *,
+             chi2_p_warn: float, scale_covariance: bool
+             ) -> tuple[NDArray[np.float64], float, int, float, list[str]]:
+    """The 48×48 Laplace covariance ``(JᵀJ)⁻¹`` (scaled by χ²/dof when the χ² test fails).
+
+    Returns (covariance, χ², dof, scale, notes).
+    """
+    D = np.sqrt(np.sum(J**2, axis=0))
+    D[D == 0] = 1.0
+    Js = J / D
+    cov_free = np.linalg.inv(Js.T @ Js) / np.outer(D, D)
+    dof = int(r.size - free.size)
+    chi2 = float(r @ r)
+    scale = 1.0
+    notes = []
+    if dof > 0 and stats.chi2_sf(chi2, dof) < chi2_p_warn:
+        notes.append(f"joint thermal fit: residuals sit above the noise (χ²/dof = "
+                     f"{chi2 / dof:.3g}); temperature lag, hysteresis, or a model order too low?")
+        if scale_covariance:
+            scale = chi2 / dof
+    cov = np.zeros((_NT, _NT))
+    cov[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T) * scale
+    return cov, chi2, dof, scale, notes
 
 
 def fit_joint(
@@ -239,91 +335,47 @@ def fit_joint(
         χ²/dof) when the χ² test's p-value is below this.
     scale_covariance : bool
     max_iterations : int
+        Per Gauss–Newton pass (one with known orientation, three re-weighted
+        passes without).
 
     Returns
     -------
     JointFit
     """
     windows = tuple(windows)
-    d = _stack(windows)
+    d = WindowArrays.of(windows)
     free = free_terms(orders, known)
     theta = np.array(init_terms, float).reshape(-1).copy()
     mask = np.zeros(_NT, bool)
     mask[free] = True
     theta[~mask] = 0.0
-    P = _powers(d["dt"])  # (W, 4)
+    P = _powers(d.dt)  # (W, 4)
     if known:
         gr = np.array([w.g_local * w.reference for w in windows])
-        wh = np.linalg.inv(np.linalg.cholesky(d["cov"]))  # (W,3,3) L⁻¹
+        wh = np.linalg.inv(np.linalg.cholesky(d.cov))  # (W,3,3) L⁻¹
 
-    def evaluate(th: NDArray[np.float64], sd_: NDArray[np.float64] | None
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        if known:
+        def evaluate(th: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
             r, J = _residuals_known(th, d, P, gr, wh)
-        else:
-            r, J = _residuals_norm(th, d, P, sd_)  # type: ignore[arg-type]
-        return r, J[:, free]
+            return r, J[:, free]
 
-    notes: list[str] = []
-    n_pass = 1 if known else 3
     it_total = 0
-    converged = False
-    sd = None
-    for _ in range(n_pass):
+    for _ in range(1 if known else 3):
         if not known:
-            sd = _norm_sd(theta, d, P)
-        r, J = evaluate(theta, sd)
-        cost = float(r @ r)
-        lam = 1e-3
-        converged = False
-        for _it in range(max_iterations):
-            it_total += 1
-            D = np.sqrt(np.sum(J**2, axis=0))
-            D[D == 0] = 1.0
-            Js = J / D
-            A = Js.T @ Js
-            gvec = Js.T @ r
-            while True:
-                step_s = -np.linalg.solve(A + lam * np.diag(np.diag(A)), gvec)
-                trial = theta.copy()
-                trial[free] += step_s / D
-                r2, J2 = evaluate(trial, sd)
-                cost2 = float(r2 @ r2)
-                if np.isfinite(cost2) and cost2 <= cost:
-                    break
-                lam *= 10.0
-                if lam > 1e12:
-                    break
-            if not (np.isfinite(cost2) and cost2 <= cost):
-                converged = float(np.max(np.abs(step_s))) < 1e-6
-                break
-            theta, r, J = trial, r2, J2
-            small = float(np.max(np.abs(step_s))) < 1e-9 or cost - cost2 <= 1e-14 * max(cost, 1)
-            cost = cost2
-            lam = max(lam / 10.0, 1e-12)
-            if small:
-                converged = True
-                break
-    D = np.sqrt(np.sum(J**2, axis=0))
-    D[D == 0] = 1.0
-    Js = J / D
-    cov_free = np.linalg.inv(Js.T @ Js) / np.outer(D, D)
-    dof = int(r.size - free.size)
-    chi2 = float(r @ r)
-    scale = 1.0
-    if dof > 0 and stats.chi2_sf(chi2, dof) < chi2_p_warn:
-        msg = (f"joint thermal fit: residuals sit above the noise (χ²/dof = {chi2 / dof:.3g}); "
-               "temperature lag, hysteresis, or a model order too low?")
-        warnings.warn(msg, FitQualityWarning, stacklevel=2)
-        notes.append(msg)
-        if scale_covariance:
-            scale = chi2 / dof
+            sd = _norm_sd(theta, d, P)  # re-weighted between passes
+
+            def evaluate(th: NDArray[np.float64], sd: NDArray[np.float64] = sd
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                r, J = _residuals_norm(th, d, P, sd)
+                return r, J[:, free]
+
+        theta, r, J, n_it, converged = _lm_pass(evaluate, theta, free, max_iterations)
+        it_total += n_it
+    cov, chi2, dof, scale, notes = _laplace(r, J, free, chi2_p_warn=chi2_p_warn,
+                                            scale_covariance=scale_covariance)
     if not converged:
-        msg = "joint thermal fit: Levenberg–Marquardt did not converge"
+        notes.append("joint thermal fit: Levenberg–Marquardt did not converge")
+    for msg in notes:
         warnings.warn(msg, FitQualityWarning, stacklevel=2)
-        notes.append(msg)
-    cov = np.zeros((_NT, _NT))
-    cov[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T) * scale
     return JointFit(
         terms=theta.reshape(_NC, model.N_TERMS),
         covariance=cov,

@@ -366,34 +366,6 @@ class FitSettings(Protocol):
         ...
 
 
-def _fit_info(fit: ThermalFit, topts: ThermalOptions, windows: Sequence[StaticWindow],
-              caught: Sequence[warnings.WarningMessage]) -> dict[str, Any]:
-    """The coefficient file's ``fit`` of a thermal fit (JSON-ready)."""
-    info: dict[str, Any] = {
-        "estimate": fit.estimate,
-        "mode": "bias-only" if topts.bias_only else "full",
-        "grouping": fit.grouping,
-        "n_recordings": len({(w.source, w.recording) for w in windows}),
-        "n_temperatures": len(fit.groups),
-        "windows_used": len(fit.windows_used),
-        "order": {n: o for n, o in zip(model.COEFF_NAMES, fit.orders, strict=True)},
-        "groups": fit.group_rows(),
-        "band": fit.band,
-        "warnings": list(dict.fromkeys(str(w.message) for w in caught)),
-    }
-    if fit.posteriors:
-        info["mcmc"] = {n: p.diagnostics() for n, p in fit.posteriors.items()}
-        info["mcmc_rules"] = {"tau_factor": topts.tau_factor, "max_steps": topts.max_steps,
-                              "burn_in": "2·max τ", "thin": "max(1, min τ / 2)",
-                              "extra_scatter": topts.extra_scatter}
-    if fit.joint is not None:
-        info["joint"] = fit.joint.diagnostics()
-    norm = np.concatenate([f.norm_residual_mg for f in fit.stage1])
-    info["norm_residual_mg_rms"] = float(np.sqrt(np.mean(norm**2)))
-    info.update(fit.extra)
-    return info
-
-
 def calibration_from_windows(
     windows: Sequence[StaticWindow], rec0: Recording, opts: FitSettings, *,
     provenance: dict[str, Any],
@@ -425,7 +397,14 @@ def calibration_from_windows(
                      progress=opts.progress)
     for w in caught:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    info = _fit_info(fit, topts, windows, caught)
+    info = fit.diagnostics(
+        mode="bias-only" if topts.bias_only else "full",
+        n_recordings=len({(w.source, w.recording) for w in windows}),
+        warnings=[str(w.message) for w in caught],
+        mcmc_rules={"tau_factor": topts.tau_factor, "max_steps": topts.max_steps,
+                    "burn_in": "2·max τ", "thin": "max(1, min τ / 2)",
+                    "extra_scatter": topts.extra_scatter},
+    )
     if fit.posteriors and topts.samples:
         write_samples(topts.samples, fit.posterior(rec0.sensor_id))
         info["samples_file"] = Path(topts.samples).name

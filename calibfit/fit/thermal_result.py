@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from calibfit.core import model
 from calibfit.fit.grouping import TemperatureGroup, temperatures
 from calibfit.fit.joint import JointFit
 from calibfit.fit.tumble import TumbleFit
@@ -86,6 +88,43 @@ class ThermalFit:
                 "norm_residual_mg_rms": float(np.sqrt(np.mean(f.norm_residual_mg**2))),
             })
         return rows
+
+    def diagnostics(self, *, mode: str, n_recordings: int, warnings: Sequence[str],
+                    mcmc_rules: Mapping[str, Any]) -> dict[str, Any]:
+        """JSON-ready diagnostics for the coefficient file's ``fit``.
+
+        Parameters
+        ----------
+        mode : str
+            'full' or 'bias-only'.
+        n_recordings : int
+            Recordings the windows came from.
+        warnings : sequence of str
+            Every warning of the fit (repeats are dropped).
+        mcmc_rules : mapping
+            The convergence rules, recorded with the MCMC diagnostics.
+        """
+        info: dict[str, Any] = {
+            "estimate": self.estimate,
+            "mode": mode,
+            "grouping": self.grouping,
+            "n_recordings": n_recordings,
+            "n_temperatures": len(self.groups),
+            "windows_used": len(self.windows_used),
+            "order": {n: o for n, o in zip(model.COEFF_NAMES, self.orders, strict=True)},
+            "groups": self.group_rows(),
+            "band": self.band,
+            "warnings": list(dict.fromkeys(warnings)),
+        }
+        if self.posteriors:
+            info["mcmc"] = {n: p.diagnostics() for n, p in self.posteriors.items()}
+            info["mcmc_rules"] = dict(mcmc_rules)
+        if self.joint is not None:
+            info["joint"] = self.joint.diagnostics()
+        norm = np.concatenate([f.norm_residual_mg for f in self.stage1])
+        info["norm_residual_mg_rms"] = float(np.sqrt(np.mean(norm**2)))
+        info.update(self.extra)
+        return info
 
     def posterior(self, sensor_id: str = "") -> Posterior:
         """The stage-2 posterior as the samples file holds it (with the stage-1 values)."""
