@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
-from calibfit.core.gravity import STANDARD_GRAVITY
+from calibfit.core.gravity import MG, STANDARD_GRAVITY
 
 __all__ = [
     "COUNTS_PER_G",
@@ -29,8 +29,6 @@ __all__ = [
     "nominal_scale",
 ]
 
-#: One milli-g in m/s².
-MG: Final = STANDARD_GRAVITY * 1e-3
 #: Nominal sensitivity of the simulated ±16 g, 16-bit part: counts per g.
 COUNTS_PER_G: Final = 2048.0
 #: ΔT at which the quadratic and cubic terms are sized against the linear one, °C.

@@ -19,6 +19,7 @@ import pytest
 
 import data_synth as ds
 from calibfit.app import batch
+from calibfit.app.batch import unit as batch_unit
 from calibfit.app.pipeline import FitOptions, file_sha256, fit_files
 from calibfit.io.coefficients import calibration_to_dict, read_coefficients
 from calibfit.io.hdf5 import write_hdf5
@@ -210,25 +211,22 @@ def test_planted_outlier_unit_is_flagged(client, tmp_path):
     assert "PLANTED" in (tmp_path / "out" / "fleet.html").read_text(encoding="utf-8")
 
 
-def test_report_unavailable_or_failing_keeps_the_coefficients(monkeypatch, tmp_path):
+def test_report_failing_keeps_the_coefficients(monkeypatch, tmp_path):
     units = tmp_path / "in"
     units.mkdir()
     _unit(units, 0, "rig6")
     (spec,) = batch.scan_inputs([units])
     out = tmp_path / "out"
     opts = batch.unit_options(FitOptions(), out / spec.folder, None)
-    monkeypatch.setattr(batch, "report_writer", lambda: None)
-    res = batch.fit_unit(spec, opts, str(out), report=True)
-    assert res.status == "ok" and res.report.startswith("unavailable:")
-    assert (out / spec.folder / "coefficients.json").is_file()
-    assert not (out / spec.folder / "report.html").exists()
 
     def broken(*args, **kwargs):
         raise RuntimeError("no figure today")
 
+    (out / spec.folder).mkdir(parents=True)
     (out / spec.folder / "report.html").write_text("old report")
-    monkeypatch.setattr(batch, "report_writer", lambda: broken)
+    monkeypatch.setattr(batch_unit, "write_report", broken)
     res = batch.fit_unit(spec, opts, str(out), report=True)
+    assert (out / spec.folder / "coefficients.json").is_file()
     assert res.status == "ok"
     assert res.report == "failed: internal error: RuntimeError: no figure today"
     assert not (out / spec.folder / "report.html").exists()  # it described older coefficients

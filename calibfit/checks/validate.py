@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning, ExtrapolationWarning
-from calibfit.core.gravity import STANDARD_GRAVITY
+from calibfit.core.gravity import MG
 from calibfit.core.options import AcceptanceLimits
 from calibfit.core.recording import Recording
 from calibfit.windows.static import StaticWindow, WindowOptions
@@ -58,9 +58,6 @@ __all__ = [
     "validate_windows",
     "window_accel",
 ]
-
-#: One milli-g in m/s².
-MG = STANDARD_GRAVITY * 1e-3
 
 
 @dataclass(frozen=True)

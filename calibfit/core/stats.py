@@ -7,34 +7,41 @@ import in a third of that.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, TypeAlias
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
+    from numpy.typing import NDArray
+
+#: A number or an array of them (the functions broadcast like numpy ufuncs).
+Real: TypeAlias = "float | NDArray[np.float64]"
 
 __all__ = ["chi2_isf", "chi2_ppf", "chi2_sf", "f_sf"]
 
 
-def chi2_sf(x: Any, dof: Any) -> Any:
+def chi2_sf(x: Real, dof: Real) -> Real:
     """``P(χ²(dof) > x)`` (``scipy.stats.chi2.sf``)."""
-    from scipy import special
+    from scipy import special  # heavy (~0.3 s): on the first test, not on import
 
     return special.gammaincc(0.5 * dof, 0.5 * x)
 
 
-def chi2_isf(p: Any, dof: Any) -> Any:
+def chi2_isf(p: Real, dof: Real) -> Real:
     """``x`` with ``P(χ²(dof) > x) = p`` (``scipy.stats.chi2.isf``)."""
-    from scipy import special
+    from scipy import special  # heavy (~0.3 s): on the first test, not on import
 
     return 2.0 * special.gammainccinv(0.5 * dof, p)
 
 
-def chi2_ppf(q: Any, dof: Any) -> Any:
+def chi2_ppf(q: Real, dof: Real) -> Real:
     """``x`` with ``P(χ²(dof) ≤ x) = q`` (``scipy.stats.chi2.ppf``)."""
-    from scipy import special
+    from scipy import special  # heavy (~0.3 s): on the first test, not on import
 
     return 2.0 * special.gammaincinv(0.5 * dof, q)  # exact in the lower tail too
 
 
-def f_sf(x: Any, dfn: Any, dfd: Any) -> Any:
+def f_sf(x: Real, dfn: Real, dfd: Real) -> Real:
     """``P(F(dfn, dfd) > x)`` (``scipy.stats.f.sf``)."""
-    from scipy import special
+    from scipy import special  # heavy (~0.3 s): on the first test, not on import
 
     return special.fdtrc(dfn, dfd, x)

@@ -20,6 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core import model
+from calibfit.core.errors import IdentifiabilityError
+from calibfit.windows.static import StaticWindow
 
 __all__ = [
     "FREE_KNOWN",
@@ -153,7 +155,7 @@ def fisher(
     return F
 
 
-def check_covariances(windows: Sequence[object]) -> None:
+def check_covariances(windows: Sequence[StaticWindow]) -> None:
     """Refuse windows whose mean has no usable covariance (it cannot be weighted).
 
     A zero variance on an axis means the axis did not change over the whole
@@ -168,12 +170,10 @@ def check_covariances(windows: Sequence[object]) -> None:
     ------
     IdentifiabilityError
     """
-    from calibfit.core.errors import IdentifiabilityError
-
     if not windows:
         return
-    means = np.array([w.mean for w in windows], dtype=float)  # type: ignore[attr-defined]
-    covs = np.array([w.cov_mean for w in windows], dtype=float)  # type: ignore[attr-defined]
+    means = np.array([w.mean for w in windows], dtype=float)
+    covs = np.array([w.cov_mean for w in windows], dtype=float)
     bad_mean = ~np.all(np.isfinite(means), axis=1)
     diag = np.diagonal(covs, axis1=1, axis2=2)
     ok = np.all(np.isfinite(covs), axis=(1, 2)) & np.all(diag > 0, axis=1) & ~bad_mean
@@ -189,7 +189,7 @@ def check_covariances(windows: Sequence[object]) -> None:
               "recording": getattr(w, "recording", None), "field": "raw"}
     if bad_mean[i]:
         raise IdentifiabilityError(
-            f"static window {w.key} has a non-finite mean", **where_  # type: ignore[attr-defined]
+            f"static window {w.key} has a non-finite mean", **where_
         )
     axes = [a for a, d in zip("xyz", diag[i], strict=True) if not (np.isfinite(d) and d > 0)]
     what = (
@@ -198,7 +198,7 @@ def check_covariances(windows: Sequence[object]) -> None:
         else "the three axes move together exactly (a singular covariance)"
     )
     raise IdentifiabilityError(
-        f"static window {w.key}: {what}, so its noise cannot be "  # type: ignore[attr-defined]
+        f"static window {w.key}: {what}, so its noise cannot be "
         "estimated (a stuck or saturated axis, or noise below the output resolution)",
         **where_,
     )

@@ -75,8 +75,7 @@ def solve_unknown(design: Design, x0: _F, d0: _F | None = None) -> tuple[_F, _F,
         The last least-squares pass succeeded *and* the re-weighting settled
         (a step below 1e-10 of every coefficient's magnitude).
     """
-    # scipy.optimize takes a third of a second to import; only this solver needs it
-    from scipy.optimize import least_squares
+    from scipy.optimize import least_squares  # heavy (~0.3 s): only this solver needs it
 
     free = design.free
     p = np.concatenate([x0, np.zeros(design.drift.n) if d0 is None else d0])

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning
+from calibfit.core.gravity import MG
 
 __all__ = [
     "MG",
@@ -45,8 +46,6 @@ __all__ = [
     "nominal_scale",
 ]
 
-#: 1 mg in m/s².
-MG: Final = 9.80665e-3
 #: Raw-unit spellings taken to mean the driver already outputs m/s².
 _MS2_UNITS: Final = ("m/s^2", "m/s2", "m s^-2", "m s-2", "m/s/s")
 

@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
+from calibfit.core.gravity import MG
 
 __all__ = [
     "MG",
@@ -32,8 +33,6 @@ __all__ = [
     "window_residuals",
 ]
 
-#: One milli-g in m/s².
-MG: Final = 9.80665e-3
 #: Two-sided 95 % quantile of the standard normal distribution.
 Z95: Final = 1.959963984540054
 
