@@ -28,6 +28,8 @@ from scipy import stats
 
 from calibfit.core import model
 from calibfit.core.errors import FitQualityWarning, IdentifiabilityError
+from calibfit.core.gravity import MG, STANDARD_GRAVITY
+from calibfit.core.sensor import ACCELEROMETER, FieldReference, Sensor
 from calibfit.fit.design import Design, check_identifiable
 from calibfit.fit.fisher import FREE_KNOWN, FREE_UNKNOWN, fisher
 from calibfit.fit.outliers import studentized
@@ -638,6 +640,46 @@ def test_bias_drift_needs_enough_poses() -> None:
           for i, w in enumerate(ws)]  # fmt: skip
     with pytest.raises(IdentifiabilityError, match="bias drift"):
         fit_tumble(ws, TumbleOptions(bias_drift="linear"))
+
+
+
+# ----------------------------------------------------------------- sensor
+#: An accelerometer that reports its residuals in µg: the same field, another residual unit.
+_MICRO_G = Sensor("accelerometer", FieldReference(name="gravity", units="m/s^2",
+                                                  nominal=STANDARD_GRAVITY, residual_unit="ug",
+                                                  residual_scale=MG * 1e-3))  # fmt: skip
+
+
+def test_the_sensor_is_a_parameter_of_the_fit() -> None:
+    """The reference field enters as a Sensor: the accelerometer by default, and its
+    residual unit is the one the residuals and the drift are reported in.
+
+    With known orientation the GLS solution does not depend on the field's
+    units at all, so the coefficients are equal bit for bit and the covariance
+    to rounding (the drift terms are scaled by the unit before the inversion);
+    the residuals scale by exactly 1000 (mg → µg), and the drift rates are
+    reported per µg under keys named after the unit.
+    """
+    rng = np.random.default_rng(306)
+    truth = draw_unit(rng)
+    rate = rng.normal(size=3) * 0.01 * 1e-3 * G0 * np.abs(truth[6:9])
+    ws = _drifting_windows(truth, dirs26(), rng, rate)
+    opts = TumbleOptions(bias_drift="linear", drop_outliers=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FitQualityWarning)
+        acc = fit_tumble(ws, opts)
+        micro = fit_tumble(ws, opts, sensor=_MICRO_G)
+    assert acc.sensor is ACCELEROMETER and micro.sensor is _MICRO_G
+    np.testing.assert_array_equal(micro.values, acc.values)
+    np.testing.assert_allclose(micro.covariance, acc.covariance, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(micro.norm_residual_mg, 1e3 * acc.norm_residual_mg, rtol=1e-12)
+    np.testing.assert_allclose(micro.reference_residual_mg, 1e3 * acc.reference_residual_mg,
+                               rtol=1e-12)
+    d_acc = acc.diagnostics()["bias_drift"]["recordings"]["sim"]
+    d_micro = micro.diagnostics()["bias_drift"]["recordings"]["sim"]
+    assert set(d_micro) == {"raw_per_s", "raw_per_s_std", "ug_per_s", "ug_per_s_std"}
+    np.testing.assert_allclose(d_micro["ug_per_s"], 1e3 * np.array(d_acc["mg_per_s"]),
+                               rtol=1e-12)
 
 
 # ----------------------------------------------------------------- convergence

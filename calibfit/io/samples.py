@@ -249,7 +249,7 @@ def _check_header(fh: Any, path: Path) -> None:
                             file=path, field="format")  # fmt: skip
     version = fh.attrs.get("format_version")
     if version != FORMAT_VERSION:
-        raise CalibfitError(f"has format_version {version!r}; this calibfit reads version "
+        raise CalibfitError(f"has format_version {_text(version)}; this calibfit reads version "
                             f"{FORMAT_VERSION}", file=path, field="format_version")  # fmt: skip
     for key in ("groups/temperature_c", "groups/values", "groups/std", "posterior"):
         if key not in fh:
@@ -315,12 +315,13 @@ def load_posterior(path: str | os.PathLike[str]) -> Posterior | None:
         raise CalibfitError(f"is not a readable HDF5 samples file ({reason})", file=p) from None
     with fh:
         _check_header(fh, p)
-        coeffs = {}
-        for name, g in fh["posterior"].items():
+        root = fh["posterior"]
+        for name, g in root.items():
             if name not in model.COEFF_NAMES or not isinstance(g, h5py.Group):
                 raise CalibfitError("is not a coefficient's posterior", file=p,
                                     field=f"posterior/{name}")  # fmt: skip
-            coeffs[name] = _read_coefficient(g, name, p)
+        coeffs = {name: _read_coefficient(root[name], name, p)
+                  for name in model.COEFF_NAMES if name in root}  # in COEFF_NAMES order
         return Posterior(
             coefficients=coeffs,
             group_temperature_c=np.asarray(fh["groups/temperature_c"][()], dtype=float),

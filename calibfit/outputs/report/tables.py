@@ -120,7 +120,7 @@ def _mcmc_intervals(fit: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
     """Credible 95 % intervals stored by the MCMC fit, by ``NAME.k`` (may be empty).
 
     Reads ``fit['mcmc'][NAME]`` with ``parameters`` (``NAME.k``), ``q025`` and
-    ``q975`` (:meth:`calibfit.fit.mcmc.Posterior.diagnostics`).
+    ``q975`` (:meth:`calibfit.io.samples.CoefficientPosterior.diagnostics`).
     """
     out: dict[str, tuple[float, float]] = {}
     mc = fit.get("mcmc")
