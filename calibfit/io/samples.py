@@ -32,7 +32,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +40,9 @@ from numpy.typing import NDArray
 from calibfit.core import model
 from calibfit.core.errors import CalibfitError
 from calibfit.io.atomic import atomic_path
+
+if TYPE_CHECKING:  # pragma: no cover
+    import h5py
 
 __all__ = [
     "FORMAT",
@@ -237,11 +240,11 @@ def write_samples(path: str | os.PathLike[str], posterior: Posterior) -> None:
             pg.attrs["cov_wls"] = p.cov_wls
 
 
-def _text(x: Any) -> str:
+def _text(x: object) -> str:
     return x.decode("utf-8", errors="replace") if isinstance(x, bytes) else str(x)
 
 
-def _check_header(fh: Any, path: Path) -> None:
+def _check_header(fh: h5py.File, path: Path) -> None:
     fmt = _text(fh.attrs.get("format", ""))
     if fmt != FORMAT:
         raise CalibfitError(f"is not a calibfit samples file (format {fmt!r}, expected "
@@ -256,7 +259,7 @@ def _check_header(fh: Any, path: Path) -> None:
             raise CalibfitError("is damaged: missing", file=path, field=key)
 
 
-def _read_coefficient(g: Any, name: str, path: Path) -> CoefficientPosterior:
+def _read_coefficient(g: h5py.Group, name: str, path: Path) -> CoefficientPosterior:
     where = f"posterior/{name}"
     try:
         samples = np.asarray(g["samples"][()], dtype=float)

@@ -100,7 +100,7 @@ def unit_options(base: FitOptions, folder: Path, seed: int | None, *,
     return dataclasses.replace(base, seed=seed, progress=False, thermal=thermal)
 
 
-def _first(*values: Any) -> float | None:
+def _first(*values: object) -> float | None:
     for v in values:
         if isinstance(v, int | float) and not isinstance(v, bool):
             return float(v)
@@ -239,7 +239,7 @@ def fit_unit(
                       seconds=time.perf_counter() - t0, **base)  # fmt: skip
 
 
-def _json_roundtrip(obj: Any) -> Any:
+def _json_roundtrip(obj: object) -> Any:
     return json.loads(json.dumps(jsonable(obj)))  # the writer's own conversion
 
 
