@@ -328,7 +328,7 @@ def test_thermal_mcmc_unit_matches_single_fit_with_its_seed(client, tmp_path):
                             temperatures=(-20.0, 10.0, 40.0, 70.0))  # fmt: skip
     ds.write_scenario(scen, units / "thermal.h5")
     out = tmp_path / "out"
-    opts = FitOptions(thermal={"samples": None})
+    opts = FitOptions()
     res = batch.fit_fleet([units], out, opts, seed=SEED, client=client, progress=False,
                           report=False)  # fmt: skip
     (u,) = res.units

@@ -280,5 +280,5 @@ def test_thermal_path_on_random_groups(terms, n_groups, data) -> None:
     estimate = data.draw(st.sampled_from(["auto", "two-stage", "joint"]))
     order = data.draw(st.sampled_from(["auto", "auto-bic", 1, 3]))
     opts = FitOptions(windows=_WINDOWS, mcmc=False, progress=False,
-                      thermal={"estimate": estimate, "order": order})
+                      thermal=thermal.ThermalOptions(estimate=estimate, order=order))
     check_calibration(result_or_calibfit_error(_fit_recordings_quiet, recs, opts))

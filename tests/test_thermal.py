@@ -76,12 +76,12 @@ def test_grouping_plateaus_and_bins(plateaus) -> None:
     assert grouping == "bins"
     assert sum(len(g.windows) for g in bins) == len(windows)
     assert all(g.high_c - g.low_c < 30 for g in bins)
-    assert wants_thermal(windows, {})
-    assert not wants_thermal(windows, {"enabled": False})
+    assert wants_thermal(windows, ThermalOptions())
+    assert not wants_thermal(windows, ThermalOptions(enabled=False))
     one = groups[3].windows
-    assert not wants_thermal(one, {})
+    assert not wants_thermal(one, ThermalOptions())
     nan_t = tuple(dataclasses.replace(w, temperature_c=float("nan")) for w in windows)
-    assert not wants_thermal(nan_t, {})
+    assert not wants_thermal(nan_t, ThermalOptions())
 
 
 @pytest.mark.parametrize("estimate", ["two-stage", "joint"])
@@ -178,7 +178,8 @@ def test_single_orientation_refused_and_bias_only() -> None:
         fit_recordings(sc.recordings, FitOptions(seed=1))
     with warnings.catch_warnings():
         warnings.simplefilter("error", FitQualityWarning)
-        cal = fit_recordings(sc.recordings, FitOptions(seed=1, thermal={"bias_only": True}))
+        cal = fit_recordings(sc.recordings,
+                             FitOptions(seed=1, thermal=ThermalOptions(bias_only=True)))
     assert cal.fit["mode"] == "bias-only" and cal.uncertainty_method == "mcmc"
     assert cal.fit["n_temperatures"] == 7
     assert np.all(cal.terms[:9, 1:] == 0)  # M, S constant

@@ -26,10 +26,8 @@ from scipy import stats
 from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
 from calibfit.checks.holdout import (
     HoldoutSpec,
-    add_holdout_arguments,
     cross_validate_temperatures,
     format_cross_validation,
-    holdout_from_args,
     split_windows,
 )
 from calibfit.checks.validate import (
@@ -39,6 +37,7 @@ from calibfit.checks.validate import (
     group_temperatures,
     validate_windows,
 )
+from calibfit.cli.commands.fit import add_holdout_arguments, holdout_from_args
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, ExtrapolationWarning

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from calibfit.core.errors import CalibfitError, RecordingError
+from calibfit.core.options import FitOptions, as_record
 from calibfit.outputs.fleet import (
     COEFFS_NAME,
     DEFAULT_OUTLIER_Z,
@@ -155,12 +156,12 @@ def unit_seed(seed: int | None, sensor_id: str) -> int | None:
     return int(ss.generate_state(1, dtype=np.uint64)[0] >> np.uint64(11))
 
 
-def unit_options(base: Any, folder: Path, seed: int | None, *, samples: bool = True) -> Any:
-    """The :class:`~calibfit.app.pipeline.FitOptions` of one unit.
+def unit_options(base: FitOptions, folder: Path, seed: int | None, *,
+                 samples: bool = True) -> FitOptions:
+    """The :class:`~calibfit.core.options.FitOptions` of one unit.
 
-    ``base`` with the unit's seed, progress bars off and (when the thermal
-    options have a ``samples`` entry and ``samples`` is true) the MCMC
-    samples file ``<folder>/coefficients.samples.h5``.
+    ``base`` with the unit's seed, progress bars off and the MCMC samples
+    file ``<folder>/coefficients.samples.h5`` (none when ``samples`` is false).
 
     Parameters
     ----------
@@ -176,9 +177,8 @@ def unit_options(base: Any, folder: Path, seed: int | None, *, samples: bool = T
     -------
     FitOptions
     """
-    thermal = dict(base.thermal)
-    if "samples" in thermal:
-        thermal["samples"] = str(folder / SAMPLES_NAME) if samples else None
+    thermal = dataclasses.replace(base.thermal,
+                                  samples=str(folder / SAMPLES_NAME) if samples else None)
     return dataclasses.replace(base, seed=seed, progress=False, thermal=thermal)
 
 
@@ -524,7 +524,7 @@ def up_to_date(
     if (
         cal.sensor_id != spec.sensor_id
         or [h for _, h in stored] != [h for _, h in inputs]
-        or prov.get("options") != _json_roundtrip(dataclasses.asdict(options))
+        or prov.get("options") != _json_roundtrip(as_record(options))
         or prov.get("seed") != options.seed
     ):
         return None
@@ -675,8 +675,6 @@ def fit_fleet(
         After cancelling the work and removing temporaries; units already
         finished keep their (whole) files, the fleet files are not written.
     """
-    from calibfit.app.pipeline import FitOptions
-
     out = Path(os.path.abspath(outdir))
     if out.exists() and not out.is_dir():
         raise CalibfitError("output exists and is not a folder", file=outdir)
@@ -721,7 +719,7 @@ def fit_fleet(
     fleet = FleetResult(out, results, flags, float(outlier_z), tuple(notes))
     if write:
         out.mkdir(exist_ok=True)
-        meta = {"seed": seed, "options": dataclasses.asdict(base), "force": force,
+        meta = {"seed": seed, "options": as_record(base), "force": force,
                 "inputs": [str(i) for i in inputs]}  # fmt: skip
         write_fleet(fleet, meta)
     return fleet

@@ -10,7 +10,6 @@ import hashlib
 import os
 import warnings
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +18,9 @@ import numpy as np
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning
+from calibfit.core.options import FitOptions, as_record
 from calibfit.core.recording import Recording
-from calibfit.fit.tumble import TumbleFit, TumbleOptions, fit_tumble
+from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import read_recordings
 from calibfit.windows.static import StaticWindow, WindowOptions, find_windows
@@ -36,39 +36,6 @@ __all__ = [
     "fit_recordings",
     "fit_windows",
 ]  # fmt: skip
-
-
-@dataclass(frozen=True)
-class FitOptions:
-    """Everything ``calibfit fit`` can be told.
-
-    Parameters
-    ----------
-    windows : WindowOptions
-        Static-window detection and statistics.
-    tumble : TumbleOptions
-        Orientation, outlier handling, covariance scaling.
-    thermal : dict
-        Options of the thermal fit (see :mod:`calibfit.fit.thermal`).
-    mcmc : bool
-        Thermal uncertainty by emcee (True) or Laplace (False, ``--no-mcmc``).
-    seed : int or None
-        Seed of every random draw (MCMC).
-    progress : bool
-        Show progress bars (only on a terminal).
-    holdout : calibfit.checks.holdout.HoldoutSpec or None
-        Static windows held out of the fit and validated on
-        (``--holdout-every``, ``--holdout-labels``, ``--holdout-temperatures``);
-        the result goes to the coefficient file's ``fit.holdout``.
-    """
-
-    windows: WindowOptions = field(default_factory=WindowOptions)
-    tumble: TumbleOptions = field(default_factory=TumbleOptions)
-    thermal: dict = field(default_factory=dict)
-    mcmc: bool = True
-    seed: int | None = None
-    progress: bool = True
-    holdout: Any = None
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -276,7 +243,7 @@ def fit_found_windows(
         fit_ws, held = split_windows(fit_ws, opts.holdout)
     prov = {
         "calibfit_version": __version__,
-        "options": _options_dict(opts),
+        "options": as_record(opts),
         "seed": opts.seed,
         "recordings": [r.name for r in sensors],
         **(provenance or {}),
@@ -357,10 +324,6 @@ def _window_row(i: int, w: StaticWindow, fit: TumbleFit) -> dict[str, Any]:
             None if fit.reference_residual_mg is None else float(fit.reference_residual_mg[i])
         ),
     }
-
-
-def _options_dict(opts: FitOptions) -> dict[str, Any]:
-    return asdict(opts)
 
 
 def fit_files(

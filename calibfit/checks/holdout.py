@@ -17,20 +17,19 @@ its top level stays light (numpy and the fits are imported where used).
 
 from __future__ import annotations
 
-import argparse
 import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
-from calibfit.cli.commands._common import float_list, int_at_least, positive_float
 from calibfit.core.errors import CalibfitError
+from calibfit.core.options import HoldoutSpec
 
 if TYPE_CHECKING:  # pragma: no cover
-    from calibfit.app.pipeline import FitOptions
     from calibfit.checks.validate import AcceptanceLimits, ValidationResult
     from calibfit.core.calibration import Calibration
+    from calibfit.core.options import FitOptions
     from calibfit.core.recording import Recording
     from calibfit.windows.static import StaticWindow
 
@@ -38,64 +37,11 @@ __all__ = [
     "CrossValidation",
     "CrossValidationFold",
     "HoldoutSpec",
-    "add_holdout_arguments",
     "attach_holdout",
     "cross_validate_temperatures",
     "format_cross_validation",
-    "holdout_from_args",
     "split_windows",
 ]
-
-
-@dataclass(frozen=True)
-class HoldoutSpec:
-    """Which static windows to hold out of a fit.
-
-    A window is held out when any of the rules picks it.
-
-    Parameters
-    ----------
-    every : int or None
-        Every k-th window (the k-th, 2k-th, … in the order the windows were
-        found: files, recordings, time), k ≥ 2.
-    labels : tuple of int
-        Windows of these pose labels (every visit, at every temperature).
-    temperatures : tuple of float
-        Windows within ``tolerance_c`` of these temperatures (whole plateaus).
-    tolerance_c : float
-        °C.
-    """
-
-    every: int | None = None
-    labels: tuple[int, ...] = ()
-    temperatures: tuple[float, ...] = ()
-    tolerance_c: float = 2.0
-
-    def __post_init__(self) -> None:
-        if self.every is not None and (isinstance(self.every, bool) or int(self.every) != self.every
-                                       or self.every < 2):
-            raise CalibfitError(f"must be an integer ≥ 2, got {self.every!r}",
-                                field="--holdout-every")
-        if any(int(x) != x or x < 0 for x in self.labels):
-            raise CalibfitError(f"labels must be integers ≥ 0, got {list(self.labels)}",
-                                field="--holdout-labels")
-        if any(not math.isfinite(t) for t in self.temperatures):
-            raise CalibfitError("temperatures must be finite", field="--holdout-temperatures")
-        if not (math.isfinite(self.tolerance_c) and self.tolerance_c > 0):
-            raise CalibfitError(f"must be a positive number, got {self.tolerance_c!r}",
-                                field="--holdout-tolerance")
-        object.__setattr__(self, "labels", tuple(int(x) for x in self.labels))
-        object.__setattr__(self, "temperatures", tuple(float(t) for t in self.temperatures))
-
-    @property
-    def empty(self) -> bool:
-        """True when nothing is held out."""
-        return self.every is None and not self.labels and not self.temperatures
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready."""
-        return {"every": self.every, "labels": list(self.labels),
-                "temperatures_c": list(self.temperatures), "tolerance_c": self.tolerance_c}
 
 
 def split_windows(
@@ -202,62 +148,6 @@ def attach_holdout(
     if result.warnings:
         fit["warnings"] = [*fit.get("warnings", []), *result.warnings]
     return replace(cal, fit=fit)
-
-
-# ------------------------------------------------------------------ command line
-def _int_list(text: str) -> tuple[int, ...]:
-    try:
-        out = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        msg = f"must be comma-separated integers, got {text!r}"
-        raise argparse.ArgumentTypeError(msg) from None
-    if not out or any(x < 0 for x in out):
-        raise argparse.ArgumentTypeError(f"must be labels ≥ 0, got {text!r}")
-    return out
-
-
-def add_holdout_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the held-out options of ``fit``.
-
-    ``--holdout-every K``, ``--holdout-labels L1,L2``, ``--holdout-temperatures
-    T1,T2`` and ``--holdout-tolerance DEG_C``; see :func:`holdout_from_args`.
-
-    Parameters
-    ----------
-    parser : argparse.ArgumentParser
-    """
-    g = parser.add_argument_group(
-        "held-out check", "keep some static windows out of the fit and validate on them "
-        "(reported in the coefficient file's fit.holdout)")
-    g.add_argument("--holdout-every", type=int_at_least(2), default=None, metavar="K",
-                   help="hold out every K-th static window (K ≥ 2)")
-    g.add_argument("--holdout-labels", type=_int_list, default=(), metavar="L1,L2,...",
-                   help="hold out every window of these pose labels")
-    g.add_argument("--holdout-temperatures", type=float_list(), default=(), metavar="T1,T2,...",
-                   help="hold out whole temperature plateaus (°C)")
-    g.add_argument("--holdout-tolerance", type=positive_float, default=2.0, metavar="DEG_C",
-                   help="a window belongs to a held-out plateau within this many °C (default 2)")
-
-
-def holdout_from_args(args: argparse.Namespace) -> HoldoutSpec | None:
-    """The :class:`HoldoutSpec` the parsed options ask for, or None.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed by a parser given :func:`add_holdout_arguments`.
-
-    Returns
-    -------
-    HoldoutSpec or None
-    """
-    spec = HoldoutSpec(
-        every=getattr(args, "holdout_every", None),
-        labels=tuple(getattr(args, "holdout_labels", ()) or ()),
-        temperatures=tuple(getattr(args, "holdout_temperatures", ()) or ()),
-        tolerance_c=float(getattr(args, "holdout_tolerance", 2.0)),
-    )
-    return None if spec.empty else spec
 
 
 # ------------------------------------------------------------- cross-validation

@@ -47,33 +47,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.errors import FitQualityWarning
+from calibfit.core.options import MCMCOptions
 
 __all__ = ["MCMCOptions", "Posterior", "sample_linear", "wls"]
-
-
-@dataclass(frozen=True)
-class MCMCOptions:
-    """How the stage-2 posteriors are sampled.
-
-    Parameters
-    ----------
-    n_walkers : int
-        Walkers per coefficient (at least twice the number of parameters).
-    initial_steps : int
-        Steps before the first convergence check.
-    tau_factor : float
-        The chain must be at least this many autocorrelation times long.
-    max_steps : int
-        Longest chain; beyond it the result is kept and flagged.
-    min_acceptance : float
-        Warn below this mean acceptance fraction.
-    """
-
-    n_walkers: int = 32
-    initial_steps: int = 800
-    tau_factor: float = 50.0
-    max_steps: int = 20000
-    min_acceptance: float = 0.1
 
 
 @dataclass(frozen=True)

@@ -33,11 +33,10 @@ soak gives cubic biases, with M and S constant from the base tumble (see
 
 from __future__ import annotations
 
-import argparse
 import sys
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -46,112 +45,29 @@ from numpy.typing import NDArray
 
 from calibfit.core import model
 from calibfit.core.errors import CalibfitError, FitQualityWarning, IdentifiabilityError
+from calibfit.core.options import FitOptions, ThermalOptions
 from calibfit.windows.static import StaticWindow
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.core.calibration import Calibration
     from calibfit.core.recording import Recording
     from calibfit.fit.joint import JointFit
-    from calibfit.fit.mcmc import MCMCOptions, Posterior
+    from calibfit.fit.mcmc import Posterior
     from calibfit.fit.tumble import TumbleFit, TumbleOptions
 
 __all__ = [
     "TemperatureGroup",
     "ThermalFit",
     "ThermalOptions",
-    "add_thermal_arguments",
     "calibration_from_windows",
     "fit_thermal",
     "group_windows",
-    "thermal_options",
-    "thermal_options_from_args",
     "wants_thermal",
     "write_samples",
 ]
 
-GROUPINGS = ("auto", "plateaus", "bins")
-ESTIMATES = ("auto", "two-stage", "joint")
-ORDERS = ("auto", "auto-bic", "0", "1", "2", "3")
 _NC = len(model.COEFF_NAMES)
 _NT = model.N_TERMS
-
-
-@dataclass(frozen=True)
-class ThermalOptions:
-    """Options of the thermal fit (``FitOptions.thermal`` as a typed object).
-
-    Parameters
-    ----------
-    enabled : bool
-        False (``--no-thermal``): always a constant-coefficient fit.
-    grouping : {'auto', 'plateaus', 'bins'}
-    plateau_gap_c : float
-        Neighbouring window temperatures further apart than this start a new plateau.
-    plateau_span_c : float
-        ``auto`` calls the data plateaus when no plateau spans more than this.
-    temperature_bin_c : float
-        Bin width for ramps.
-    order : {'auto', 'auto-bic'} or int
-    estimate : {'auto', 'two-stage', 'joint'}
-    extra_scatter : bool
-        Add an extra scatter term per coefficient to the stage-2 likelihood.
-    bias_only : bool
-        Base tumble plus single-orientation soak: thermal biases only.
-    samples : str or None
-        HDF5 file for the posterior samples (written when MCMC runs).
-    n_walkers, max_steps : int
-        MCMC walkers per coefficient and the longest chain.
-    tau_factor : float
-        Chains must be this many autocorrelation times long.
-    band_points : int
-        Temperatures of the recorded posterior band of C(T).
-    """
-
-    enabled: bool = True
-    grouping: str = "auto"
-    plateau_gap_c: float = 3.0
-    plateau_span_c: float = 5.0
-    temperature_bin_c: float = 10.0
-    order: str | int = "auto"
-    estimate: str = "auto"
-    extra_scatter: bool = False
-    bias_only: bool = False
-    samples: str | None = None
-    n_walkers: int = 32
-    max_steps: int = 20000
-    tau_factor: float = 50.0
-    band_points: int = 11
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any] | None) -> ThermalOptions:
-        """Build from ``FitOptions.thermal``, refusing unknown keys and bad values."""
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise CalibfitError(f"unknown thermal option(s) {', '.join(bad)}", field="thermal")
-        opts = cls(**d)
-        if opts.grouping not in GROUPINGS:
-            raise CalibfitError(f"must be one of {', '.join(GROUPINGS)}, got {opts.grouping!r}",
-                                field="--grouping")
-        if opts.estimate not in ESTIMATES:
-            raise CalibfitError(f"must be one of {', '.join(ESTIMATES)}, got {opts.estimate!r}",
-                                field="--estimate")
-        if str(opts.order) not in ORDERS:
-            raise CalibfitError(f"must be one of {', '.join(ORDERS)}, got {opts.order!r}",
-                                field="--order")
-        for name in ("plateau_gap_c", "plateau_span_c", "temperature_bin_c"):
-            v = getattr(opts, name)
-            if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
-                raise CalibfitError(f"must be a positive number, got {v!r}", field=name)
-        return opts
-
-    def mcmc_options(self) -> MCMCOptions:
-        """The :class:`calibfit.fit.mcmc.MCMCOptions` these options ask for."""
-        from calibfit.fit.mcmc import MCMCOptions
-
-        return MCMCOptions(n_walkers=self.n_walkers, max_steps=self.max_steps,
-                           tau_factor=self.tau_factor)
 
 
 @dataclass(frozen=True)
@@ -319,13 +235,13 @@ def group_windows(
     return grouping, tuple(groups)
 
 
-def wants_thermal(windows: Sequence[StaticWindow], thermal_options: dict[str, Any]) -> bool:
+def wants_thermal(windows: Sequence[StaticWindow], thermal_options: ThermalOptions) -> bool:
     """Whether the pipeline should fit a thermal model.
 
     Parameters
     ----------
     windows : sequence of StaticWindow
-    thermal_options : dict
+    thermal_options : ThermalOptions
         ``FitOptions.thermal``.
 
     Returns
@@ -334,7 +250,7 @@ def wants_thermal(windows: Sequence[StaticWindow], thermal_options: dict[str, An
         True when thermal fitting is enabled, every window has a temperature
         and the windows form at least two temperature groups.
     """
-    opts = ThermalOptions.from_dict(thermal_options)
+    opts = thermal_options
     if not opts.enabled or not windows:
         return False
     if not np.all(np.isfinite(_temps(windows))):
@@ -703,7 +619,8 @@ def write_samples(path: str | Path, fit: ThermalFit, *, sensor_id: str = "") -> 
 
 
 def calibration_from_windows(
-    windows: Sequence[StaticWindow], rec0: Recording, opts: Any, *, provenance: dict[str, Any]
+    windows: Sequence[StaticWindow], rec0: Recording, opts: FitOptions, *,
+    provenance: dict[str, Any]
 ) -> Calibration:
     """The thermal :class:`Calibration` of static windows at several temperatures.
 
@@ -712,7 +629,7 @@ def calibration_from_windows(
     windows : sequence of StaticWindow
     rec0 : Recording
         Any recording of the sensor (sensor_id, raw_units, B_D).
-    opts : calibfit.app.pipeline.FitOptions
+    opts : FitOptions
         Uses ``thermal``, ``tumble``, ``mcmc``, ``seed``, ``progress``.
     provenance : dict
 
@@ -722,7 +639,7 @@ def calibration_from_windows(
     """
     from calibfit.core.calibration import Calibration
 
-    topts = ThermalOptions.from_dict(opts.thermal)
+    topts = opts.thermal
     rng = np.random.default_rng(opts.seed)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -773,85 +690,6 @@ def calibration_from_windows(
         fit=info,
         provenance=provenance,
     )
-
-
-# ----------------------------------------------------------------------------- command line
-def add_thermal_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the thermal options of ``calibfit fit`` to ``parser``."""
-    d = ThermalOptions()
-    g = parser.add_argument_group("thermal fit (see docs/thermal.md)")
-    g.add_argument("--no-thermal", action="store_true",
-                   help="constant coefficients even when the data span several temperatures")
-    g.add_argument("--grouping", choices=GROUPINGS, default=d.grouping,
-                   help="how windows are grouped by sensor temperature: 'plateaus' (split at "
-                   "gaps), 'bins' (fixed width, for ramps), 'auto' (default: plateaus unless "
-                   "a plateau spans more than --plateau-span)")
-    g.add_argument("--temperature-bin", type=float, default=d.temperature_bin_c, metavar="C",
-                   help=f"bin width for ramps, °C (default {d.temperature_bin_c:g})")
-    g.add_argument("--plateau-gap", type=float, default=d.plateau_gap_c, metavar="C",
-                   help="temperature gap that separates plateaus, °C "
-                   f"(default {d.plateau_gap_c:g})")
-    g.add_argument("--plateau-span", type=float, default=d.plateau_span_c, metavar="C",
-                   help="widest plateau before 'auto' grouping calls the data a ramp, °C "
-                   f"(default {d.plateau_span_c:g})")
-    g.add_argument("--order", choices=ORDERS, default="auto",
-                   help="polynomial order in ΔT: 'auto' (default: 3, or groups − 1 with a "
-                   "warning), 'auto-bic' (per coefficient by BIC), or 0–3 (refused when "
-                   "there are too few temperatures)")
-    g.add_argument("--estimate", choices=ESTIMATES, default="auto",
-                   help="'two-stage' (tumble per temperature, then a polynomial per coefficient "
-                   "with MCMC), 'joint' (all terms on every window, Laplace covariance), "
-                   "'auto' (default: two-stage for plateaus, joint for ramps)")
-    g.add_argument("--extra-scatter", action="store_true",
-                   help="add an extra scatter term per coefficient to the stage-2 likelihood")
-    g.add_argument("--bias-only", action="store_true",
-                   help="base tumble + single-orientation soak: cubic biases, M and S constant")
-    g.add_argument("--samples", metavar="FILE.h5", default=None,
-                   help="HDF5 file for the MCMC samples (default: <output stem>.samples.h5)")
-    g.add_argument("--no-samples", action="store_true", help="do not write the samples file")
-    g.add_argument("--walkers", type=int, default=d.n_walkers, metavar="N",
-                   help=f"MCMC walkers per coefficient (default {d.n_walkers})")
-    g.add_argument("--max-steps", type=int, default=d.max_steps, metavar="N",
-                   help="longest MCMC chain before giving up with a warning "
-                   f"(default {d.max_steps})")
-
-
-def thermal_options_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """``FitOptions.thermal`` from the parsed arguments of :func:`add_thermal_arguments`."""
-    samples = getattr(args, "samples", None)
-    if samples is None and not getattr(args, "no_samples", False) and getattr(args, "output", None):
-        out = Path(args.output)
-        samples = str(out.with_name(out.stem + ".samples.h5"))
-    if getattr(args, "no_samples", False):
-        samples = None
-    if samples is not None:
-        folder = Path(samples).parent if str(Path(samples).parent) else Path(".")
-        if not folder.is_dir():
-            raise CalibfitError(f"folder {folder} of the samples file does not exist",
-                                file=samples, field="--samples")
-    order: str | int = args.order
-    if str(order) not in ("auto", "auto-bic"):
-        order = int(order)
-    out = {
-        "enabled": not args.no_thermal,
-        "grouping": args.grouping,
-        "temperature_bin_c": float(args.temperature_bin),
-        "plateau_gap_c": float(args.plateau_gap),
-        "plateau_span_c": float(args.plateau_span),
-        "order": order,
-        "estimate": args.estimate,
-        "extra_scatter": bool(args.extra_scatter),
-        "bias_only": bool(args.bias_only),
-        "samples": samples,
-        "n_walkers": int(args.walkers),
-        "max_steps": int(args.max_steps),
-    }
-    ThermalOptions.from_dict(out)  # refuse bad values before any work
-    return out
-
-
-#: The name :mod:`calibfit.cli.commands.fit` looks for.
-thermal_options = thermal_options_from_args
 
 
 # ----------------------------------------------------------------------------- bias-only

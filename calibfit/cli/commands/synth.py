@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 from typing import Any
-
-from calibfit.cli.commands._common import check_output_path
 
 HELP = "write synthetic recordings (OUT.h5) and their true coefficients (OUT.truth.json)"
 
@@ -136,7 +133,8 @@ def listing() -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Simulate the scenario and write its recordings and truth, each atomically."""
+    """Simulate and write the scenario (:func:`calibfit.app.jobs.synthesize`)."""
+    from calibfit.app.jobs import synthesize
     from calibfit.core.errors import CalibfitError
 
     if args.list:
@@ -144,37 +142,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.output:
         raise CalibfitError("-o OUT.h5 is required (or --list)", field="--output")
-    out = check_output_path(args.output)
-    from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
-
-    if args.scenario not in SCENARIOS:
-        raise CalibfitError(f"unknown scenario {args.scenario!r}; known: "
-                            f"{', '.join(SCENARIOS)}", field="--scenario")
-    try:
-        scen = make_scenario(args.scenario, seed=args.seed, unit_seed=args.unit_seed,
-                             **_overrides(args))
-    except ValueError as exc:
-        raise CalibfitError(str(exc), field="--scenario options") from None
-    if args.csv:
-        from calibfit.io.atomic import atomic_write_text
-        from calibfit.io.coefficients import write_coefficients
-        from data_synth.csv_out import recording_csv
-
-        paths = []
-        if len(scen.recordings) == 1:
-            paths.append(out.with_suffix(".csv"))
-        else:
-            paths += [out.with_name(f"{out.with_suffix('').name}.{r.name}.csv")
-                      for r in scen.recordings]
-        for rec, path in zip(scen.recordings, paths, strict=True):
-            atomic_write_text(path, recording_csv(rec))
-        tp = truth_path(out)
-        write_coefficients(scen.truth, tp)
-        written = [str(p) for p in paths]
-    else:
-        tp = write_scenario(scen, out, truth_datasets=args.truth_datasets)
-        written = [str(out)]
-    n = sum(r.n_samples for r in scen.recordings)
-    print(f"{args.scenario}: {len(scen.recordings)} recording(s), {n} samples, unit "
-          f"{scen.truth.sensor_id} -> {', '.join(written)}, {Path(tp)}")
+    done = synthesize(args.scenario, args.output, seed=args.seed, unit_seed=args.unit_seed,
+                      options=_overrides(args), csv=args.csv, truth_datasets=args.truth_datasets)
+    print(done.summary)
     return 0

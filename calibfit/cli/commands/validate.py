@@ -14,40 +14,24 @@ from __future__ import annotations
 import argparse
 import json
 
-from calibfit.cli.commands._common import float_list, non_negative_float
+from calibfit.cli.commands._common import float_list
+from calibfit.cli.options import add_options, options_from_args
+from calibfit.core.options import ValidateOptions
 
 HELP = "check coefficients on held-out recordings: residuals in mg, acceptance, drift"
+#: ``--detect``, ``--trim``, ``--min-duration`` first in ``--help``, as in ``fit``.
+WINDOW_OPTIONS = ("windows.detect", "windows.trim_s", "windows.min_duration_s")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``validate`` sub-parser."""
-    from calibfit.core.options import AcceptanceLimits, WindowOptions
-
-    wd, lim = WindowOptions(), AcceptanceLimits()
     p = sub.add_parser("validate", help=HELP, description=HELP + ".")
     p.add_argument("coeffs", metavar="COEFFS.json", help="contract coefficient file")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="held-out recording files")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--strict", action="store_true", help="exit with status 1 when the check fails")
     p.add_argument("--windows", action="store_true", help="also list every window in the table")
-    p.add_argument("--detect", action="store_true",
-                   help="detect static windows from the data even when pose labels exist")
-    p.add_argument("--trim", type=non_negative_float, default=wd.trim_s, metavar="SECONDS",
-                   help=f"seconds cut from each end of every static window (default {wd.trim_s})")
-    p.add_argument("--min-duration", type=non_negative_float, default=wd.min_duration_s,
-                   metavar="SECONDS", help="static windows shorter than this after trimming are "
-                   f"dropped (default {wd.min_duration_s})")
-    p.add_argument("--max-norm-mg", type=non_negative_float, default=lim.max_norm_mg, metavar="MG",
-                   help=f"acceptance limit on the RMS of |A| - g (default {lim.max_norm_mg:g} mg)")
-    p.add_argument("--max-reference-mg", type=non_negative_float, default=lim.max_reference_mg,
-                   metavar="MG", help="acceptance limit on the RMS of |A - g·reference| "
-                   f"(default {lim.max_reference_mg:g} mg)")
-    p.add_argument("--noise-factor", type=non_negative_float, default=lim.noise_factor, metavar="K",
-                   help="a limit never lies below K × the RMS expected from the data's noise "
-                   f"and the stated uncertainty (default {lim.noise_factor:g}; 0: off)")
-    p.add_argument("--temperature-tolerance", type=non_negative_float, default=2.0, metavar="DEG_C",
-                   help="windows within this many °C form one plateau in the per-temperature "
-                   "rows (default 2)")
+    add_options(p, ValidateOptions, first=WINDOW_OPTIONS)
     p.add_argument("--attitude", choices=("dataset", "level", "window"), default=None,
                    help="add the drift check: orientation from the recording's attitude "
                    "dataset, a level attitude, or levelled from each static window")
@@ -62,13 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Validate; print the table or the JSON object; status 1 on failure with ``--strict``."""
     from calibfit.checks.navigation import drift_check, format_drift, read_navigation_truth
-    from calibfit.checks.validate import (
-        AcceptanceLimits,
-        check_units,
-        format_validation,
-        validate_recordings,
-    )
-    from calibfit.core.options import WindowOptions
+    from calibfit.checks.validate import check_units, format_validation, validate_recordings
     from calibfit.io.coefficients import read_coefficients
     from calibfit.io.readers import read_recordings
 
@@ -80,14 +58,10 @@ def run(args: argparse.Namespace) -> int:
     cal = read_coefficients(args.coeffs)
     nominal = read_coefficients(args.nominal) if args.nominal else None
     recs = read_recordings(args.inputs)
-    opts = WindowOptions(trim_s=args.trim, min_duration_s=args.min_duration,
-                         detect=True if args.detect else None)
-    limits = AcceptanceLimits(max_norm_mg=args.max_norm_mg,
-                              max_reference_mg=args.max_reference_mg,
-                              noise_factor=args.noise_factor)
-    result = validate_recordings(cal, recs, window_options=opts, limits=limits,
+    opts = options_from_args(ValidateOptions, args)
+    result = validate_recordings(cal, recs, window_options=opts.windows, limits=opts.limits,
                                  coeffs_file=args.coeffs,
-                                 temperature_tolerance_c=args.temperature_tolerance)
+                                 temperature_tolerance_c=opts.temperature_tolerance_c)
     drifts = {}
     if args.attitude is not None:
         for rec in recs:

@@ -27,6 +27,7 @@ from types import ModuleType
 from typing import Final
 
 from calibfit.core.errors import CalibfitError
+from calibfit.core.options import leaves
 from calibfit.outputs.export._common import ExportOptions, ExportResult, ExportWarning
 
 __all__ = [
@@ -50,14 +51,8 @@ FORMATS: Final = {
     "vectornav": "vectornav",
 }
 
-_OPTION_FLAGS: Final = {
-    "nominal_scale": "--nominal-scale",
-    "temperature_c": "--temperature",
-    "temperature_range_c": "--temperature-range",
-    "instance": "--instance",
-    "device_id": "--device-id",
-    "samples": "--samples",
-}
+#: ExportOptions field → its command-line flag (from the option table).
+_OPTION_FLAGS: Final = {leaf.path: leaf.opt.flag for leaf in leaves(ExportOptions)}
 
 
 def format_module(name: str) -> ModuleType:

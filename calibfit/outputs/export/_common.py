@@ -27,9 +27,9 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning
+from calibfit.core.options import ExportOptions
 
 __all__ = [
     "MG",
@@ -53,40 +53,6 @@ _MS2_UNITS: Final = ("m/s^2", "m/s2", "m s^-2", "m s-2", "m/s/s")
 
 class ExportWarning(CalibfitWarning):
     """An export that loses information, or needs the user to check a setting."""
-
-
-@dataclass(frozen=True)
-class ExportOptions:
-    """Settings of one export; each format uses only the ones it lists.
-
-    Parameters
-    ----------
-    nominal_scale : float, optional
-        Driver-level formats (px4, ardupilot, vectornav): the raw units per
-        m/s² of the vector the target corrects. Needed unless ``raw_units``
-        is ``m/s^2`` (then 1).
-    temperature_c : float
-        Where the terms a format cannot make temperature dependent are
-        evaluated, °C (default the model's reference, 25 °C).
-    temperature_range_c : tuple of float, optional
-        The range a thermal format declares (PX4 ``TC_A*_TMIN/TMAX``,
-        ArduPilot ``INS_TCAL*_TMIN/TMAX``); default the coefficient file's
-        ``valid_temperature_c``.
-    instance : int, optional
-        Sensor slot of the target: PX4 0–3 (default 0), ArduPilot 1–3
-        (default 1).
-    device_id : int, optional
-        PX4 device id written to ``CAL_ACCn_ID`` and ``TC_An_ID``.
-    samples : str, optional
-        HDF5 file of posterior samples to copy into an ``hdf5`` export.
-    """
-
-    nominal_scale: float | None = None
-    temperature_c: float = model.REFERENCE_TEMPERATURE_C
-    temperature_range_c: tuple[float, float] | None = None
-    instance: int | None = None
-    device_id: int | None = None
-    samples: str | None = None
 
 
 @dataclass(frozen=True)

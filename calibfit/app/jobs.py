@@ -1,0 +1,206 @@
+"""The jobs a verb and a recipe step share: write synthetic data, export a file, the fit's rules.
+
+``calibfit synth`` and a recipe's ``[synth.NAME]`` both call :func:`synthesize`;
+``calibfit export`` and ``[[outputs.exports]]`` both call :func:`export_file`;
+``calibfit fit`` and a recipe's fit step share :func:`samples_beside`,
+:func:`check_samples_folder` and :func:`fit_summary`. Numerical libraries are
+imported inside the jobs, so this module is light.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from calibfit.core.errors import CalibfitError
+from calibfit.io.paths import check_output_path
+
+if TYPE_CHECKING:  # pragma: no cover
+    from calibfit.core.calibration import Calibration
+    from calibfit.core.options import ExportOptions
+    from calibfit.outputs.export import ExportResult
+
+__all__ = [
+    "Synthesized",
+    "check_samples_folder",
+    "export_file",
+    "fit_summary",
+    "samples_beside",
+    "synthesize",
+]
+
+
+# ----------------------------------------------------------------------------- fit
+def samples_beside(output: str | os.PathLike[str]) -> str:
+    """The MCMC samples file of a coefficient file: ``<output stem>.samples.h5`` beside it."""
+    out = Path(output)
+    return str(out.with_name(out.stem + ".samples.h5"))
+
+
+def check_samples_folder(samples: str | None) -> None:
+    """Refuse a samples file whose folder does not exist (before any work).
+
+    Raises
+    ------
+    CalibfitError
+        Naming the file and ``--samples``.
+    """
+    if samples is None:
+        return
+    folder = Path(samples).parent if str(Path(samples).parent) else Path(".")
+    if not folder.is_dir():
+        raise CalibfitError(f"folder {folder} of the samples file does not exist",
+                            file=samples, field="--samples")
+
+
+def fit_summary(cal: Calibration, output: str) -> str:
+    """One line saying what a fit wrote: frame, windows, residual, warnings.
+
+    Parameters
+    ----------
+    cal : Calibration
+    output : str
+        The output path.
+
+    Returns
+    -------
+    str
+    """
+    fit = cal.fit
+    parts = [f"wrote {output}", f"frame {cal.frame}"]
+    if "windows_used" in fit:
+        parts.append(f"{fit['windows_used']} static windows")
+    if fit.get("n_temperatures") is not None:
+        parts.append(f"{fit['n_temperatures']} temperature(s)")
+    rms = fit.get("norm_residual_mg_rms")
+    if isinstance(rms, int | float):
+        parts.append(f"norm residual {rms:.3g} mg RMS")
+    n_warn = len(fit.get("warnings", ()) or ())
+    if n_warn:
+        parts.append(f"{n_warn} warning(s)")
+    return ", ".join(parts)
+
+
+# ----------------------------------------------------------------------------- synth
+@dataclass(frozen=True)
+class Synthesized:
+    """What :func:`synthesize` wrote.
+
+    Attributes
+    ----------
+    written : tuple of Path
+        The recording files (one HDF5 file, or one CSV file per recording).
+    truth : Path
+        The true coefficients (``OUT.truth.json``).
+    summary : str
+        One line: scenario, recordings, samples, unit and files.
+    """
+
+    written: tuple[Path, ...]
+    truth: Path
+    summary: str
+
+
+def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
+               unit_seed: int | None = None, options: Mapping[str, object] | None = None,
+               csv: bool = False, truth_datasets: bool = False) -> Synthesized:
+    """Simulate a :mod:`data_synth` scenario and write its recordings and truth, each atomically.
+
+    Parameters
+    ----------
+    scenario : str
+        A name of ``data_synth.SCENARIOS``.
+    output : path
+        ``OUT.h5``; with ``csv``, ``OUT.csv`` for one recording and
+        ``OUT.<name>.csv`` for each of several. The truth goes to ``OUT.truth.json``.
+    seed, unit_seed : int
+        Procedure and noise seed; unit seed (default: ``seed``).
+    options : mapping, optional
+        Scenario options by name (``data_synth.OPTIONS``).
+    csv : bool
+        Write CSV (calibfit dialect) instead of HDF5.
+    truth_datasets : bool
+        HDF5: also write the ``specific_force`` and ``true_temperature`` datasets.
+
+    Returns
+    -------
+    Synthesized
+
+    Raises
+    ------
+    CalibfitError
+        An unknown scenario (field ``--scenario``), a bad scenario option
+        (``--scenario options``) or an output folder that does not exist.
+    """
+    out = check_output_path(str(output))
+    from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
+
+    if scenario not in SCENARIOS:
+        raise CalibfitError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}",
+                            field="--scenario")
+    try:
+        scen = make_scenario(scenario, seed=seed, unit_seed=unit_seed, **dict(options or {}))
+    except ValueError as exc:
+        raise CalibfitError(str(exc), field="--scenario options") from None
+    if csv:
+        from calibfit.io.atomic import atomic_write_text
+        from calibfit.io.coefficients import write_coefficients
+        from data_synth.csv_out import recording_csv
+
+        paths = [out.with_suffix(".csv")] if len(scen.recordings) == 1 else [
+            out.with_name(f"{out.with_suffix('').name}.{r.name}.csv") for r in scen.recordings]
+        for rec, path in zip(scen.recordings, paths, strict=True):
+            atomic_write_text(path, recording_csv(rec))
+        truth = truth_path(out)
+        write_coefficients(scen.truth, truth)
+    else:
+        truth = Path(write_scenario(scen, out, truth_datasets=truth_datasets))
+        paths = [out]
+    n = sum(r.n_samples for r in scen.recordings)
+    summary = (f"{scenario}: {len(scen.recordings)} recording(s), {n} samples, unit "
+               f"{scen.truth.sensor_id} -> {', '.join(map(str, paths))}, {truth}")
+    return Synthesized(written=tuple(paths), truth=truth, summary=summary)
+
+
+# ----------------------------------------------------------------------------- export
+def export_file(coeffs: str | os.PathLike[str], fmt: str, output: str | os.PathLike[str],
+                options: ExportOptions) -> ExportResult:
+    """Read a coefficient file and write it in another format, atomically.
+
+    A lossy format's loss is written to stderr, one line
+    (``calibfit: export FORMAT: ...``).
+
+    Parameters
+    ----------
+    coeffs : path
+        The contract coefficient file.
+    fmt : str
+        A format of :data:`calibfit.outputs.export.FORMATS`.
+    output : path
+    options : ExportOptions
+
+    Returns
+    -------
+    ExportResult
+
+    Raises
+    ------
+    CalibfitError
+        An unknown format (before any file is touched), a bad output path,
+        an option the format does not use.
+    """
+    from calibfit.io.coefficients import read_coefficients
+    from calibfit.outputs.export import export_calibration, format_module
+
+    format_module(fmt)  # refuse an unknown format before touching files
+    inputs = [str(coeffs)] + ([options.samples] if options.samples else [])
+    out = check_output_path(str(output), inputs)
+    cal = read_coefficients(coeffs)
+    result = export_calibration(cal, fmt, out, options, coeffs_path=coeffs)
+    if result.loss is not None:
+        sys.stderr.write(f"calibfit: export {fmt}: {result.loss.summary()}\n")
+    return result

@@ -1,0 +1,325 @@
+"""Running a recipe: check every step, then synth, fit, validate, export, report.
+
+Each step calls the library function its verb calls, with the option object
+:func:`calibfit.app.recipe.steps.plan` built: :func:`calibfit.app.jobs.synthesize`,
+:func:`calibfit.app.pipeline.fit_recordings`,
+:func:`calibfit.checks.validate.validate_recordings`,
+:func:`calibfit.app.jobs.export_file`, :func:`calibfit.outputs.report.write_report`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from calibfit.app.jobs import check_samples_folder, export_file, fit_summary, synthesize
+from calibfit.app.recipe.document import Recipe
+from calibfit.app.recipe.inputs import apply_metadata, expand_inputs
+from calibfit.app.recipe.options import given_values, options_of
+from calibfit.app.recipe.schema import RecipeError
+from calibfit.app.recipe.steps import ExportSpec, Step, SynthSpec, plan
+from calibfit.core.errors import CalibfitError
+from calibfit.core.options import AcceptanceLimits, FitOptions, ValidateOptions
+from calibfit.io.paths import check_output_path
+
+if TYPE_CHECKING:  # pragma: no cover
+    from calibfit.checks.validate import ValidationResult
+    from calibfit.core.calibration import Calibration
+    from calibfit.core.recording import Recording
+
+__all__ = ["RunResult", "check_recipe", "run_recipe"]
+
+Echo = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a recipe run did.
+
+    Attributes
+    ----------
+    recipe : Recipe
+    steps : tuple of Step
+        The steps run, in order.
+    calibration : Calibration
+        As written to the coefficient file.
+    validation : ValidationResult or None
+        The held-out files' check (``inputs.heldout``).
+    holdout : ValidationResult or None
+        The check of windows held out of the fit (``[holdout]``), against
+        the recipe's acceptance limits.
+    written : tuple of Path
+        Every file written (synth data, coefficients, samples, exports, …).
+    passed : bool or None
+        Every check passed; None when nothing was checked.
+    status : int
+        Exit status: 1 when a check failed and ``acceptance.strict`` (default
+        true), else 0.
+    """
+
+    recipe: Recipe
+    steps: tuple[Step, ...]
+    calibration: Calibration
+    validation: ValidationResult | None = None
+    holdout: ValidationResult | None = None
+    written: tuple[Path, ...] = field(default=())
+    passed: bool | None = None
+    status: int = 0
+
+
+def _limits(recipe: Recipe) -> AcceptanceLimits:
+    """``[acceptance]``'s limits (for the held-out files and the windows held out of the fit)."""
+    return options_of(ValidateOptions, given_values(ValidateOptions, recipe), recipe).limits
+
+
+def check_recipe(recipe: Recipe, *, synth: bool = True) -> tuple[Step, ...]:
+    """Check every step's options; run nothing, write nothing.
+
+    Parameters
+    ----------
+    recipe : Recipe
+    synth : bool
+        Include the ``[synth]`` steps.
+
+    Returns
+    -------
+    tuple of Step
+        :func:`plan`'s steps.
+
+    Raises
+    ------
+    RecipeError
+        Naming the recipe key of the first bad option.
+    """
+    from calibfit.outputs.export import format_module
+
+    steps = plan(recipe, synth=synth)  # builds (and so checks) every option object
+    _limits(recipe)  # checked even when nothing is held out
+    for s in steps:
+        if isinstance(s.spec, ExportSpec):
+            try:
+                format_module(s.spec.format)
+            except CalibfitError as exc:
+                key = "outputs.exports" + s.name.removeprefix("export") + ".format"
+                raise RecipeError(exc.reason, file=recipe.where, field=key) from None
+    return steps
+
+
+def _targets(recipe: Recipe, synth: bool) -> list[Path]:
+    """Every file the run may write (their folders are created before any step)."""
+    outs = recipe.section("outputs")
+    targets = [recipe.resolve(str(t["output"])) for t in recipe.section("synth").values()] \
+        if synth else []
+    targets += [recipe.resolve(str(outs["coefficients"]))]
+    targets += [recipe.resolve(str(outs[k])) for k in ("validation", "report") if k in outs]
+    targets += [recipe.resolve(str(e["path"])) for e in outs.get("exports", [])]
+    samples = recipe.section("mcmc").get("samples")
+    if isinstance(samples, str):
+        targets.append(recipe.resolve(samples))
+    return targets
+
+
+def _prepare(recipe: Recipe, synth: bool) -> None:
+    if not (synth and recipe.section("synth")):
+        # inputs that no synth step makes must exist before any folder is created,
+        # so a refused recipe leaves nothing behind
+        expand_inputs(recipe, "fit")
+        if recipe.section("inputs").get("heldout"):
+            expand_inputs(recipe, "heldout")
+    for t in _targets(recipe, synth):  # outputs' folders are created; inputs' are not
+        t.parent.mkdir(parents=True, exist_ok=True)
+
+
+def _synth(step: Step, say: Echo) -> tuple[Path, ...]:
+    spec = step.spec
+    assert isinstance(spec, SynthSpec)
+    say(f"calibfit run: {step.name}: {step.command()}")
+    done = synthesize(spec.scenario, step.output, seed=spec.seed, unit_seed=spec.unit_seed,
+                      options=spec.options, csv=spec.csv)
+    say(done.summary)
+    return done.written
+
+
+def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Calibration:
+    from calibfit.app.pipeline import file_sha256, fit_recordings
+    from calibfit.io.coefficients import write_coefficients
+
+    options = step.spec
+    assert isinstance(options, FitOptions)
+    out = check_output_path(step.output, list(step.inputs))
+    check_samples_folder(options.thermal.samples)
+    prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in step.inputs],
+            "recipe": {**recipe.provenance(), "metadata": recipe.section("metadata")}}
+    cal = fit_recordings(recs, options, provenance=prov)
+    write_coefficients(cal, out)
+    say(fit_summary(cal, str(out)))
+    return cal
+
+
+def _holdout_check(cal: Calibration, recs: Sequence[Recording], options: FitOptions,
+                   limits: AcceptanceLimits) -> ValidationResult | None:
+    """The windows ``fit`` held out, validated against the recipe's limits."""
+    from calibfit.app.pipeline import collect_windows
+    from calibfit.checks.holdout import split_windows
+    from calibfit.checks.validate import validate_windows
+
+    if options.holdout is None:
+        return None
+    _, held = split_windows(collect_windows(recs, options.windows), options.holdout)
+    return validate_windows(cal, held, recordings=recs, limits=limits,
+                            temperature_tolerance_c=options.holdout.tolerance_c)
+
+
+def _validation_json(result: ValidationResult | None, holdout: ValidationResult | None,
+                     cal: Calibration, coeffs: str) -> str:
+    from calibfit.io.coefficients import jsonable
+
+    doc: dict[str, object] = {"coefficients": {
+        "path": coeffs, "sensor_id": cal.sensor_id, "frame": cal.frame,
+        "valid_temperature_c": None if cal.valid_temperature_c is None
+        else list(cal.valid_temperature_c)}}
+    if result is not None:
+        doc.update(result.to_dict())
+    if holdout is not None:
+        doc["holdout"] = holdout.to_dict()
+    return json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
+
+
+@dataclass
+class _Run:
+    """The state of one run as its steps go (the recordings read, what was written)."""
+
+    recipe: Recipe
+    say: Echo
+    files: list[str]
+    held_files: list[str]
+    recs: tuple[Recording, ...] = ()
+    held_recs: tuple[Recording, ...] = ()
+    written: list[Path] = field(default_factory=list)
+    checks: list[bool] = field(default_factory=list)
+    validation: ValidationResult | None = None
+
+    @property
+    def coeffs(self) -> str:
+        return str(self.recipe.resolve(str(self.recipe.section("outputs")["coefficients"])))
+
+    def validate(self, step: Step, cal: Calibration) -> None:
+        """The held-out files' check (``calibfit validate``), printed as its table."""
+        from calibfit.checks.validate import format_validation, validate_recordings
+        from calibfit.io.readers import read_recordings
+
+        opts = step.spec
+        assert isinstance(opts, ValidateOptions)
+        self.say(f"calibfit run: validate: {step.command()}")
+        self.held_recs = apply_metadata(read_recordings(self.held_files),
+                                        self.recipe.section("metadata"), self.recipe.where)
+        self.validation = validate_recordings(
+            cal, self.held_recs, window_options=opts.windows, limits=opts.limits,
+            coeffs_file=self.coeffs, temperature_tolerance_c=opts.temperature_tolerance_c)
+        self.say(format_validation(self.validation))
+        self.checks.append(self.validation.passed)
+
+    def export(self, step: Step) -> None:
+        """One export (``calibfit export``), from the coefficient file written."""
+        spec = step.spec
+        assert isinstance(spec, ExportSpec)
+        self.say(f"calibfit run: {step.name}: {step.command()}")
+        export_file(self.coeffs, spec.format, step.output, spec.options)
+        self.written.append(Path(step.output))
+
+    def report(self, step: Step, cal: Calibration) -> None:
+        """The report (``calibfit report``) with the fit data and the held-out data."""
+        from calibfit.outputs.report import write_report
+
+        self.say(f"calibfit run: report: {step.command()}")
+        out = check_output_path(step.output, [self.coeffs, *self.files, *self.held_files])
+        write_report(cal, out, coeffs_path=self.coeffs, recordings=self.recs,
+                     heldout_recordings=self.held_recs)
+        self.written.append(out)
+
+
+def _fit_and_check(run: _Run, fit_step: Step, limits: AcceptanceLimits | None
+                   ) -> tuple[Calibration, ValidationResult | None]:
+    """The fit step, then the check of the windows it held out."""
+    from calibfit.io.readers import read_recordings
+
+    md = run.recipe.section("metadata")
+    run.say(f"calibfit run: fit: {fit_step.command()}"
+            + (f"  (metadata overrides: {', '.join(md)})" if md else ""))
+    run.recs = apply_metadata(read_recordings(run.files), md, run.recipe.where)
+    cal = _fit(run.recipe, fit_step, run.recs, run.say)
+    run.written.append(Path(run.coeffs))
+    if cal.fit.get("samples_file"):
+        samples = run.recipe.section("mcmc").get("samples")
+        run.written.append(run.recipe.resolve(samples) if isinstance(samples, str)
+                           else Path(run.coeffs).parent / str(cal.fit["samples_file"]))
+    assert isinstance(fit_step.spec, FitOptions)
+    holdout = None if limits is None else _holdout_check(cal, run.recs, fit_step.spec, limits)
+    if holdout is not None:
+        from calibfit.checks.validate import format_validation
+
+        run.say(f"calibfit run: holdout: {len(holdout.windows)} window(s) held out of the fit")
+        run.say(format_validation(holdout))
+        run.checks.append(holdout.passed)
+    return cal, holdout
+
+
+def run_recipe(recipe: Recipe, *, synth: bool = True, echo: Echo | None = print) -> RunResult:
+    """Run every step of a recipe: synth, fit, validate, export, report.
+
+    Parameters
+    ----------
+    recipe : Recipe
+    synth : bool
+        Run the ``[synth]`` steps (False: use the files already there).
+    echo : callable, optional
+        Where progress lines go (default ``print``; None: silent).
+
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    RecipeError, CalibfitError
+        Bad recipe or bad input; nothing after the failing step runs.
+    """
+    say: Echo = echo or (lambda s: None)
+    steps = check_recipe(recipe, synth=synth)
+    inputs = recipe.section("inputs")
+    held = bool(inputs.get("heldout")) or bool(recipe.section("holdout"))
+    limits = _limits(recipe) if held else None
+    _prepare(recipe, synth)
+    written = [p for s in steps if s.verb == "synth" for p in _synth(s, say)]
+    done = [s for s in steps if s.verb == "synth"]
+    run = _Run(recipe, say, expand_inputs(recipe, "fit"),
+               expand_inputs(recipe, "heldout") if inputs.get("heldout") else [], written=written)
+    steps = plan(recipe, synth=False, inputs=run.files, heldout=run.held_files)
+    cal, holdout = _fit_and_check(run, steps[0], limits)
+    done.append(steps[0])
+    for s in steps[1:]:
+        if s.verb == "validate":
+            run.validate(s, cal)
+        elif s.verb == "export":
+            run.export(s)
+        elif s.verb == "report":
+            run.report(s, cal)
+        done.append(s)
+    outs = recipe.section("outputs")
+    if "validation" in outs and (run.validation is not None or holdout is not None):
+        from calibfit.io.atomic import atomic_write_text
+
+        vpath = check_output_path(str(recipe.resolve(str(outs["validation"]))), [run.coeffs])
+        atomic_write_text(vpath, _validation_json(run.validation, holdout, cal, run.coeffs))
+        run.written.append(vpath)
+    passed = all(run.checks) if run.checks else None
+    status = 1 if passed is False and recipe.section("acceptance").get("strict", True) else 0
+    verdict = {None: "no held-out check", True: "PASS", False: "FAIL"}[passed]
+    say(f"calibfit run: done: {len(done)} step(s), {len(run.written)} file(s) written, "
+        f"held-out check {verdict}")
+    return RunResult(recipe=recipe, steps=tuple(done), calibration=cal,
+                     validation=run.validation, holdout=holdout, written=tuple(run.written),
+                     passed=passed, status=status)

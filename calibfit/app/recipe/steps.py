@@ -1,0 +1,187 @@
+"""The steps of a recipe: what each runs, with its option objects and the equivalent command.
+
+:func:`plan` turns a recipe into its steps, in order: ``[synth]`` tables,
+the fit, the held-out files' check, the exports, the report. Each step holds
+the option object its library call takes (built from the option table,
+:mod:`calibfit.app.recipe.options`) and, for ``--check`` and the progress
+lines, the ``calibfit`` command line that would do the same
+(:func:`calibfit.core.options.table.argv_of`).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+from calibfit.app.recipe.document import Recipe
+from calibfit.app.recipe.options import (
+    export_key,
+    export_values,
+    fit_defaults,
+    given_values,
+    options_of,
+)
+from calibfit.app.recipe.schema import SYNTH_KEYS, Value
+from calibfit.core.options import ExportOptions, FitOptions, ValidateOptions
+from calibfit.core.options.table import argv_of
+
+__all__ = ["ExportSpec", "Step", "SynthSpec", "as_list", "plan"]
+
+
+@dataclass(frozen=True)
+class SynthSpec:
+    """One ``[synth.NAME]`` table (:func:`calibfit.app.jobs.synthesize`'s arguments).
+
+    Attributes
+    ----------
+    scenario : str
+    seed : int
+    unit_seed : int or None
+    csv : bool
+    options : dict
+        The data_synth scenario options of the table.
+    """
+
+    scenario: str
+    seed: int = 0
+    unit_seed: int | None = None
+    csv: bool = False
+    options: dict[str, Value] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ExportSpec:
+    """One ``[[outputs.exports]]`` entry: the format and its :class:`ExportOptions`."""
+
+    format: str
+    options: ExportOptions
+
+
+#: What a step's library call is given.
+StepSpec = SynthSpec | FitOptions | ValidateOptions | ExportSpec | None
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step of a recipe.
+
+    Attributes
+    ----------
+    name : str
+        ``synth.NAME``, ``fit``, ``validate``, ``export[i]``, ``report``.
+    verb : str
+        The ``calibfit`` verb that does the same.
+    argv : tuple of str
+        Its arguments (the equivalent command line; for ``fit``, ``validate``
+        and ``report`` the recipe's metadata overrides are applied to the
+        recordings in memory on top of it).
+    spec : SynthSpec, FitOptions, ValidateOptions, ExportSpec or None
+        What the step's library call is given.
+    inputs : tuple of str
+        The files it reads (besides the coefficient file).
+    output : str
+        The file it writes.
+    """
+
+    name: str
+    verb: str
+    argv: tuple[str, ...]
+    spec: StepSpec = None
+    inputs: tuple[str, ...] = ()
+    output: str = ""
+
+    def command(self) -> str:
+        """The equivalent command line, shell-quoted."""
+        return shlex.join(["calibfit", self.verb, *self.argv])
+
+
+def as_list(v: Value | None) -> list[str]:
+    """A recipe's path or list of paths as a list."""
+    return [] if v is None else [v] if isinstance(v, str) else [str(x) for x in v]
+
+
+def _synth_step(r: Recipe, name: str, t: Mapping[str, Value]) -> Step:
+    spec = SynthSpec(scenario=str(t["scenario"]), seed=int(t.get("seed", 0)),
+                     unit_seed=None if "unit_seed" not in t else int(t["unit_seed"]),
+                     csv=bool(t.get("csv", False)),
+                     options={k: v for k, v in t.items() if k not in SYNTH_KEYS})
+    out = str(r.resolve(str(t["output"])))
+    argv = ["-o", out, f"--scenario={spec.scenario}"]
+    argv += [f"--seed={spec.seed}"] if "seed" in t else []
+    argv += [f"--unit-seed={spec.unit_seed}"] if "unit_seed" in t else []
+    argv += ["--csv"] if spec.csv else []
+    for key, value in spec.options.items():
+        argv += ["--set", f"{key}={json.dumps(value)}"]
+    return Step(f"synth.{name}", "synth", tuple(argv), spec, output=out)
+
+
+def _coefficients(r: Recipe) -> str:
+    return str(r.resolve(str(r.section("outputs")["coefficients"])))
+
+
+def _fit_step(r: Recipe, inputs: Sequence[str]) -> Step:
+    given = given_values(FitOptions, r)
+    out = _coefficients(r)
+    argv = (*inputs, "-o", out, "--quiet", *argv_of(FitOptions, given))
+    options = options_of(FitOptions, {**fit_defaults(r), **given}, r)
+    return Step("fit", "fit", argv, options, tuple(inputs), out)
+
+
+def _validate_step(r: Recipe, heldout: Sequence[str]) -> Step:
+    given = given_values(ValidateOptions, r)
+    argv = (_coefficients(r), *heldout, *argv_of(ValidateOptions, given))
+    return Step("validate", "validate", argv, options_of(ValidateOptions, given, r),
+                tuple(heldout))
+
+
+def _export_step(r: Recipe, i: int, e: Mapping[str, Value]) -> Step:
+    given = export_values(r, i, e)
+    opts = options_of(ExportOptions, given, r, export_key(i))
+    out = str(r.resolve(str(e["path"])))
+    argv = (_coefficients(r), "-o", out, f"--format={e['format']}",
+            *argv_of(ExportOptions, given))
+    return Step(f"export[{i}]", "export", argv, ExportSpec(str(e["format"]), opts), output=out)
+
+
+def plan(recipe: Recipe, *, synth: bool = True,
+         inputs: Sequence[str] | None = None,
+         heldout: Sequence[str] | None = None) -> tuple[Step, ...]:
+    """The steps a recipe runs, in order, each with its options and equivalent command.
+
+    Parameters
+    ----------
+    recipe : Recipe
+    synth : bool
+        Include the ``[synth]`` steps.
+    inputs, heldout : sequence of str, optional
+        Resolved input files; default: the recipe's patterns, resolved
+        against its folder but not expanded (for a dry run).
+
+    Returns
+    -------
+    tuple of Step
+
+    Raises
+    ------
+    RecipeError
+        An option value refused, naming its recipe key.
+    """
+    ins = recipe.section("inputs")
+    fit_in = list(inputs) if inputs is not None else [
+        str(recipe.resolve(p)) for p in as_list(ins.get("fit"))]
+    held = list(heldout) if heldout is not None else [
+        str(recipe.resolve(p)) for p in as_list(ins.get("heldout"))]
+    steps: list[Step] = []
+    if synth:
+        steps += [_synth_step(recipe, n, t) for n, t in recipe.section("synth").items()]
+    steps.append(_fit_step(recipe, fit_in))
+    if held:
+        steps.append(_validate_step(recipe, held))
+    outs = recipe.section("outputs")
+    steps += [_export_step(recipe, i, e) for i, e in enumerate(outs.get("exports", []))]
+    if "report" in outs:
+        coeffs, report = _coefficients(recipe), str(recipe.resolve(str(outs["report"])))
+        steps.append(Step("report", "report", (coeffs, "-o", report), output=report))
+    return tuple(steps)

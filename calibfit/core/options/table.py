@@ -1,0 +1,485 @@
+"""The option table: each option field says, in one place, how it is spelled and read.
+
+An option class declares each field as a dataclass field whose metadata is
+:func:`opt` (a value with its spelling) or whose default is another option
+class. A value's :class:`Opt` holds its
+command-line flag, its recipe key (``section.key``), its converter
+(:class:`Conv`: how text or a TOML value becomes the field's value), its
+``--help`` text and its default (the field's own). From these the command
+line (:mod:`calibfit.cli.options`) builds each verb's arguments and recipes
+(:mod:`calibfit.app.recipe`) their schema and option objects, so adding an
+option is one edit: its field.
+
+A field without a flag and a recipe key is a library option (set from
+Python only). Nothing here imports numpy: ``calibfit VERB --help`` is built
+from this table.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import MISSING, Field, dataclass, fields, is_dataclass
+from typing import TypeVar
+
+__all__ = [
+    "Choice",
+    "Conv",
+    "Labels",
+    "Leaf",
+    "Number",
+    "Numbers",
+    "Opt",
+    "OptionValueError",
+    "Pair",
+    "Switch",
+    "Table",
+    "Text",
+    "Whole",
+    "argv_of",
+    "as_record",
+    "build",
+    "group_of",
+    "labels",
+    "leaves",
+    "nested",
+    "non_negative",
+    "numbers",
+    "opt",
+    "positive",
+    "whole_at_least",
+]
+
+T = TypeVar("T")
+#: Key of an :class:`Opt` in a field's metadata.
+OPT = "calibfit.option"
+#: Key of a nested option class in a field's metadata.
+GROUP = "calibfit.options"
+
+
+class OptionValueError(ValueError):
+    """A value an option refuses; the message says what was expected and what came."""
+
+
+# ----------------------------------------------------------------------------- value checks
+# Each takes command-line text or a recipe's TOML value; the message shows what was given.
+def _finite(value: str | float) -> float:
+    if isinstance(value, str):
+        try:
+            x = float(value)
+        except ValueError:
+            raise OptionValueError(f"must be a number, got {value!r}") from None
+    else:
+        x = float(value)
+    if not math.isfinite(x):
+        raise OptionValueError(f"must be a finite number, got {value!r}")
+    return x
+
+
+def non_negative(value: str | float) -> float:
+    """A finite number ≥ 0."""
+    x = _finite(value)
+    if x < 0:
+        raise OptionValueError(f"must be a finite number ≥ 0, got {value!r}")
+    return x
+
+
+def positive(value: str | float) -> float:
+    """A finite number > 0."""
+    x = _finite(value)
+    if x <= 0:
+        raise OptionValueError(f"must be a positive number, got {value!r}")
+    return x
+
+
+def whole_at_least(low: int) -> Callable[[str | int], int]:
+    """A whole number ≥ ``low``."""
+
+    def parse(value: str | int) -> int:
+        try:
+            n = int(value)
+        except ValueError:
+            raise OptionValueError(f"must be a whole number, got {value!r}") from None
+        if n < low:
+            raise OptionValueError(f"must be a whole number ≥ {low}, got {value!r}")
+        return n
+
+    parse.__name__ = f"whole_at_least_{low}"
+    return parse
+
+
+def numbers(*, positive: bool = False) -> Callable[[str | Sequence[float]], tuple[float, ...]]:
+    """Finite numbers (all > 0 if ``positive``): comma-separated text, or an array."""
+    what = "positive numbers" if positive else "numbers"
+
+    def parse(value: str | Sequence[float]) -> tuple[float, ...]:
+        shape = "comma-separated " if isinstance(value, str) else "an array of finite "
+        try:
+            items = value.split(",") if isinstance(value, str) else value
+            out = tuple(float(x) for x in items if not isinstance(x, str) or x.strip())
+        except ValueError:
+            raise OptionValueError(f"must be {shape}{what}, got {value!r}") from None
+        if not out or not all(math.isfinite(x) and (x > 0 or not positive) for x in out):
+            raise OptionValueError(f"must be {shape}{what}, got {value!r}")
+        return out
+
+    return parse
+
+
+def labels(value: str | Sequence[int]) -> tuple[int, ...]:
+    """Pose labels ≥ 0: comma-separated text, or an array of integers."""
+    try:
+        items = value.split(",") if isinstance(value, str) else value
+        out = tuple(int(x) for x in items if not isinstance(x, str) or x.strip())
+    except ValueError:
+        raise OptionValueError(f"must be comma-separated integers, got {value!r}") from None
+    if not out or any(x < 0 for x in out):
+        raise OptionValueError(f"must be labels ≥ 0, got {value!r}")
+    return out
+
+
+_NUMBERS = numbers()
+
+
+# ----------------------------------------------------------------------------- converters
+@dataclass(frozen=True)
+class Conv:
+    """How one option's value is read, from the command line and from a recipe.
+
+    Attributes
+    ----------
+    kinds : tuple of str
+        The TOML value kinds a recipe may give, as recipe messages name them.
+    parse : callable or None
+        Command-line text → value; None when the command line checks the
+        value itself (a switch, a choice) or takes the text as it is.
+    choices : tuple of str or None
+        The accepted spellings, when there are a few.
+    nargs : int or None
+        Command-line words the value takes (None: one).
+    """
+
+    kinds: tuple[str, ...] = ()
+    parse: Callable[[str], object] | None = None
+    choices: tuple[str, ...] | None = None
+    nargs: int | None = None
+
+    def from_cli(self, value: object) -> object:
+        """The field value for what the command-line parser produced."""
+        return value
+
+    def from_toml(self, value: object) -> object:
+        """The field value for a recipe value of one of :attr:`kinds`.
+
+        Raises
+        ------
+        OptionValueError
+        """
+        return value if self.parse is None else self.parse(value)
+
+    def to_cli(self, value: object) -> tuple[str, ...]:
+        """The command-line words after the flag that give ``value``."""
+        return (str(value),)
+
+
+@dataclass(frozen=True)
+class Number(Conv):
+    """A real number; ``parse`` (default :class:`float`) may bound it."""
+
+    kinds: tuple[str, ...] = ("number",)
+    parse: Callable[[str], object] | None = float
+
+
+@dataclass(frozen=True)
+class Whole(Conv):
+    """A whole number; ``parse`` (default :class:`int`) may bound it."""
+
+    kinds: tuple[str, ...] = ("integer",)
+    parse: Callable[[str], object] | None = int
+
+
+@dataclass(frozen=True)
+class Text(Conv):
+    """Text (a file path where the field says so: recipes resolve it against their folder)."""
+
+    kinds: tuple[str, ...] = ("string",)
+    path: bool = False
+
+    def from_toml(self, value: object) -> object:
+        return str(value)
+
+
+@dataclass(frozen=True)
+class Choice(Conv):
+    """One of a few spellings; ``cast`` turns the spelling into the field value."""
+
+    kinds: tuple[str, ...] = ("string",)
+    cast: Callable[[str], object] = str
+
+    def from_cli(self, value: object) -> object:
+        return self.cast(str(value))
+
+    def from_toml(self, value: object) -> object:
+        text = str(value)
+        if text not in (self.choices or ()):
+            shown = ", ".join(repr(c) for c in self.choices or ())
+            raise OptionValueError(f"invalid choice: {text!r} (choose from {shown})")
+        return self.cast(text)
+
+
+@dataclass(frozen=True)
+class Switch(Conv):
+    """A flag without a value that sets the field to ``on``.
+
+    A recipe gives a boolean: the flag is given when it equals ``bool(on)``
+    (``thermal = false`` is ``--no-thermal``), else the field keeps its default.
+    """
+
+    kinds: tuple[str, ...] = ("boolean",)
+    on: object = True
+
+
+@dataclass(frozen=True)
+class Numbers(Conv):
+    """Finite numbers: comma-separated on the command line, an array in a recipe."""
+
+    kinds: tuple[str, ...] = ("array of numbers",)
+    parse: Callable[[str], object] | None = _NUMBERS
+
+    def to_cli(self, value: object) -> tuple[str, ...]:
+        return (",".join(str(v) for v in value),)
+
+
+@dataclass(frozen=True)
+class Labels(Numbers):
+    """Pose labels ≥ 0: comma-separated on the command line, an array in a recipe."""
+
+    kinds: tuple[str, ...] = ("array of integers",)
+    parse: Callable[[str], object] | None = labels
+
+
+@dataclass(frozen=True)
+class Pair(Conv):
+    """Two real numbers (two command-line words)."""
+
+    kinds: tuple[str, ...] = ("array of 2 numbers",)
+    parse: Callable[[str], object] | None = float
+    nargs: int | None = 2
+
+    def from_cli(self, value: object) -> object:
+        return tuple(value)
+
+    def from_toml(self, value: object) -> object:
+        return tuple(float(v) for v in value)
+
+    def to_cli(self, value: object) -> tuple[str, ...]:
+        return tuple(str(v) for v in value)
+
+
+@dataclass(frozen=True)
+class Table(Conv):
+    """A table of named values (recipes only: the command line has no tables)."""
+
+    kinds: tuple[str, ...] = ("table",)
+
+    def from_toml(self, value: object) -> object:
+        return dict(value)
+
+
+# ----------------------------------------------------------------------------- the table
+@dataclass(frozen=True)
+class Opt:
+    """How one option field is spelled and read.
+
+    Attributes
+    ----------
+    conv : Conv or None
+        How a value is read; None for a library option (no flag, no key).
+    flag : str or None
+        The command-line flag (``--trim``).
+    key : str or None
+        The recipe key, ``section.key`` (``windows.trim_s``).
+    help : str
+        ``--help`` text; ``{default}`` is replaced by the field's default.
+    metavar : str or tuple of str, optional
+        The value's name in ``--help``.
+    off_flag : str or None
+        A second flag that sets the field to None (``--no-samples``); a
+        recipe gives ``false`` for it.
+    off_help : str
+    record : bool
+        Recorded in a coefficient file's ``provenance.options``.
+    """
+
+    conv: Conv | None = None
+    flag: str | None = None
+    key: str | None = None
+    help: str = ""
+    metavar: str | tuple[str, ...] | None = None
+    off_flag: str | None = None
+    off_help: str = ""
+    record: bool = True
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        """The recipe value kinds accepted (``false`` too when there is an ``off_flag``)."""
+        if self.conv is None:
+            return ()
+        return (*self.conv.kinds, "false") if self.off_flag else self.conv.kinds
+
+
+def opt(
+    *,
+    conv: Conv | None = None,
+    flag: str | None = None,
+    key: str | None = None,
+    help: str = "",
+    metavar: str | tuple[str, ...] | None = None,
+    off_flag: str | None = None,
+    off_help: str = "",
+    record: bool = True,
+) -> dict[str, Opt]:
+    """The ``metadata`` of an option field: ``field(default=..., metadata=opt(flag=..., ...))``.
+
+    Parameters
+    ----------
+    conv, flag, key, help, metavar, off_flag, off_help, record
+        See :class:`Opt`. A field without ``opt`` metadata is a library
+        option (no flag, no recipe key, recorded).
+
+    Returns
+    -------
+    dict
+    """
+    return {OPT: Opt(conv=conv, flag=flag, key=key, help=help, metavar=metavar,
+                     off_flag=off_flag, off_help=off_help, record=record)}
+
+
+def nested(cls: type) -> dict[str, type]:
+    """The ``metadata`` of a field holding an option class that may be None.
+
+    A field whose ``default_factory`` is an option class holds it without this.
+    """
+    return {GROUP: cls}
+
+
+def group_of(f: Field[object]) -> type | None:
+    """The option class a field holds, or None for a value field."""
+    if GROUP in f.metadata:
+        return f.metadata[GROUP]
+    factory = f.default_factory
+    return factory if isinstance(factory, type) and is_dataclass(factory) else None
+
+
+_LIBRARY = Opt()
+
+
+@dataclass(frozen=True)
+class Leaf:
+    """One value field of an option class, found by :func:`leaves`.
+
+    Attributes
+    ----------
+    path : str
+        Dotted field path from the outer class (``windows.trim_s``).
+    field : dataclasses.Field
+    opt : Opt
+    """
+
+    path: str
+    field: Field[object]
+    opt: Opt
+
+    @property
+    def default(self) -> object:
+        """The field's default."""
+        f = self.field
+        return f.default_factory() if f.default is MISSING else f.default
+
+
+def leaves(cls: type, prefix: str = "") -> Iterator[Leaf]:
+    """Every value field of ``cls`` and of the option classes it holds, in field order."""
+    for f in fields(cls):
+        path = prefix + f.name
+        sub = group_of(f)
+        if sub is not None:
+            yield from leaves(sub, path + ".")
+        else:
+            yield Leaf(path, f, f.metadata.get(OPT, _LIBRARY))
+
+
+def build(cls: type[T], values: Mapping[str, object]) -> T:
+    """An object of option class ``cls`` from the values given, by field path.
+
+    A field not in ``values`` keeps its default; an optional nested class
+    with no value given stays None.
+
+    Parameters
+    ----------
+    cls : type
+    values : mapping of str to object
+        Field path (as :attr:`Leaf.path`) → value.
+
+    Returns
+    -------
+    cls
+        Checked by the class itself (its ``__post_init__``).
+    """
+    known = {leaf.path for leaf in leaves(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise TypeError(f"{cls.__name__} has no option {', '.join(unknown)}")
+    return _build(cls, values, "")
+
+
+def _build(cls: type[T], values: Mapping[str, object], prefix: str) -> T:
+    kwargs: dict[str, object] = {}
+    for f in fields(cls):
+        path = prefix + f.name
+        sub = group_of(f)
+        if sub is None:
+            if path in values:
+                kwargs[f.name] = values[path]
+        elif f.default is MISSING or any(k.startswith(path + ".") for k in values):
+            kwargs[f.name] = _build(sub, values, path + ".")
+    return cls(**kwargs)
+
+
+def as_record(obj: object) -> dict[str, object]:
+    """The options as a coefficient file's ``provenance.options`` records them.
+
+    :func:`dataclasses.asdict`, without the fields whose :attr:`Opt.record` is false.
+    """
+    out: dict[str, object] = {}
+    for f in fields(obj):
+        opt = f.metadata.get(OPT)
+        if opt is not None and not opt.record:
+            continue
+        value = getattr(obj, f.name)
+        out[f.name] = as_record(value) if is_dataclass(value) else copy.deepcopy(value)
+    return out
+
+
+def argv_of(cls: type, values: Mapping[str, object]) -> list[str]:
+    """The command-line arguments that give ``values`` (field path → value), in field order.
+
+    The inverse of parsing: ``calibfit VERB`` given these arguments builds
+    the same option object from them (``--trim=0.5``, ``--detect``,
+    ``--no-samples``, ``--temperature-range 1.0 2.0``). A value of a field
+    without a flag (a recipe's ``[windows.detector]`` table) has no words.
+    """
+    argv: list[str] = []
+    for leaf in leaves(cls):
+        opt = leaf.opt
+        if leaf.path not in values or opt.flag is None or opt.conv is None:
+            continue
+        value = values[leaf.path]
+        if isinstance(opt.conv, Switch):
+            argv.append(opt.flag)
+        elif value is None and opt.off_flag is not None:
+            argv.append(opt.off_flag)
+        else:
+            words = opt.conv.to_cli(value)
+            argv += [f"{opt.flag}={words[0]}"] if len(words) == 1 else [opt.flag, *words]
+    return argv
