@@ -4,7 +4,7 @@
 ``calibfit export`` and ``[[outputs.exports]]`` both call :func:`export_file`;
 ``calibfit fit`` and a recipe's fit step share :func:`samples_beside`,
 :func:`check_samples_folder` and :func:`fit_summary`. Numerical libraries are
-imported inside the jobs, so this module is light.
+imported at the top: the verbs import this module in ``run`` only.
 """
 
 from __future__ import annotations
@@ -17,12 +17,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from calibfit.core.errors import CalibfitError
+from calibfit.io.atomic import atomic_write_text
+from calibfit.io.coefficients import read_coefficients, write_coefficients
 from calibfit.io.paths import check_output_path
+from calibfit.outputs.export import ExportResult, export_calibration, format_module
+from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
+from data_synth.csv_out import recording_csv
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.core.calibration import Calibration
     from calibfit.core.options import ExportOptions
-    from calibfit.outputs.export import ExportResult
 
 __all__ = [
     "Synthesized",
@@ -137,8 +141,6 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
         (``--scenario options``) or an output folder that does not exist.
     """
     out = check_output_path(str(output))
-    from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
-
     if scenario not in SCENARIOS:
         raise CalibfitError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}",
                             field="--scenario")
@@ -147,10 +149,6 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
     except ValueError as exc:
         raise CalibfitError(str(exc), field="--scenario options") from None
     if csv:
-        from calibfit.io.atomic import atomic_write_text
-        from calibfit.io.coefficients import write_coefficients
-        from data_synth.csv_out import recording_csv
-
         paths = [out.with_suffix(".csv")] if len(scen.recordings) == 1 else [
             out.with_name(f"{out.with_suffix('').name}.{r.name}.csv") for r in scen.recordings]
         for rec, path in zip(scen.recordings, paths, strict=True):
@@ -193,9 +191,6 @@ def export_file(coeffs: str | os.PathLike[str], fmt: str, output: str | os.PathL
         An unknown format (before any file is touched), a bad output path,
         an option the format does not use.
     """
-    from calibfit.io.coefficients import read_coefficients
-    from calibfit.outputs.export import export_calibration, format_module
-
     format_module(fmt)  # refuse an unknown format before touching files
     inputs = [str(coeffs)] + ([options.samples] if options.samples else [])
     out = check_output_path(str(output), inputs)

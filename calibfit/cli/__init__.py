@@ -20,6 +20,9 @@ import threading
 import warnings
 from collections.abc import Sequence
 
+from calibfit import __version__
+from calibfit.core.errors import CalibfitError
+
 __all__ = ["main"]
 
 #: Verb modules of :mod:`calibfit.cli.commands`, in the order ``--help`` lists them.
@@ -54,16 +57,14 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     ----------
     argv : sequence of str, optional
         The arguments about to be parsed. Only the verb they name gets its
-        full set of options (some options, such as the thermal ones, come
-        from numerical modules); the others get their one-line help, which
-        is all ``calibfit --help`` shows. None: every verb in full.
+        full set of options (built from the option table); the others get
+        their one-line help, which is all ``calibfit --help`` shows. None:
+        every verb in full.
 
     Returns
     -------
     argparse.ArgumentParser
     """
-    from calibfit import __version__
-
     chosen = None
     if argv is not None:
         chosen = next((a for a in argv if not a.startswith("-")), "")
@@ -95,8 +96,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     -------
     int
     """
-    from calibfit.core.errors import CalibfitError
-
     args_list = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(args_list)
     args = parser.parse_args(args_list)

@@ -11,35 +11,17 @@ None, so "not given" is never confused with a value).
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import TypeVar
 
-from calibfit.core.options.table import Leaf, OptionValueError, Switch, build, leaves
+from calibfit.cli.commands._common import argparse_type
+from calibfit.core.options.table import Leaf, Switch, build, leaves
 
-__all__ = ["add_options", "argparse_type", "dest", "options_from_args", "values_from_args"]
+__all__ = ["add_options", "dest", "options_from_args", "values_from_args"]
 
 T = TypeVar("T")
 #: What ``add_argument`` accepts as a target: a parser or an argument group.
 Target = argparse.ArgumentParser | argparse._ArgumentGroup
-
-
-def argparse_type(parse: Callable[[str], T]) -> Callable[[str], T]:
-    """An argparse ``type`` from a table converter (its message becomes argparse's).
-
-    The builtins :class:`int` and :class:`float` are returned as they are, so
-    argparse keeps its own ``invalid int value: 'x'``.
-    """
-    if parse in (int, float):
-        return parse
-
-    def convert(text: str) -> T:
-        try:
-            return parse(text)
-        except OptionValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    convert.__name__ = getattr(parse, "__name__", "value")
-    return convert
 
 
 def dest(flag: str) -> str:

@@ -6,15 +6,12 @@ import glob
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from calibfit.app.recipe.document import Recipe
 from calibfit.app.recipe.schema import RecipeError, Value
 from calibfit.app.recipe.steps import as_list
-from calibfit.core.errors import CalibfitError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from calibfit.core.recording import Recording
+from calibfit.core.errors import CalibfitError, RecordingError
+from calibfit.core.recording import Recording, resolve_g_local
 
 __all__ = ["apply_metadata", "expand_inputs"]
 
@@ -48,9 +45,6 @@ def apply_metadata(recordings: Sequence[Recording], metadata: Mapping[str, Value
     RecipeError
         A value the Recording refuses (e.g. ``g_local`` outside 9.7 … 9.9).
     """
-    from calibfit.core.errors import RecordingError
-    from calibfit.core.recording import resolve_g_local
-
     if not metadata:
         return tuple(recordings)
     change: dict[str, Value] = {attr: metadata[key] for key, attr in _FIELDS if key in metadata}

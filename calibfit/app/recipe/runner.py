@@ -13,22 +13,31 @@ import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from calibfit.app.jobs import check_samples_folder, export_file, fit_summary, synthesize
+from calibfit.app.pipeline import collect_windows, file_sha256, fit_recordings
 from calibfit.app.recipe.document import Recipe
 from calibfit.app.recipe.inputs import apply_metadata, expand_inputs
 from calibfit.app.recipe.options import given_values, options_of
 from calibfit.app.recipe.schema import RecipeError
 from calibfit.app.recipe.steps import ExportSpec, Step, SynthSpec, plan
+from calibfit.checks.holdout import split_windows
+from calibfit.checks.validate import (
+    ValidationResult,
+    format_validation,
+    validate_recordings,
+    validate_windows,
+)
+from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError
 from calibfit.core.options import AcceptanceLimits, FitOptions, ValidateOptions
+from calibfit.core.recording import Recording
+from calibfit.io.atomic import atomic_write_text
+from calibfit.io.coefficients import jsonable, write_coefficients
 from calibfit.io.paths import check_output_path
-
-if TYPE_CHECKING:  # pragma: no cover
-    from calibfit.checks.validate import ValidationResult
-    from calibfit.core.calibration import Calibration
-    from calibfit.core.recording import Recording
+from calibfit.io.readers import read_recordings
+from calibfit.outputs.export import format_module
+from calibfit.outputs.report import write_report
 
 __all__ = ["RunResult", "check_recipe", "run_recipe"]
 
@@ -94,8 +103,6 @@ def check_recipe(recipe: Recipe, *, synth: bool = True) -> tuple[Step, ...]:
     RecipeError
         Naming the recipe key of the first bad option.
     """
-    from calibfit.outputs.export import format_module
-
     steps = plan(recipe, synth=synth)  # builds (and so checks) every option object
     _limits(recipe)  # checked even when nothing is held out
     for s in steps:
@@ -144,9 +151,6 @@ def _synth(step: Step, say: Echo) -> tuple[Path, ...]:
 
 
 def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Calibration:
-    from calibfit.app.pipeline import file_sha256, fit_recordings
-    from calibfit.io.coefficients import write_coefficients
-
     options = step.spec
     assert isinstance(options, FitOptions)
     out = check_output_path(step.output, list(step.inputs))
@@ -162,10 +166,6 @@ def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Ca
 def _holdout_check(cal: Calibration, recs: Sequence[Recording], options: FitOptions,
                    limits: AcceptanceLimits) -> ValidationResult | None:
     """The windows ``fit`` held out, validated against the recipe's limits."""
-    from calibfit.app.pipeline import collect_windows
-    from calibfit.checks.holdout import split_windows
-    from calibfit.checks.validate import validate_windows
-
     if options.holdout is None:
         return None
     _, held = split_windows(collect_windows(recs, options.windows), options.holdout)
@@ -175,8 +175,6 @@ def _holdout_check(cal: Calibration, recs: Sequence[Recording], options: FitOpti
 
 def _validation_json(result: ValidationResult | None, holdout: ValidationResult | None,
                      cal: Calibration, coeffs: str) -> str:
-    from calibfit.io.coefficients import jsonable
-
     doc: dict[str, object] = {"coefficients": {
         "path": coeffs, "sensor_id": cal.sensor_id, "frame": cal.frame,
         "valid_temperature_c": None if cal.valid_temperature_c is None
@@ -208,9 +206,6 @@ class _Run:
 
     def validate(self, step: Step, cal: Calibration) -> None:
         """The held-out files' check (``calibfit validate``), printed as its table."""
-        from calibfit.checks.validate import format_validation, validate_recordings
-        from calibfit.io.readers import read_recordings
-
         opts = step.spec
         assert isinstance(opts, ValidateOptions)
         self.say(f"calibfit run: validate: {step.command()}")
@@ -232,8 +227,6 @@ class _Run:
 
     def report(self, step: Step, cal: Calibration) -> None:
         """The report (``calibfit report``) with the fit data and the held-out data."""
-        from calibfit.outputs.report import write_report
-
         self.say(f"calibfit run: report: {step.command()}")
         out = check_output_path(step.output, [self.coeffs, *self.files, *self.held_files])
         write_report(cal, out, coeffs_path=self.coeffs, recordings=self.recs,
@@ -244,8 +237,6 @@ class _Run:
 def _fit_and_check(run: _Run, fit_step: Step, limits: AcceptanceLimits | None
                    ) -> tuple[Calibration, ValidationResult | None]:
     """The fit step, then the check of the windows it held out."""
-    from calibfit.io.readers import read_recordings
-
     md = run.recipe.section("metadata")
     run.say(f"calibfit run: fit: {fit_step.command()}"
             + (f"  (metadata overrides: {', '.join(md)})" if md else ""))
@@ -259,8 +250,6 @@ def _fit_and_check(run: _Run, fit_step: Step, limits: AcceptanceLimits | None
     assert isinstance(fit_step.spec, FitOptions)
     holdout = None if limits is None else _holdout_check(cal, run.recs, fit_step.spec, limits)
     if holdout is not None:
-        from calibfit.checks.validate import format_validation
-
         run.say(f"calibfit run: holdout: {len(holdout.windows)} window(s) held out of the fit")
         run.say(format_validation(holdout))
         run.checks.append(holdout.passed)
@@ -310,8 +299,6 @@ def run_recipe(recipe: Recipe, *, synth: bool = True, echo: Echo | None = print)
         done.append(s)
     outs = recipe.section("outputs")
     if "validation" in outs and (run.validation is not None or holdout is not None):
-        from calibfit.io.atomic import atomic_write_text
-
         vpath = check_output_path(str(recipe.resolve(str(outs["validation"]))), [run.coeffs])
         atomic_write_text(vpath, _validation_json(run.validation, holdout, cal, run.coeffs))
         run.written.append(vpath)

@@ -10,11 +10,14 @@ document against it before anything runs.
 
 from __future__ import annotations
 
+import inspect
 import json
 from collections.abc import Callable, Mapping
 
 from calibfit.core.errors import CalibfitError
 from calibfit.core.options import ExportOptions, FitOptions, ValidateOptions, leaves
+from calibfit.windows.detect import analyse_static
+from data_synth import OPTIONS, SCENARIOS
 
 __all__ = [
     "EXPORT_KEYS",
@@ -159,8 +162,6 @@ def _check_synth(name: str, table: object, path: object) -> None:
     prefix = f"synth.{name}"
     if not isinstance(table, dict):
         raise RecipeError(f"expected table, got {type_name(table)}", file=path, field=prefix)
-    from data_synth import OPTIONS, SCENARIOS
-
     for key, value in table.items():
         if key in SYNTH_KEYS:
             _check_value(value, SYNTH_KEYS[key], f"{prefix}.{key}", path)
@@ -180,10 +181,6 @@ def _check_synth(name: str, table: object, path: object) -> None:
 
 def _check_detector(table: Mapping[str, object], path: object) -> None:
     """``[windows.detector]``: the arguments of :func:`calibfit.windows.detect.analyse_static`."""
-    import inspect
-
-    from calibfit.windows.detect import analyse_static
-
     known = [p for p in inspect.signature(analyse_static).parameters
              if p not in ("rec", "window_options")]
     for key in table:

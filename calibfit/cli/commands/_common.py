@@ -1,21 +1,29 @@
 """Helpers shared by the verbs: the output option and argument types.
 
-The argument types are the option table's converters
-(:mod:`calibfit.core.options.table`) as argparse ``type`` functions, so a
-value is refused with the same words wherever it is given.
+The argument types are the option table's value checks
+(:mod:`calibfit.core.options.values`) as argparse ``type`` functions, so a
+value is refused with the same words wherever it is given. This module is
+light (``calibfit --help`` imports it with every verb).
 """
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from typing import TypeVar
 
-from calibfit.cli.options import argparse_type
-from calibfit.core.options.table import non_negative, numbers, positive, whole_at_least
+from calibfit.core.options.values import (
+    OptionValueError,
+    non_negative,
+    numbers,
+    positive,
+    whole_at_least,
+)
 from calibfit.io.paths import check_output_path
 
 __all__ = [
     "add_output",
+    "argparse_type",
     "check_output_path",
     "float_list",
     "int_at_least",
@@ -23,10 +31,31 @@ __all__ = [
     "positive_float",
 ]
 
+T = TypeVar("T")
+
 
 def add_output(parser: argparse.ArgumentParser, help_: str) -> None:
     """Add the required ``-o/--output`` option."""
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help=help_)
+
+
+def argparse_type(parse: Callable[[str], T]) -> Callable[[str], T]:
+    """An argparse ``type`` from a value check (its message becomes argparse's).
+
+    The builtins :class:`int` and :class:`float` are returned as they are, so
+    argparse keeps its own ``invalid int value: 'x'``.
+    """
+    if parse in (int, float):
+        return parse
+
+    def convert(text: str) -> T:
+        try:
+            return parse(text)
+        except OptionValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    convert.__name__ = getattr(parse, "__name__", "value")
+    return convert
 
 
 #: argparse type: a finite number ≥ 0.

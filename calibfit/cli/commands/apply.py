@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Apply the calibration; see :func:`calibfit.app.pipeline.apply_file`."""
-    from calibfit.app.pipeline import apply_file
+    from calibfit.app.pipeline import apply_file  # reason: fast --help
 
     out = check_output_path(args.output, [args.coeffs, args.input])
     apply_file(args.coeffs, args.input, out)

@@ -21,9 +21,10 @@ from typing import TYPE_CHECKING
 
 from calibfit.cli.commands import fit as fit_verb
 from calibfit.cli.commands._common import int_at_least, positive_float
+from calibfit.core.errors import CalibfitError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from calibfit.app.pipeline import FitOptions
+    from calibfit.core.options import FitOptions
 
 HELP = "fit many units (grouped by sensor_id) on Dask, with fleet statistics"
 #: Exit status when at least one unit failed.
@@ -82,8 +83,7 @@ def options_from_args(args: argparse.Namespace) -> FitOptions:
 
 def run(args: argparse.Namespace) -> int:
     """Run the batch; see :func:`calibfit.app.batch.fit_fleet`."""
-    from calibfit.app.batch import fit_fleet
-    from calibfit.core.errors import CalibfitError
+    from calibfit.app.batch import fit_fleet  # reason: fast --help
 
     if args.scheduler is not None and args.workers is not None:
         raise CalibfitError("--workers sizes the local cluster; with --scheduler the "

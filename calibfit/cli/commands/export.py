@@ -9,15 +9,15 @@ from __future__ import annotations
 import argparse
 
 from calibfit.cli.commands._common import add_output
-from calibfit.cli.options import add_options, options_from_args
-from calibfit.core.options import ExportOptions
 
 HELP = "write the coefficients in another format (json, hdf5, csv, c-header, px4, ardupilot, …)"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``export`` sub-parser."""
-    from calibfit.outputs.export import FORMATS
+    from calibfit.cli.options import add_options  # reason: fast --help
+    from calibfit.core.options import ExportOptions  # reason: fast --help
+    from calibfit.outputs.export import FORMATS  # reason: fast --help
 
     p = sub.add_parser(
         "export",
@@ -36,7 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Read, convert, report the loss, write; see :func:`calibfit.app.jobs.export_file`."""
-    from calibfit.app.jobs import export_file
+    from calibfit.app.jobs import export_file  # reason: fast --help
+    from calibfit.cli.options import options_from_args  # reason: fast --help
+    from calibfit.core.options import ExportOptions  # reason: fast --help
 
     export_file(args.coeffs, args.format, args.output, options_from_args(ExportOptions, args))
     return 0

@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from calibfit.cli.commands._common import add_output, check_output_path
-from calibfit.cli.options import add_options, options_from_args, values_from_args
-from calibfit.core.options import FitOptions, HoldoutSpec, build
+
+if TYPE_CHECKING:  # pragma: no cover
+    from calibfit.core.options import FitOptions, HoldoutSpec
 
 HELP = "fit calibration coefficients from tumble recordings (HDF5 or CSV)"
 #: Options listed first in ``--help`` (the others of the main group follow in field order).
@@ -32,11 +34,17 @@ HOLDOUT_GROUP = ("held-out check", "keep some static windows out of the fit and 
 
 def add_holdout_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the held-out options (:class:`~calibfit.core.options.HoldoutSpec`) as their group."""
+    from calibfit.cli.options import add_options  # reason: fast --help
+    from calibfit.core.options import HoldoutSpec  # reason: fast --help
+
     add_options(parser.add_argument_group(*HOLDOUT_GROUP), HoldoutSpec)
 
 
 def holdout_from_args(args: argparse.Namespace) -> HoldoutSpec | None:
     """The :class:`~calibfit.core.options.HoldoutSpec` the parsed options ask for, or None."""
+    from calibfit.cli.options import options_from_args  # reason: fast --help
+    from calibfit.core.options import HoldoutSpec  # reason: fast --help
+
     spec = options_from_args(HoldoutSpec, args)
     return None if spec.empty else spec
 
@@ -48,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ----------
     p : argparse.ArgumentParser
     """
+    from calibfit.cli.options import add_options  # reason: fast --help
+    from calibfit.core.options import FitOptions  # reason: fast --help
+
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="recording files (HDF5 or CSV)")
     add_output(p, "output coefficient file (contract JSON), written atomically")
     add_options(p, FitOptions, first=MAIN_OPTIONS, exclude=("thermal.", "holdout."))
@@ -78,7 +89,9 @@ def build_options(args: argparse.Namespace) -> FitOptions:
     CalibfitError
         A value the options refuse, or a samples file whose folder is missing.
     """
-    from calibfit.app.jobs import check_samples_folder, samples_beside
+    from calibfit.app.jobs import check_samples_folder, samples_beside  # reason: fast --help
+    from calibfit.cli.options import values_from_args  # reason: fast --help
+    from calibfit.core.options import FitOptions, build  # reason: fast --help
 
     values: dict[str, object] = {
         "progress": not args.quiet and sys.stderr.isatty(),
@@ -98,9 +111,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Fit and write the coefficient file; see :func:`calibfit.app.pipeline.fit_files`."""
-    from calibfit.app.jobs import fit_summary
-    from calibfit.app.pipeline import fit_files
-    from calibfit.io.coefficients import write_coefficients
+    from calibfit.app.jobs import fit_summary  # reason: fast --help
+    from calibfit.app.pipeline import fit_files  # reason: fast --help
+    from calibfit.io.coefficients import write_coefficients  # reason: fast --help
 
     out = check_output_path(args.output, list(args.inputs))
     options = build_options(args)

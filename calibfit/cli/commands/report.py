@@ -11,6 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from calibfit.cli.commands._common import check_output_path
+from calibfit.core.errors import CalibfitError
+
 HELP = "write the uncertainty report of a coefficient file (HTML or PDF; text on stdout)"
 
 
@@ -51,12 +54,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the report; see :func:`calibfit.outputs.report.write_report`."""
-    from calibfit.cli.commands._common import check_output_path
-    from calibfit.core.errors import CalibfitError
-    from calibfit.core.model import COEFF_NAMES
-    from calibfit.io.coefficients import read_coefficients
-    from calibfit.outputs.report import collect, fit_report, render_html
-    from calibfit.outputs.report.pdf import write_pdf
+    from calibfit.core.model import COEFF_NAMES  # reason: fast --help
+    from calibfit.io.coefficients import read_coefficients  # reason: fast --help
+    from calibfit.outputs.report import collect, fit_report, render_html  # reason: fast --help
+    from calibfit.outputs.report.pdf import write_pdf  # reason: fast --help
 
     inputs = [args.coeffs, *args.data, *args.validate]
     for name in args.corner:
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
                 cross_validate=args.cross_validate)
     corner = tuple(args.corner)
     if out is not None and out.suffix.lower() != ".pdf":
-        from calibfit.io.atomic import atomic_write_text
+        from calibfit.io.atomic import atomic_write_text  # reason: fast --help
 
         atomic_write_text(out, render_html(d, min_correl=args.min_correl, corner=corner))
     elif out is not None:

@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Check and run the recipe; see :func:`calibfit.app.recipe.run_recipe`."""
-    from calibfit.app.recipe import check_recipe, load_recipe, run_recipe
+    from calibfit.app.recipe import check_recipe, load_recipe, run_recipe  # reason: fast --help
 
     recipe = load_recipe(args.recipe, base_dir=args.base_dir, overrides=args.overrides)
     if args.check:

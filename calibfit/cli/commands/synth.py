@@ -6,6 +6,8 @@ import argparse
 import json
 from typing import Any
 
+from calibfit.core.errors import CalibfitError
+
 HELP = "write synthetic recordings (OUT.h5) and their true coefficients (OUT.truth.json)"
 
 # CLI flag → (option name, type, help)
@@ -126,7 +128,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def listing() -> str:
     """One line per scenario: name and description."""
-    from data_synth import SCENARIOS
+    from data_synth import SCENARIOS  # reason: fast --help
 
     width = max(len(n) for n in SCENARIOS)
     return "\n".join(f"{n:<{width}}  {s.description}" for n, s in SCENARIOS.items())
@@ -134,8 +136,7 @@ def listing() -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate and write the scenario (:func:`calibfit.app.jobs.synthesize`)."""
-    from calibfit.app.jobs import synthesize
-    from calibfit.core.errors import CalibfitError
+    from calibfit.app.jobs import synthesize  # reason: fast --help
 
     if args.list:
         print(listing())

@@ -15,8 +15,7 @@ import argparse
 import json
 
 from calibfit.cli.commands._common import float_list
-from calibfit.cli.options import add_options, options_from_args
-from calibfit.core.options import ValidateOptions
+from calibfit.core.errors import CalibfitError
 
 HELP = "check coefficients on held-out recordings: residuals in mg, acceptance, drift"
 #: ``--detect``, ``--trim``, ``--min-duration`` first in ``--help``, as in ``fit``.
@@ -25,6 +24,9 @@ WINDOW_OPTIONS = ("windows.detect", "windows.trim_s", "windows.min_duration_s")
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``validate`` sub-parser."""
+    from calibfit.cli.options import add_options  # reason: fast --help
+    from calibfit.core.options import ValidateOptions  # reason: fast --help
+
     p = sub.add_parser("validate", help=HELP, description=HELP + ".")
     p.add_argument("coeffs", metavar="COEFFS.json", help="contract coefficient file")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="held-out recording files")
@@ -45,14 +47,22 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate; print the table or the JSON object; status 1 on failure with ``--strict``."""
-    from calibfit.checks.navigation import drift_check, format_drift, read_navigation_truth
-    from calibfit.checks.validate import check_units, format_validation, validate_recordings
-    from calibfit.io.coefficients import read_coefficients
-    from calibfit.io.readers import read_recordings
+    from calibfit.checks.navigation import (  # reason: fast --help
+        drift_check,
+        format_drift,
+        read_navigation_truth,
+    )
+    from calibfit.checks.validate import (  # reason: fast --help
+        check_units,
+        format_validation,
+        validate_recordings,
+    )
+    from calibfit.cli.options import options_from_args  # reason: fast --help
+    from calibfit.core.options import ValidateOptions  # reason: fast --help
+    from calibfit.io.coefficients import jsonable, read_coefficients  # reason: fast --help
+    from calibfit.io.readers import read_recordings  # reason: fast --help
 
     if args.nominal is not None and args.attitude is None:
-        from calibfit.core.errors import CalibfitError
-
         raise CalibfitError("--nominal is used by the drift check; give --attitude too",
                             field="--nominal")
     cal = read_coefficients(args.coeffs)
@@ -84,8 +94,6 @@ def run(args: argparse.Namespace) -> int:
                         strict=True))
         for k, d in drifts.items():
             doc["recordings"][keys[k]]["drift"] = d.to_dict()
-        from calibfit.io.coefficients import jsonable
-
         print(json.dumps(jsonable(doc), indent=2, allow_nan=False))
     else:
         valid = ("" if cal.valid_temperature_c is None else

@@ -1,59 +1,43 @@
 """Every option of calibfit: frozen dataclasses, each field declared once with its spelling.
 
-=====================  ==============================================  ===========
-class                  what it configures                              recipe
-=====================  ==============================================  ===========
-:class:`FitOptions`    ``calibfit fit``: the groups below, MCMC, seed   many
-:class:`WindowOptions` static windows (found, trimmed, summarised)      [windows]
-:class:`TumbleOptions` the tumble fit                                   [model]
-:class:`ThermalOptions` the thermal fit and its MCMC settings           [model] [mcmc]
-:class:`MCMCOptions`   the sampler (library only)                       —
-:class:`HoldoutSpec`   static windows held out of a fit                 [holdout]
-:class:`AcceptanceLimits` the limits of a held-out check                [acceptance]
-:class:`ValidateOptions` ``calibfit validate``                          [acceptance]
-:class:`ExportOptions` ``calibfit export``                              [[outputs.exports]]
-=====================  ==============================================  ===========
+- :class:`FitOptions` (``calibfit fit``) holds :class:`WindowOptions` (recipe
+  ``[windows]``), :class:`TumbleOptions` (``[model]``), :class:`ThermalOptions`
+  (``[model]``, ``[mcmc]``) and :class:`HoldoutSpec` (``[holdout]``), plus
+  ``mcmc`` and ``seed`` (``[mcmc]``);
+- :class:`ValidateOptions` (``calibfit validate``) holds :class:`WindowOptions`
+  and :class:`AcceptanceLimits` (``[acceptance]``);
+- :class:`ExportOptions` (``calibfit export``, ``[[outputs.exports]]``);
+- :class:`MCMCOptions`: the sampler (library only).
 
 Each field's command-line flag, recipe key, converter and help text are in its
 declaration (:mod:`calibfit.core.options.table`); the command line and recipes
-are generated from them. No numpy: ``calibfit --help`` imports this package.
+are generated from them. No numpy: ``calibfit VERB --help`` imports the table.
 """
 
-from calibfit.core.options.checking import AcceptanceLimits, ValidateOptions
-from calibfit.core.options.exporting import REFERENCE_TEMPERATURE_C, ExportOptions
-from calibfit.core.options.fitting import (
-    ESTIMATES,
-    GROUPINGS,
-    ORDERS,
-    ORIENTATIONS,
-    FitOptions,
-    HoldoutSpec,
-    MCMCOptions,
-    ThermalOptions,
-    TumbleOptions,
-    WindowOptions,
-)
-from calibfit.core.options.table import Leaf, Opt, OptionValueError, as_record, build, leaves
+from __future__ import annotations
 
-__all__ = [
-    "ESTIMATES",
-    "GROUPINGS",
-    "ORDERS",
-    "ORIENTATIONS",
-    "REFERENCE_TEMPERATURE_C",
-    "AcceptanceLimits",
-    "ExportOptions",
-    "FitOptions",
-    "HoldoutSpec",
-    "Leaf",
-    "MCMCOptions",
-    "Opt",
-    "OptionValueError",
-    "ThermalOptions",
-    "TumbleOptions",
-    "ValidateOptions",
-    "WindowOptions",
-    "as_record",
-    "build",
-    "leaves",
-]
+import importlib
+
+#: Public name → its module. Loaded on first use (PEP 562): the command line
+#: imports :mod:`calibfit.core.options.values` alone for ``calibfit --help``.
+_EXPORTS = {
+    **dict.fromkeys(("AcceptanceLimits", "ValidateOptions"), "checking"),
+    **dict.fromkeys(("REFERENCE_TEMPERATURE_C", "ExportOptions"), "exporting"),
+    **dict.fromkeys(("ESTIMATES", "GROUPINGS", "ORDERS", "ORIENTATIONS", "FitOptions",
+                     "HoldoutSpec", "MCMCOptions", "ThermalOptions", "TumbleOptions",
+                     "WindowOptions"), "fitting"),
+    **dict.fromkeys(("Leaf", "Opt", "argv_of", "as_record", "build", "leaves"), "table"),
+    "OptionValueError": "values",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> object:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"calibfit.core.options.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'calibfit.core.options' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return __all__

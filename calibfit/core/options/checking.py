@@ -9,7 +9,8 @@ import math
 from dataclasses import dataclass, field
 
 from calibfit.core.options.fitting import WindowOptions
-from calibfit.core.options.table import Number, non_negative, opt
+from calibfit.core.options.table import Number, opt
+from calibfit.core.options.values import non_negative
 
 __all__ = ["AcceptanceLimits", "ValidateOptions"]
 

@@ -24,11 +24,9 @@ from calibfit.core.options.table import (
     Whole,
     group_of,
     nested,
-    non_negative,
     opt,
-    positive,
-    whole_at_least,
 )
+from calibfit.core.options.values import non_negative, positive, whole_at_least
 
 __all__ = [
     "ESTIMATES",

@@ -18,10 +18,11 @@ from this table.
 from __future__ import annotations
 
 import copy
-import math
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import MISSING, Field, dataclass, fields, is_dataclass
 from typing import TypeVar
+
+from calibfit.core.options.values import OptionValueError, labels, numbers
 
 __all__ = [
     "Choice",
@@ -31,7 +32,6 @@ __all__ = [
     "Number",
     "Numbers",
     "Opt",
-    "OptionValueError",
     "Pair",
     "Switch",
     "Table",
@@ -41,14 +41,9 @@ __all__ = [
     "as_record",
     "build",
     "group_of",
-    "labels",
     "leaves",
     "nested",
-    "non_negative",
-    "numbers",
     "opt",
-    "positive",
-    "whole_at_least",
 ]
 
 T = TypeVar("T")
@@ -58,92 +53,8 @@ OPT = "calibfit.option"
 GROUP = "calibfit.options"
 
 
-class OptionValueError(ValueError):
-    """A value an option refuses; the message says what was expected and what came."""
-
-
-# ----------------------------------------------------------------------------- value checks
-# Each takes command-line text or a recipe's TOML value; the message shows what was given.
-def _finite(value: str | float) -> float:
-    if isinstance(value, str):
-        try:
-            x = float(value)
-        except ValueError:
-            raise OptionValueError(f"must be a number, got {value!r}") from None
-    else:
-        x = float(value)
-    if not math.isfinite(x):
-        raise OptionValueError(f"must be a finite number, got {value!r}")
-    return x
-
-
-def non_negative(value: str | float) -> float:
-    """A finite number ≥ 0."""
-    x = _finite(value)
-    if x < 0:
-        raise OptionValueError(f"must be a finite number ≥ 0, got {value!r}")
-    return x
-
-
-def positive(value: str | float) -> float:
-    """A finite number > 0."""
-    x = _finite(value)
-    if x <= 0:
-        raise OptionValueError(f"must be a positive number, got {value!r}")
-    return x
-
-
-def whole_at_least(low: int) -> Callable[[str | int], int]:
-    """A whole number ≥ ``low``."""
-
-    def parse(value: str | int) -> int:
-        try:
-            n = int(value)
-        except ValueError:
-            raise OptionValueError(f"must be a whole number, got {value!r}") from None
-        if n < low:
-            raise OptionValueError(f"must be a whole number ≥ {low}, got {value!r}")
-        return n
-
-    parse.__name__ = f"whole_at_least_{low}"
-    return parse
-
-
-def numbers(*, positive: bool = False) -> Callable[[str | Sequence[float]], tuple[float, ...]]:
-    """Finite numbers (all > 0 if ``positive``): comma-separated text, or an array."""
-    what = "positive numbers" if positive else "numbers"
-
-    def parse(value: str | Sequence[float]) -> tuple[float, ...]:
-        shape = "comma-separated " if isinstance(value, str) else "an array of finite "
-        try:
-            items = value.split(",") if isinstance(value, str) else value
-            out = tuple(float(x) for x in items if not isinstance(x, str) or x.strip())
-        except ValueError:
-            raise OptionValueError(f"must be {shape}{what}, got {value!r}") from None
-        if not out or not all(math.isfinite(x) and (x > 0 or not positive) for x in out):
-            raise OptionValueError(f"must be {shape}{what}, got {value!r}")
-        return out
-
-    return parse
-
-
-def labels(value: str | Sequence[int]) -> tuple[int, ...]:
-    """Pose labels ≥ 0: comma-separated text, or an array of integers."""
-    try:
-        items = value.split(",") if isinstance(value, str) else value
-        out = tuple(int(x) for x in items if not isinstance(x, str) or x.strip())
-    except ValueError:
-        raise OptionValueError(f"must be comma-separated integers, got {value!r}") from None
-    if not out or any(x < 0 for x in out):
-        raise OptionValueError(f"must be labels ≥ 0, got {value!r}")
-    return out
-
-
-_NUMBERS = numbers()
-
-
 # ----------------------------------------------------------------------------- converters
-@dataclass(frozen=True)
+# Plain classes, not dataclasses: ``calibfit VERB --help`` creates them all (start-up time).
 class Conv:
     """How one option's value is read, from the command line and from a recipe.
 
@@ -160,10 +71,20 @@ class Conv:
         Command-line words the value takes (None: one).
     """
 
-    kinds: tuple[str, ...] = ()
-    parse: Callable[[str], object] | None = None
-    choices: tuple[str, ...] | None = None
-    nargs: int | None = None
+    __slots__ = ("choices", "kinds", "nargs", "parse")
+    kinds_default: tuple[str, ...] = ()
+    parse_default: Callable[[str], object] | None = None
+
+    def __init__(self, *, parse: Callable[[str], object] | None = None,
+                 choices: tuple[str, ...] | None = None, nargs: int | None = None,
+                 kinds: tuple[str, ...] | None = None) -> None:
+        self.parse = parse if parse is not None else self.parse_default
+        self.choices = choices
+        self.nargs = nargs
+        self.kinds = kinds if kinds is not None else self.kinds_default
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(kinds={self.kinds!r})"
 
     def from_cli(self, value: object) -> object:
         """The field value for what the command-line parser produced."""
@@ -183,39 +104,46 @@ class Conv:
         return (str(value),)
 
 
-@dataclass(frozen=True)
 class Number(Conv):
-    """A real number; ``parse`` (default :class:`float`) may bound it."""
+    """A real number; ``parse`` (default :class:`float`) may bound it (:func:`non_negative`)."""
 
-    kinds: tuple[str, ...] = ("number",)
-    parse: Callable[[str], object] | None = float
+    __slots__ = ()
+    kinds_default = ("number",)
+    parse_default = float
 
 
-@dataclass(frozen=True)
 class Whole(Conv):
-    """A whole number; ``parse`` (default :class:`int`) may bound it."""
+    """A whole number; ``parse`` (default :class:`int`) may bound it (:func:`whole_at_least`)."""
 
-    kinds: tuple[str, ...] = ("integer",)
-    parse: Callable[[str], object] | None = int
+    __slots__ = ()
+    kinds_default = ("integer",)
+    parse_default = int
 
 
-@dataclass(frozen=True)
 class Text(Conv):
-    """Text (a file path where the field says so: recipes resolve it against their folder)."""
+    """Text; a file path when ``path`` (recipes resolve it against their folder)."""
 
-    kinds: tuple[str, ...] = ("string",)
-    path: bool = False
+    __slots__ = ("path",)
+    kinds_default = ("string",)
+
+    def __init__(self, *, path: bool = False) -> None:
+        super().__init__()
+        self.path = path
 
     def from_toml(self, value: object) -> object:
         return str(value)
 
 
-@dataclass(frozen=True)
 class Choice(Conv):
     """One of a few spellings; ``cast`` turns the spelling into the field value."""
 
-    kinds: tuple[str, ...] = ("string",)
-    cast: Callable[[str], object] = str
+    __slots__ = ("cast",)
+    kinds_default = ("string",)
+
+    def __init__(self, choices: tuple[str, ...], *, cast: Callable[[str], object] = str,
+                 kinds: tuple[str, ...] | None = None) -> None:
+        super().__init__(choices=choices, kinds=kinds)
+        self.cast = cast
 
     def from_cli(self, value: object) -> object:
         return self.cast(str(value))
@@ -228,7 +156,6 @@ class Choice(Conv):
         return self.cast(text)
 
 
-@dataclass(frozen=True)
 class Switch(Conv):
     """A flag without a value that sets the field to ``on``.
 
@@ -236,36 +163,42 @@ class Switch(Conv):
     (``thermal = false`` is ``--no-thermal``), else the field keeps its default.
     """
 
-    kinds: tuple[str, ...] = ("boolean",)
-    on: object = True
+    __slots__ = ("on",)
+    kinds_default = ("boolean",)
+
+    def __init__(self, *, on: object = True) -> None:
+        super().__init__()
+        self.on = on
 
 
-@dataclass(frozen=True)
 class Numbers(Conv):
     """Finite numbers: comma-separated on the command line, an array in a recipe."""
 
-    kinds: tuple[str, ...] = ("array of numbers",)
-    parse: Callable[[str], object] | None = _NUMBERS
+    __slots__ = ()
+    kinds_default = ("array of numbers",)
+    parse_default = staticmethod(numbers())
 
     def to_cli(self, value: object) -> tuple[str, ...]:
         return (",".join(str(v) for v in value),)
 
 
-@dataclass(frozen=True)
 class Labels(Numbers):
     """Pose labels ≥ 0: comma-separated on the command line, an array in a recipe."""
 
-    kinds: tuple[str, ...] = ("array of integers",)
-    parse: Callable[[str], object] | None = labels
+    __slots__ = ()
+    kinds_default = ("array of integers",)
+    parse_default = staticmethod(labels)
 
 
-@dataclass(frozen=True)
 class Pair(Conv):
     """Two real numbers (two command-line words)."""
 
-    kinds: tuple[str, ...] = ("array of 2 numbers",)
-    parse: Callable[[str], object] | None = float
-    nargs: int | None = 2
+    __slots__ = ()
+    kinds_default = ("array of 2 numbers",)
+    parse_default = float
+
+    def __init__(self) -> None:
+        super().__init__(nargs=2)
 
     def from_cli(self, value: object) -> object:
         return tuple(value)
@@ -277,11 +210,11 @@ class Pair(Conv):
         return tuple(str(v) for v in value)
 
 
-@dataclass(frozen=True)
 class Table(Conv):
     """A table of named values (recipes only: the command line has no tables)."""
 
-    kinds: tuple[str, ...] = ("table",)
+    __slots__ = ()
+    kinds_default = ("table",)
 
     def from_toml(self, value: object) -> object:
         return dict(value)

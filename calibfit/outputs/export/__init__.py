@@ -24,11 +24,13 @@ import os
 import warnings
 from pathlib import Path
 from types import ModuleType
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 from calibfit.core.errors import CalibfitError
-from calibfit.core.options import leaves
-from calibfit.outputs.export._common import ExportOptions, ExportResult, ExportWarning
+from calibfit.core.options import ExportOptions, leaves
+
+if TYPE_CHECKING:  # pragma: no cover
+    from calibfit.outputs.export._common import ExportResult
 
 __all__ = [
     "FORMATS",
@@ -53,6 +55,14 @@ FORMATS: Final = {
 
 #: ExportOptions field → its command-line flag (from the option table).
 _OPTION_FLAGS: Final = {leaf.path: leaf.opt.flag for leaf in leaves(ExportOptions)}
+
+
+def __getattr__(name: str) -> object:
+    """``ExportResult`` and ``ExportWarning``, from :mod:`._common` (numpy) on first use."""
+    if name in ("ExportResult", "ExportWarning"):
+        # numpy: imported on first use, as `calibfit export --help` needs FORMATS only
+        return getattr(importlib.import_module("calibfit.outputs.export._common"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def format_module(name: str) -> ModuleType:
@@ -146,6 +156,10 @@ def export_calibration(
         format cannot express (for example missing ``--nominal-scale``).
     """
     from calibfit.io.atomic import atomic_write_text
+    from calibfit.outputs.export._common import (  # reason: as in __getattr__
+        ExportResult,
+        ExportWarning,
+    )
 
     mod = format_module(fmt)
     opts = opts or ExportOptions()
