@@ -27,7 +27,7 @@ _EXPORTS = {
     "read_coefficients": "calibfit.io.coefficients",
     "write_coefficients": "calibfit.io.coefficients",
     "normal_gravity": "calibfit.core.gravity",
-    "FitOptions": "calibfit.app.pipeline",
+    "FitOptions": "calibfit.core.options",
     "fit_files": "calibfit.app.pipeline",
     "fit_recordings": "calibfit.app.pipeline",
     "apply_file": "calibfit.app.pipeline",

@@ -1,9 +1,10 @@
 """``calibfit run RECIPE.toml``: run a declared calibration procedure (:mod:`calibfit.app.recipe`).
 
-The recipe is checked in full (schema, then every step's options through its
-verb's parser) before anything runs; a bad recipe is exit status 2 with one
-line naming ``section.key``. Exit status 1 when a held-out check fails and
-the recipe's ``acceptance.strict`` is true (the default). See docs/recipes.md.
+The recipe is checked in full (schema, then every step's option objects,
+built from the option table as the verbs' flags are) before anything runs;
+a bad recipe is exit status 2 with one line naming ``section.key``. Exit
+status 1 when a held-out check fails and the recipe's ``acceptance.strict``
+is true (the default). See docs/recipes.md.
 """
 
 from __future__ import annotations
