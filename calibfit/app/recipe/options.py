@@ -32,6 +32,10 @@ T = TypeVar("T")
 Values = dict[str, object]
 
 
+def _key(section: str, key: str) -> str:
+    return f"{section}.{key}"
+
+
 def _value(leaf: Leaf, value: Value, recipe: Recipe, name: str) -> tuple[bool, object]:
     """(given, field value) of one recipe value; a switch not asked for is not given."""
     opt, conv = leaf.opt, leaf.opt.conv
@@ -77,7 +81,7 @@ def recipe_values(cls: type, recipe: Recipe, table: Callable[[str], Mapping[str,
 
 
 def options_of(cls: type[T], values: Values, recipe: Recipe,
-               name: Callable[[str, str], str] = lambda s, k: f"{s}.{k}") -> T:
+               name: Callable[[str, str], str] = _key) -> T:
     """Build ``cls`` from recipe values; a value the class refuses names its recipe key.
 
     Raises
@@ -91,10 +95,6 @@ def options_of(cls: type[T], values: Values, recipe: Recipe,
                      and exc.field in (lf.opt.flag, lf.opt.off_flag, lf.field.name)), None)
         key = name(*leaf.opt.key.rpartition(".")[::2]) if leaf else None
         raise RecipeError(exc.reason, file=recipe.where, field=key) from None
-
-
-def _key(section: str, key: str) -> str:
-    return f"{section}.{key}"
 
 
 def given_values(cls: type, recipe: Recipe) -> Values:

@@ -2,13 +2,12 @@
 
 An option class declares each field as a dataclass field whose metadata is
 :func:`opt` (a value with its spelling) or whose default is another option
-class. A value's :class:`Opt` holds its
-command-line flag, its recipe key (``section.key``), its converter
-(:class:`Conv`: how text or a TOML value becomes the field's value), its
-``--help`` text and its default (the field's own). From these the command
-line (:mod:`calibfit.cli.options`) builds each verb's arguments and recipes
-(:mod:`calibfit.app.recipe`) their schema and option objects, so adding an
-option is one edit: its field.
+class. A value's :class:`Opt` holds its command-line flag, its recipe key
+(``section.key``), its converter (:class:`Conv`: how text or a TOML value
+becomes the field's value) and its ``--help`` text; its default is the
+field's own. From these the command line (:mod:`calibfit.cli.options`)
+builds each verb's arguments and recipes (:mod:`calibfit.app.recipe`) their
+schema and option objects, so adding an option is one edit: its field.
 
 A field without a flag and a recipe key is a library option (set from
 Python only). Nothing here imports numpy: ``calibfit VERB --help`` is built
@@ -72,6 +71,7 @@ class Conv:
     """
 
     __slots__ = ("choices", "kinds", "nargs", "parse")
+    #: What a subclass takes when ``kinds`` and ``parse`` are not given.
     kinds_default: tuple[str, ...] = ()
     parse_default: Callable[[str], object] | None = None
 
@@ -386,8 +386,8 @@ def as_record(obj: object) -> dict[str, object]:
     """
     out: dict[str, object] = {}
     for f in fields(obj):
-        opt = f.metadata.get(OPT)
-        if opt is not None and not opt.record:
+        spelling = f.metadata.get(OPT)
+        if spelling is not None and not spelling.record:
             continue
         value = getattr(obj, f.name)
         out[f.name] = as_record(value) if is_dataclass(value) else copy.deepcopy(value)
@@ -404,15 +404,15 @@ def argv_of(cls: type, values: Mapping[str, object]) -> list[str]:
     """
     argv: list[str] = []
     for leaf in leaves(cls):
-        opt = leaf.opt
-        if leaf.path not in values or opt.flag is None or opt.conv is None:
+        o = leaf.opt
+        if leaf.path not in values or o.flag is None or o.conv is None:
             continue
         value = values[leaf.path]
-        if isinstance(opt.conv, Switch):
-            argv.append(opt.flag)
-        elif value is None and opt.off_flag is not None:
-            argv.append(opt.off_flag)
+        if isinstance(o.conv, Switch):
+            argv.append(o.flag)
+        elif value is None and o.off_flag is not None:
+            argv.append(o.off_flag)
         else:
-            words = opt.conv.to_cli(value)
-            argv += [f"{opt.flag}={words[0]}"] if len(words) == 1 else [opt.flag, *words]
+            words = o.conv.to_cli(value)
+            argv += [f"{o.flag}={words[0]}"] if len(words) == 1 else [o.flag, *words]
     return argv
