@@ -21,16 +21,16 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core import model
 from calibfit.core.errors import FitQualityWarning, IdentifiabilityError
-from calibfit.core.options import TumbleOptions
+from calibfit.core.options import ThermalOptions, TumbleOptions
 from calibfit.core.sensor import ACCELEROMETER, Sensor
-from calibfit.fit.grouping import GroupingRule, make_group, plateaus, temperatures
+from calibfit.fit.grouping import make_group, plateaus, temperatures
 from calibfit.fit.mcmc import sample_linear, wls
 from calibfit.fit.polynomial import (
     band,
@@ -41,31 +41,17 @@ from calibfit.fit.polynomial import (
     resolve_order,
 )
 from calibfit.fit.stage1 import field_raw, single_orientation
-from calibfit.fit.stage2 import SamplingSettings, progress_bar
+from calibfit.fit.stage2 import progress_bar
 from calibfit.fit.thermal_result import ThermalFit
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.io.samples import CoefficientPosterior
 from calibfit.windows.static import StaticWindow
 
-__all__ = ["BiasOnlySettings", "SoakGroup", "fit_biases"]
+__all__ = ["SoakGroup", "fit_biases"]
 
 _NC = len(model.COEFF_NAMES)
 _NT = model.N_TERMS
 _F = NDArray[np.float64]
-
-
-class BiasOnlySettings(GroupingRule, SamplingSettings, Protocol):
-    """The options of the bias-only fit (:class:`calibfit.fit.thermal.ThermalOptions` has them)."""
-
-    @property
-    def order(self) -> str | int:
-        """'auto', 'auto-bic' or 0–3."""
-        ...
-
-    @property
-    def band_points(self) -> int:
-        """Temperatures of the recorded band of B(T)."""
-        ...
 
 
 @dataclass(frozen=True)
@@ -141,7 +127,7 @@ def _base_windows(base_all: list[StaticWindow], gap: float, notes: list[str]) ->
     return base_ws
 
 
-def _soak_groups(ws: Sequence[StaticWindow], rule: GroupingRule) -> list[SoakGroup]:
+def _soak_groups(ws: Sequence[StaticWindow], rule: ThermalOptions) -> list[SoakGroup]:
     """Soak windows grouped by temperature: inverse-variance means per axis."""
     parts = plateaus(ws, rule.plateau_gap_c)
     if rule.grouping == "bins" or (
@@ -202,7 +188,7 @@ def _sampled_axis(post: CoefficientPosterior, k: int, T: _F, base: TumbleFit, c:
 
 
 def _axis(j: int, k: int, dt: _F, y: _F, var: _F, base: TumbleFit, pb: _F, pg: _F, *,
-          settings: BiasOnlySettings, mcmc: bool, rng: np.random.Generator) -> _AxisFit:
+          settings: ThermalOptions, mcmc: bool, rng: np.random.Generator) -> _AxisFit:
     """The bias terms of axis ``j``: B = T·p + e0·B_b, p the soak polynomial of order ``k``."""
     c = 9 + j
     name = model.COEFF_NAMES[c]
@@ -246,7 +232,7 @@ def _soak_info(base: TumbleFit, sg: list[SoakGroup], v_tb: _F,
 
 def fit_biases(
     windows: Sequence[StaticWindow],
-    settings: BiasOnlySettings,
+    settings: ThermalOptions,
     *,
     tumble: TumbleOptions | None = None,
     mcmc: bool = True,
@@ -261,7 +247,7 @@ def fit_biases(
     Parameters
     ----------
     windows : sequence of StaticWindow
-    settings : BiasOnlySettings
+    settings : ThermalOptions
         The thermal options.
     tumble : TumbleOptions, optional
     mcmc : bool
@@ -310,7 +296,7 @@ def fit_biases(
 
 def _fit_axes(
     sg: list[SoakGroup], base: TumbleFit, order: int | str, pg: _F, *,
-    settings: BiasOnlySettings, mcmc: bool, rng: np.random.Generator, progress: bool,
+    settings: ThermalOptions, mcmc: bool, rng: np.random.Generator, progress: bool,
     notes: list[str],
 ) -> tuple[_F, _F, tuple[int, ...], dict[str, CoefficientPosterior], dict[str, _F], _F]:
     """The three bias axes: (terms, covariance, orders, posteriors, draws, v(T_b))."""

@@ -12,17 +12,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.errors import IdentifiabilityError
+from calibfit.core.options import ThermalOptions
 from calibfit.fit.design import check_identifiable
 from calibfit.windows.static import StaticWindow
 
 __all__ = [
-    "GroupingRule",
     "TemperatureGroup",
     "bins",
     "group",
@@ -32,30 +31,6 @@ __all__ = [
     "reference_known",
     "temperatures",
 ]
-
-
-class GroupingRule(Protocol):
-    """The grouping options (:class:`calibfit.fit.thermal.ThermalOptions` has them)."""
-
-    @property
-    def grouping(self) -> str:
-        """'auto', 'plateaus' or 'bins'."""
-        ...
-
-    @property
-    def plateau_gap_c(self) -> float:
-        """Neighbouring window temperatures further apart than this start a new plateau."""
-        ...
-
-    @property
-    def plateau_span_c(self) -> float:
-        """'auto' calls the data plateaus when no plateau spans more than this."""
-        ...
-
-    @property
-    def temperature_bin_c(self) -> float:
-        """Bin width for ramps."""
-        ...
 
 
 @dataclass(frozen=True)
@@ -140,7 +115,7 @@ def bins(windows: Sequence[StaticWindow], width: float, known: bool,
     return out
 
 
-def group(windows: Sequence[StaticWindow], rule: GroupingRule,
+def group(windows: Sequence[StaticWindow], rule: ThermalOptions,
           known: bool) -> tuple[str, tuple[TemperatureGroup, ...]]:
     """Group windows by temperature as ``rule`` says.
 
@@ -148,7 +123,7 @@ def group(windows: Sequence[StaticWindow], rule: GroupingRule,
     ----------
     windows : sequence of StaticWindow
         All with a finite temperature.
-    rule : GroupingRule
+    rule : ThermalOptions
     known : bool
         The groups' tumble fits use reference directions (bins are merged
         until each can be fitted on its own, which depends on it).
@@ -172,7 +147,7 @@ def group(windows: Sequence[StaticWindow], rule: GroupingRule,
     return grouping, tuple(groups)
 
 
-def has_temperature_groups(windows: Sequence[StaticWindow], rule: GroupingRule) -> bool:
+def has_temperature_groups(windows: Sequence[StaticWindow], rule: ThermalOptions) -> bool:
     """Whether the windows (all with a finite temperature) form at least two groups."""
     if len(plateaus(windows, rule.plateau_gap_c)) >= 2:
         return True

@@ -15,13 +15,14 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core import model
-from calibfit.fit.mcmc import MCMCOptions, sample_linear, wls
+from calibfit.core.options import ThermalOptions
+from calibfit.fit.mcmc import sample_linear, wls
 from calibfit.fit.polynomial import bic_order, powers
 from calibfit.fit.tumble import TumbleFit
 from calibfit.io.samples import CoefficientPosterior
@@ -30,7 +31,6 @@ if TYPE_CHECKING:  # pragma: no cover
     from tqdm import tqdm
 
 __all__ = [
-    "SamplingSettings",
     "Stage2",
     "coefficient_orders",
     "cross_covariance",
@@ -41,19 +41,6 @@ __all__ = [
 _NC = len(model.COEFF_NAMES)
 _NT = model.N_TERMS
 _F = NDArray[np.float64]
-
-
-class SamplingSettings(Protocol):
-    """The stage-2 options (:class:`calibfit.fit.thermal.ThermalOptions` has them)."""
-
-    @property
-    def extra_scatter(self) -> bool:
-        """Sample an extra scatter term per coefficient."""
-        ...
-
-    def mcmc_options(self) -> MCMCOptions:
-        """How to sample."""
-        ...
 
 
 @dataclass(frozen=True)
@@ -135,7 +122,7 @@ def _correlated(sand: _F, std: _F) -> _F:
 
 def fit_stage2(
     stage1: Sequence[TumbleFit], dt: _F, orders: Sequence[int], pg: _F, *,
-    settings: SamplingSettings, mcmc: bool, rng: np.random.Generator, progress: bool,
+    settings: ThermalOptions, mcmc: bool, rng: np.random.Generator, progress: bool,
 ) -> Stage2:
     """Fit every coefficient's polynomial through its stage-1 values.
 
@@ -149,7 +136,7 @@ def fit_stage2(
         :func:`coefficient_orders`.
     pg : ndarray, shape (T, 4)
         Powers of the band grid's ΔT.
-    settings : SamplingSettings
+    settings : ThermalOptions
     mcmc : bool
         Sample with emcee (else weighted least squares).
     rng : numpy.random.Generator

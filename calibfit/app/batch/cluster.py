@@ -16,8 +16,8 @@ from tqdm import tqdm
 
 from calibfit.app.batch.scan import UnitSpec
 from calibfit.app.batch.unit import fit_unit, one_line
-from calibfit.app.pipeline import FitOptions
 from calibfit.core.errors import CalibfitError
+from calibfit.core.options import FitOptions
 from calibfit.outputs.fleet import UnitResult
 
 if TYPE_CHECKING:  # pragma: no cover

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import os
 import sys
 from collections.abc import Sequence
@@ -22,8 +21,8 @@ from calibfit.app.batch.unit import (
     unit_seed,
     up_to_date,
 )
-from calibfit.app.pipeline import FitOptions
 from calibfit.core.errors import CalibfitError
+from calibfit.core.options import FitOptions, as_record
 from calibfit.outputs.fleet import (
     COEFFS_NAME,
     DEFAULT_OUTLIER_Z,
@@ -164,7 +163,7 @@ def fit_fleet(
     fleet = FleetResult(out, results, flags, float(outlier_z), tuple(notes))
     if write:
         out.mkdir(exist_ok=True)
-        meta = {"seed": seed, "options": dataclasses.asdict(base), "force": force,
+        meta = {"seed": seed, "options": as_record(base), "force": force,
                 "inputs": [str(i) for i in inputs]}  # fmt: skip
         write_fleet(fleet, meta)
     return fleet

@@ -22,10 +22,11 @@ from typing import Any, Final
 import numpy as np
 
 from calibfit.app.batch.scan import UnitSpec
-from calibfit.app.pipeline import FitOptions, file_sha256, fit_recordings
+from calibfit.app.pipeline import file_sha256, fit_recordings
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError
+from calibfit.core.options import FitOptions, as_record
 from calibfit.core.recording import Recording
 from calibfit.io.coefficients import jsonable, read_coefficients, write_coefficients
 from calibfit.io.readers import read_recordings
@@ -74,7 +75,7 @@ def unit_seed(seed: int | None, sensor_id: str) -> int | None:
 
 def unit_options(base: FitOptions, folder: Path, seed: int | None, *,
                  samples: bool = True) -> FitOptions:
-    """The :class:`~calibfit.app.pipeline.FitOptions` of one unit.
+    """The :class:`~calibfit.core.options.FitOptions` of one unit.
 
     ``base`` with the unit's seed, progress bars off and (when the thermal
     options have a ``samples`` entry and ``samples`` is true) the MCMC
@@ -94,9 +95,8 @@ def unit_options(base: FitOptions, folder: Path, seed: int | None, *,
     -------
     FitOptions
     """
-    thermal = dict(base.thermal)
-    if "samples" in thermal:
-        thermal["samples"] = str(folder / SAMPLES_NAME) if samples else None
+    thermal = dataclasses.replace(base.thermal,
+                                  samples=str(folder / SAMPLES_NAME) if samples else None)
     return dataclasses.replace(base, seed=seed, progress=False, thermal=thermal)
 
 
@@ -250,7 +250,7 @@ def _matches(cal: Calibration, stored: list[tuple[str, str]], spec: UnitSpec,
     return (
         cal.sensor_id == spec.sensor_id
         and [h for _, h in stored] == [h for _, h in inputs]
-        and prov.get("options") == _json_roundtrip(dataclasses.asdict(options))
+        and prov.get("options") == _json_roundtrip(as_record(options))
         and prov.get("seed") == options.seed
     )
 

@@ -1,16 +1,29 @@
-"""Helpers shared by the verbs: output checks and input reading."""
+"""Helpers shared by the verbs: the output option and argument types.
+
+The argument types are the option table's value checks
+(:mod:`calibfit.core.options.values`) as argparse ``type`` functions, so a
+value is refused with the same words wherever it is given. This module is
+light (``calibfit --help`` imports it with every verb).
+"""
 
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Callable
-from pathlib import Path
+from typing import TypeVar
 
-from calibfit.core.errors import CalibfitError
+from calibfit.core.options.values import (
+    OptionValueError,
+    non_negative,
+    numbers,
+    positive,
+    whole_at_least,
+)
+from calibfit.io.paths import check_output_path
 
 __all__ = [
     "add_output",
+    "argparse_type",
     "check_output_path",
     "float_list",
     "int_at_least",
@@ -18,97 +31,44 @@ __all__ = [
     "positive_float",
 ]
 
+T = TypeVar("T")
+
 
 def add_output(parser: argparse.ArgumentParser, help_: str) -> None:
     """Add the required ``-o/--output`` option."""
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help=help_)
 
 
-def check_output_path(path: str, inputs: list[str] | tuple[str, ...] = ()) -> Path:
-    """Refuse an output whose folder is missing or that would overwrite an input.
+def argparse_type(parse: Callable[[str], T]) -> Callable[[str], T]:
+    """An argparse ``type`` from a value check (its message becomes argparse's).
 
-    Parameters
-    ----------
-    path
-        The output path.
-    inputs
-        The input paths of the verb.
-
-    Returns
-    -------
-    Path
-
-    Raises
-    ------
-    CalibfitError
+    The builtins :class:`int` and :class:`float` are returned as they are, so
+    argparse keeps its own ``invalid int value: 'x'``.
     """
-    out = Path(path)
-    folder = out.parent if str(out.parent) else Path(".")
-    if not folder.is_dir():
-        raise CalibfitError(f"output folder {folder} does not exist", file=out)
-    if out.is_dir():
-        raise CalibfitError("output is a folder; give a file name", file=out)
-    for inp in inputs:
-        p = Path(inp)
-        if p.exists() and out.exists() and p.resolve() == out.resolve():
-            raise CalibfitError("output would overwrite an input file", file=out)
-    return out
+    if parse in (int, float):
+        return parse
+
+    def convert(text: str) -> T:
+        try:
+            return parse(text)
+        except OptionValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    convert.__name__ = getattr(parse, "__name__", "value")
+    return convert
 
 
-# --------------------------------------------------------------- argument types
-def _number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
-    return value
-
-
-def non_negative_float(text: str) -> float:
-    """argparse type: a finite number ≥ 0."""
-    value = _number(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number ≥ 0, got {text!r}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    value = _number(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
+#: argparse type: a finite number ≥ 0.
+non_negative_float: Callable[[str], float] = argparse_type(non_negative)
+#: argparse type: a finite number > 0.
+positive_float: Callable[[str], float] = argparse_type(positive)
 
 
 def int_at_least(low: int) -> Callable[[str], int]:
     """argparse type factory: a whole number ≥ ``low``."""
-
-    def parse(text: str) -> int:
-        try:
-            n = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-        if n < low:
-            raise argparse.ArgumentTypeError(f"must be a whole number ≥ {low}, got {text!r}")
-        return n
-
-    return parse
+    return argparse_type(whole_at_least(low))
 
 
 def float_list(*, positive: bool = False) -> Callable[[str], tuple[float, ...]]:
     """argparse type factory: comma-separated finite numbers (all > 0 if ``positive``)."""
-    what = "positive numbers" if positive else "numbers"
-
-    def parse(text: str) -> tuple[float, ...]:
-        try:
-            out = tuple(float(x) for x in text.split(",") if x.strip())
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"must be comma-separated {what}, got {text!r}") from None
-        if not out or not all(math.isfinite(x) and (x > 0 or not positive) for x in out):
-            raise argparse.ArgumentTypeError(f"must be comma-separated {what}, got {text!r}")
-        return out
-
-    return parse
+    return argparse_type(numbers(positive=positive))

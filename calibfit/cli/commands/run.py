@@ -1,9 +1,10 @@
 """``calibfit run RECIPE.toml``: run a declared calibration procedure (:mod:`calibfit.app.recipe`).
 
-The recipe is checked in full (schema, then every step's options through its
-verb's parser) before anything runs; a bad recipe is exit status 2 with one
-line naming ``section.key``. Exit status 1 when a held-out check fails and
-the recipe's ``acceptance.strict`` is true (the default). See docs/recipes.md.
+The recipe is checked in full (schema, then every step's option objects,
+built from the option table as the verbs' flags are) before anything runs;
+a bad recipe is exit status 2 with one line naming ``section.key``. Exit
+status 1 when a held-out check fails and the recipe's ``acceptance.strict``
+is true (the default). See docs/recipes.md.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Check and run the recipe; see :func:`calibfit.app.recipe.run_recipe`."""
-    from calibfit.app.recipe import check_recipe, load_recipe, run_recipe
+    from calibfit.app.recipe import check_recipe, load_recipe, run_recipe  # reason: fast --help
 
     recipe = load_recipe(args.recipe, base_dir=args.base_dir, overrides=args.overrides)
     if args.check:
