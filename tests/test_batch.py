@@ -146,7 +146,7 @@ def test_batch_matches_single_fits_and_reports_failures(client, fleet_dir, tmp_p
     assert all(float(r["S_X.0"]) < 0 and int(r["windows"]) == 26 for r in ok)
     assert all(r["input_sha256"] == file_sha256(r["inputs"]) for r in rows)
     doc = _doc(out / "fleet.json")
-    assert doc["format"] == "calibfit.outputs.fleet" and doc["counts"] == {"ok": 2, "skipped": 0,
+    assert doc["format"] == "calibfit.fleet" and doc["counts"] == {"ok": 2, "skipped": 0,
                                                                    "failed": 2}  # fmt: skip
     page = (out / "fleet.html").read_text(encoding="utf-8")
     assert "data:image/png;base64," in page and "src='http" not in page

@@ -232,7 +232,7 @@ def test_cli_samples_seed_and_extrapolation(tmp_path, cli) -> None:
     import h5py
 
     with h5py.File(tmp_path / "a.samples.h5", "r") as fh:
-        assert fh.attrs["format"] == "calibfit.io.samples"
+        assert fh.attrs["format"] == "calibfit.samples"
         s = fh["posterior/S_X/samples"][()]
         assert s.shape[1] == 4 and s.shape[0] > 1000
         np.testing.assert_allclose(np.median(s, axis=0), da["coefficients"]["S_X"])

@@ -8,7 +8,7 @@ of them (with the stage-1 values they were fitted to) a :class:`Posterior`.
 :func:`load_posterior` reads it back; the coefficient file names the samples
 file in ``fit['samples_file']`` (relative to its folder, :func:`samples_path`).
 
-Layout (the only one; ``format = 'calibfit.io.samples'``, ``format_version = 1``)::
+Layout (the only one; ``format = 'calibfit.samples'``, ``format_version = 1``)::
 
     /                        attrs format, format_version, sensor_id, estimate,
                                    coefficient_names (COEFF_NAMES order)
@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 #: ``format`` attribute of a samples file.
-FORMAT: Final = "calibfit.io.samples"
+FORMAT: Final = "calibfit.samples"
 #: Its layout version (a newer one is refused).
 FORMAT_VERSION: Final = 1
 _ATTRS: Final = ("acceptance", "n_walkers", "n_steps", "burn_in", "thin", "converged")

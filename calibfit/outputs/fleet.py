@@ -253,7 +253,7 @@ def _json_doc(fleet: FleetResult, meta: Mapping[str, Any]) -> dict[str, Any]:
             "inputs": [{"path": p, "sha256": h} for p, h in u.inputs],
         })  # fmt: skip
     return {
-        "format": "calibfit.outputs.fleet", "format_version": 1, "calibfit_version": __version__,
+        "format": "calibfit.fleet", "format_version": 1, "calibfit_version": __version__,
         "outlier_z": fleet.outlier_z, **dict(meta),
         "counts": {s: fleet.count(s) for s in ("ok", "skipped", "failed")},
         "notes": list(fleet.notes), "units": units,
