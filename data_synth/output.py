@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from calibfit.core.calibration import Calibration
-from calibfit.io.atomic import atomic_path
+from calibfit.io.atomic import atomic_hdf5
 from calibfit.io.coefficients import write_coefficients
 from calibfit.io.hdf5 import write_hdf5
 from data_synth.scenarios import Scenario, _rig_true, finish_truth, setup
@@ -115,8 +115,6 @@ def write_long_ramp(
     Calibration
         The truth.
     """
-    import h5py
-
     n_samples, chunk = int(n_samples), int(chunk)
     if n_samples < 1 or chunk < 1:
         raise ValueError("n_samples and chunk must be positive")
@@ -138,7 +136,7 @@ def write_long_ramp(
         kw.update(compression=compression, shuffle=True)
     tmin, tmax = np.inf, -np.inf
     name = "long_ramp"
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as fh:
+    with atomic_hdf5(path, in_memory=False) as fh:
         for k, v in {**_file_attrs(ctx.truth), "scenario": "long-ramp", "seed": ctx.seed,
                      "unit_seed": ctx.unit_seed}.items():
             fh.attrs[k] = v

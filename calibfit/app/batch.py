@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from calibfit.core.errors import CalibfitError, RecordingError
+from calibfit.io.outputs import plan_outputs
 from calibfit.outputs.fleet import (
     COEFFS_NAME,
     DEFAULT_OUTLIER_Z,
@@ -67,6 +68,7 @@ __all__ = [
 REPORT_NAME: Final = "report.html"
 SAMPLES_NAME: Final = "coefficients.samples.h5"
 _MAX_FOLDER: Final = 96
+_FLEET_FILES: Final = frozenset(n.casefold() for n in FLEET_NAMES)
 _RESERVED: Final = frozenset(
     ["con", "prn", "aux", "nul"] + [f"com{i}" for i in range(1, 10)]
     + [f"lpt{i}" for i in range(1, 10)]
@@ -104,7 +106,8 @@ def safe_folder(sensor_id: str) -> str:
     Rule: characters other than ASCII letters, digits, ``.``, ``_`` and ``-``
     become ``_``; leading dots and dashes are dropped; the name is cut to 96
     characters. When any of that changed the id (or it is empty, or a
-    reserved Windows device name such as ``CON``), ``-`` and the first 8 hex
+    reserved Windows device name such as ``CON``, or the name of a fleet file
+    such as ``fleet.csv``), ``-`` and the first 8 hex
     digits of the id's SHA-256 are appended, so two ids never share a
     folder. (:func:`scan_inputs` also adds the hash when two ids differ only
     in letter case, for case-insensitive file systems.)
@@ -118,7 +121,8 @@ def safe_folder(sensor_id: str) -> str:
     str
     """
     name = re.sub(r"[^A-Za-z0-9._-]", "_", sensor_id).lstrip(".-")[:_MAX_FOLDER]
-    if name == sensor_id and name and name.split(".")[0].lower() not in _RESERVED:
+    if name == sensor_id and name and name.split(".")[0].lower() not in _RESERVED \
+            and name.casefold() not in _FLEET_FILES:
         return name
     return _hashed(name or "unit", sensor_id)
 
@@ -685,6 +689,10 @@ def fit_fleet(
     if not outlier_z > 0:
         raise CalibfitError(f"must be a positive number, got {outlier_z}", field="--outlier-z")
     specs = scan_inputs(inputs, exclude=out)
+    plan_outputs(inputs=[("INPUT", p) for s in specs for p in s.inputs], outputs=[
+        *((f"fleet file {n}", out / n) for n in FLEET_NAMES),
+        *((f"unit '{s.sensor_id}'", out / s.folder / COEFFS_NAME) for s in specs if s.folder)],
+        make_folders=True)  # fmt: skip
     base = options or FitOptions()
     opts = {s.folder or f"#{i}": unit_options(base, out / s.folder,
                                                unit_seed(seed, s.sensor_id), samples=samples)

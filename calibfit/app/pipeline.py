@@ -417,10 +417,8 @@ def apply_file(
         HDF5 input); None: when a recording has more than
         ``calibfit.app.stream.STREAM_THRESHOLD`` samples.
     """
-    import h5py
-
     from calibfit.app import stream
-    from calibfit.io.atomic import atomic_path
+    from calibfit.io.atomic import atomic_hdf5
 
     if stream.should_stream([input_path], streaming):
         return stream.apply_file(coeffs, input_path, output)
@@ -433,7 +431,7 @@ def apply_file(
     for rec in recs:
         check_units(cal, rec)  # other raw units: refused; other unit or B_D: warned
         accel[rec.name] = cal.correct(rec.raw, rec.temperature, context=rec.label)
-    with atomic_path(output) as tmp, h5py.File(tmp, "w") as fh:
+    with atomic_hdf5(output) as fh:
         fh.attrs["calibfit_coefficients"] = str(Path(coeffs))
         fh.attrs["calibfit_coefficients_sha256"] = file_sha256(coeffs)
         root = fh.create_group("recordings")

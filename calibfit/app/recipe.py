@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from calibfit.core.errors import CalibfitError
+from calibfit.io.outputs import plan_outputs
 
 __all__ = [
     "RECIPE_VERSION",
@@ -797,19 +798,22 @@ def _fit(r: Recipe, step: Step, recs: Sequence[Any], files: Sequence[str],
          echo: Callable[[str], None]) -> tuple[Any, Any]:
     from calibfit.app.pipeline import file_sha256, fit_recordings
     from calibfit.cli.commands import fit as fit_cmd
-    from calibfit.cli.commands._common import check_output_path
     from calibfit.io.coefficients import write_coefficients
 
     args = parse_step(step, r.path or None)
-    out = check_output_path(args.output, list(files))
+    out = Path(args.output)
     options = fit_cmd.build_options(args)
+    samples = options.thermal.get("samples") if options.mcmc else None
+    fit_plan = plan_outputs(inputs=[("inputs.fit", p) for p in files],
+                            outputs=[("outputs.coefficients", out), ("mcmc.samples", samples)])
     det = r.section("windows").get("detector")
     if det:
         options = replace(options, windows=replace(options.windows, detector=dict(det)))
     prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in files],
             "recipe": {**r.provenance(), "metadata": r.section("metadata")}}
-    cal = fit_recordings(recs, options, provenance=prov)
-    write_coefficients(cal, out)
+    with fit_plan.commit():  # the coefficient and samples files appear together
+        cal = fit_recordings(recs, options, provenance=prov)
+        write_coefficients(cal, out)
     echo(fit_cmd.summary(cal, str(out)))
     return cal, options
 
@@ -841,6 +845,42 @@ def _validation_json(result: Any, holdout: Any, cal: Any, coeffs: str) -> str:
     return json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
 
 
+def _planned_files(r: Recipe, synth: bool) -> tuple[list[tuple[str, Path]],
+                                                      list[tuple[str, Path]]]:
+    """(inputs, outputs) of a whole run, each named by its recipe key, for :func:`plan_outputs`.
+
+    Inputs are the files the recipe's patterns match now, except those a synth
+    step of this run writes; outputs include the companions (truth files, the
+    default samples file beside the coefficients).
+    """
+    outs, mc = r.section("outputs"), r.section("mcmc")
+    made: list[tuple[str, Path]] = []
+    for name, t in (r.section("synth").items() if synth else ()):
+        out = r.resolve(t["output"])
+        made.append((f"synth.{name}.output", out.with_suffix(".csv") if t.get("csv") else out))
+        made.append((f"synth.{name}.output (truth)", out.with_name(out.stem + ".truth.json")))
+    coeffs = r.resolve(outs["coefficients"])
+    written = [*made, ("outputs.coefficients", coeffs)]
+    if mc.get("enabled") is not False and mc.get("samples") is not False:
+        written.append(("mcmc.samples", r.resolve(mc["samples"])) if isinstance(
+            mc.get("samples"), str) else ("mcmc.samples (default)",
+                                         coeffs.with_name(coeffs.stem + ".samples.h5")))
+    written += [(f"outputs.{k}", r.resolve(outs[k])) for k in ("validation", "report") if k in outs]
+    exports = list(enumerate(outs.get("exports", [])))
+    written += [(f"outputs.exports[{i}].path", r.resolve(e["path"])) for i, e in exports]
+    synthetic = {os.path.realpath(p) for _, p in made}
+    read = [("RECIPE.toml", r.path)] if str(r.path) not in ("", ".") else []
+    read += [(f"outputs.exports[{i}].samples", r.resolve(e["samples"])) for i, e in exports
+             if "samples" in e]
+    for key in ("fit", "heldout"):
+        for i, pattern in enumerate(_as_list(r.section("inputs").get(key))):
+            p = str(r.resolve(pattern))
+            hits = glob.glob(p, recursive=True) if glob.has_magic(p) else [p]
+            read += [(f"inputs.{key}[{i}]", Path(h)) for h in sorted(hits) if Path(h).is_file()
+                     and os.path.realpath(h) not in synthetic]
+    return read, written
+
+
 def run_recipe(recipe: Recipe, *, synth: bool = True,
                echo: Callable[[str], None] | None = print) -> RunResult:
     """Run every step of a recipe: synth, fit, validate, export, report.
@@ -870,22 +910,15 @@ def run_recipe(recipe: Recipe, *, synth: bool = True,
     has_held = bool(recipe.section("inputs").get("heldout")) or bool(recipe.section("holdout"))
     limit_args = _limit_args(recipe) if has_held else None
     outs = recipe.section("outputs")
-    targets = [recipe.resolve(t["output"]) for t in recipe.section("synth").values()] if synth \
-        else []
-    targets += [recipe.resolve(outs["coefficients"])]
-    targets += [recipe.resolve(outs[k]) for k in ("validation", "report") if k in outs]
-    targets += [recipe.resolve(e["path"]) for e in outs.get("exports", [])]
-    mc = recipe.section("mcmc")
-    if isinstance(mc.get("samples"), str):
-        targets.append(recipe.resolve(mc["samples"]))
     if not (synth and recipe.section("synth")):
         # inputs that no synth step makes must exist before any folder is created,
         # so a refused recipe leaves nothing behind
         _expand(recipe, "fit")
         if recipe.section("inputs").get("heldout"):
             _expand(recipe, "heldout")
+    targets = plan_outputs(*_planned_files(recipe, synth), make_folders=True).outputs
     for t in targets:  # outputs' folders are created; inputs' are not
-        t.parent.mkdir(parents=True, exist_ok=True)
+        t.path.parent.mkdir(parents=True, exist_ok=True)
 
     written: list[Path] = []
     done: list[Step] = []
@@ -942,22 +975,26 @@ def run_recipe(recipe: Recipe, *, synth: bool = True,
             args.func(args)
             written.append(Path(args.output))
         elif s.verb == "report":
-            from calibfit.cli.commands._common import check_output_path
             from calibfit.outputs.report import write_report
 
             say(f"calibfit run: report: {s.command()}")
             args = parse_step(s, where)
-            out = check_output_path(args.output, [coeffs, *files, *held_files])
-            write_report(cal, out, coeffs_path=coeffs, recordings=recs,
-                         heldout_recordings=held_recs or (), min_correl=args.min_correl,
-                         corner=tuple(args.corner))
+            out = Path(args.output)
+            report_plan = plan_outputs(inputs=[("outputs.coefficients", coeffs),
+                                               *(("inputs", p) for p in (*files, *held_files))],
+                                       outputs=[("outputs.report", out)])
+            with report_plan.commit():
+                write_report(cal, out, coeffs_path=coeffs, recordings=recs,
+                             heldout_recordings=held_recs or (), min_correl=args.min_correl,
+                             corner=tuple(args.corner))
             written.append(out)
         done.append(s)
     if "validation" in outs and (validation is not None or holdout is not None):
-        from calibfit.cli.commands._common import check_output_path
         from calibfit.io.atomic import atomic_write_text
 
-        vpath = check_output_path(str(recipe.resolve(outs["validation"])), [coeffs])
+        vpath = recipe.resolve(outs["validation"])
+        plan_outputs(inputs=[("outputs.coefficients", coeffs)],
+                     outputs=[("outputs.validation", vpath)])
         atomic_write_text(vpath, _validation_json(validation, holdout, cal, coeffs))
         written.append(vpath)
     passed = all(checks) if checks else None

@@ -1357,13 +1357,11 @@ def apply_file(
     chunk_samples : int, optional
         See :func:`iter_chunks`.
     """
-    import h5py
-
     from calibfit.app.pipeline import file_sha256
     from calibfit.checks.validate import check_units
     from calibfit.core import model
     from calibfit.core.errors import ExtrapolationWarning
-    from calibfit.io.atomic import atomic_path
+    from calibfit.io.atomic import atomic_hdf5
     from calibfit.io.coefficients import read_coefficients
     from calibfit.io.readers import CSV_SUFFIXES, _is_hdf5
 
@@ -1377,7 +1375,7 @@ def apply_file(
     names = recording_names(src)
     mismatch: CalibfitError | None = None
     notes: list[str] = []
-    with atomic_path(output) as tmp, h5py.File(tmp, "w") as out, _open(src) as fh:
+    with atomic_hdf5(output, in_memory=False) as out, _open(src) as fh:
         out.attrs["calibfit_coefficients"] = str(Path(coeffs))
         out.attrs["calibfit_coefficients_sha256"] = file_sha256(coeffs)
         root = out.create_group("recordings")

@@ -6,7 +6,8 @@ imported inside ``run`` so that ``calibfit --help`` stays fast.
 
 Exit status: 0 success; 1 an internal error (a bug: please report it) or a
 failed ``--strict`` check; 2 bad input or usage (one line on stderr starting
-``calibfit: error:``); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); in
+``calibfit: error:``); 4 an output cannot be written (disk full, read-only
+folder); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); in
 both no partial output is left.
 """
 
@@ -113,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             status = args.func(args)
     except CalibfitError as exc:
         sys.stderr.write(f"calibfit: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
-        return 2
+        return exc.exit_status
     except _Terminated:
         sys.stderr.write("calibfit: error: terminated; no output was written\n")
         return 143

@@ -3,10 +3,13 @@
 Every problem with a user's input is a :class:`CalibfitError` (or one of its
 subclasses). Its message names the file, the recording and the field, so the
 command line can print it as one line, ``calibfit: error: ...``, and exit with
-status 2. Problems that do not stop a fit are :class:`CalibfitWarning`.
+status 2 (:attr:`CalibfitError.exit_status`; 4 for an :class:`OutputWriteError`,
+a fault of the machine). Problems that do not stop a fit are :class:`CalibfitWarning`.
 """
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 __all__ = [
     "CalibfitError",
@@ -15,6 +18,7 @@ __all__ = [
     "ExtrapolationWarning",
     "FitQualityWarning",
     "IdentifiabilityError",
+    "OutputWriteError",
     "RecordingError",
     "where",
 ]
@@ -54,6 +58,9 @@ class CalibfitError(Exception):
         Where it is wrong; prepended to the message when given.
     """
 
+    #: The command line's exit status for this error.
+    exit_status: ClassVar[int] = 2
+
     def __init__(
         self,
         message: str,
@@ -80,6 +87,16 @@ class CoefficientFileError(CalibfitError):
 
 class IdentifiabilityError(CalibfitError):
     """The design (poses, temperatures) cannot determine the asked coefficients."""
+
+
+class OutputWriteError(CalibfitError):
+    """An output cannot be written: disk full, read-only file system, no write permission.
+
+    Neither bad input nor a bug: exit status 4. Nothing was written and no
+    temporary file is left.
+    """
+
+    exit_status: ClassVar[int] = 4
 
 
 class CalibfitWarning(UserWarning):

@@ -676,11 +676,9 @@ def write_samples(path: str | Path, fit: ThermalFit, *, sensor_id: str = "") -> 
         With posteriors (MCMC ran).
     sensor_id : str
     """
-    import h5py
+    from calibfit.io.atomic import atomic_hdf5
 
-    from calibfit.io.atomic import atomic_path
-
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as fh:
+    with atomic_hdf5(path) as fh:
         fh.attrs["format"] = "calibfit.io.samples"
         fh.attrs["format_version"] = 1
         fh.attrs["sensor_id"] = sensor_id

@@ -1,25 +1,159 @@
-"""Atomic output: a file appears whole or not at all.
+"""Atomic output: a file appears whole or not at all, and a command's files as a set.
 
-Every writer of calibfit writes to a temporary file in the destination's
-folder, flushes and fsyncs it, then renames it over the destination. When
-anything fails (including Ctrl-C), the temporary file is removed and an
-existing destination is left byte for byte as it was.
+Every writer of calibfit writes to a temporary file ``.<name>.<random>.tmp``
+in the destination's folder, flushes and fsyncs it, then renames it over the
+destination. When anything fails (including Ctrl-C), the temporary file is
+removed and an existing destination is left byte for byte as it was.
+
+Inside :func:`output_set` the renames wait: every file of the block is
+written to its temporary first, and only when the whole block has succeeded
+are they renamed, one after the other with SIGINT and SIGTERM held back, so
+that a command's outputs (``fit``'s coefficient and samples files, say)
+change together. A failure anywhere in the block removes every temporary.
+
+A full disk, a read-only file system or a folder without write permission
+(``ENOSPC``, ``EDQUOT``, ``EFBIG``, ``EROFS``, ``EACCES``, ``EPERM``) while
+writing is an :class:`~calibfit.core.errors.OutputWriteError` (exit status
+4), never a crash: HDF5 files are built in memory by :func:`atomic_hdf5` and
+written by Python, because libhdf5 can crash when a write fails under it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
+import errno
+import io
+import itertools
 import os
+import signal
 import tempfile
-from collections.abc import Iterator
+import threading
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-__all__ = ["atomic_path", "atomic_write_text"]
+from calibfit.core.errors import CalibfitError, OutputWriteError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import h5py
+
+__all__ = [
+    "WRITE_FAULTS",
+    "atomic_hdf5",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "file_identity",
+    "output_set",
+    "write_fault",
+]
+
+#: errno values that mean "the machine cannot store this file", not bad input nor a bug.
+WRITE_FAULTS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES,
+                          errno.EPERM})  # fmt: skip
+_ROOM_FAULTS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})  # never raised by a read
+
+
+@dataclass
+class _Set:
+    """The temporaries of an :func:`output_set` block, waiting for their rename."""
+
+    allowed: frozenset[str] | None
+    staged: list[tuple[Path, Path]] = field(default_factory=list)
+
+
+_MEMORY_FILES = itertools.count()
+_ACTIVE: contextvars.ContextVar[_Set | None] = contextvars.ContextVar("calibfit_output_set",
+                                                                     default=None)
+
+
+def file_identity(path: str | os.PathLike[str]) -> str:
+    """The real path of ``path`` (symbolic links of it and of its folders resolved).
+
+    Parameters
+    ----------
+    path
+        A file that may not exist yet.
+
+    Returns
+    -------
+    str
+    """
+    return os.path.realpath(os.path.abspath(os.fspath(path)))
+
+
+def write_fault(exc: OSError, destination: str | os.PathLike[str], *,
+                others: Iterable[str | os.PathLike[str]] = (),
+                any_file: bool = False) -> OutputWriteError | None:
+    """The :class:`OutputWriteError` that ``exc`` means while writing ``destination``, or None.
+
+    Parameters
+    ----------
+    exc : OSError
+        Raised while ``destination`` (or its temporary file) was being written.
+    destination
+        The output, named in the message.
+    others : iterable of path
+        Other names of the file being written (its temporary).
+    any_file : bool
+        ``exc`` came from an operation on the output alone (creating the
+        temporary, renaming it): no need to check which file it names.
+
+    Returns
+    -------
+    OutputWriteError or None
+        None when ``exc`` is not a fault of the machine, or concerns another
+        file (an input read in the same block).
+    """
+    code = exc.errno
+    if code not in WRITE_FAULTS:
+        return None
+    if not any_file:
+        names = {os.fspath(destination), *(os.fspath(p) for p in others)}
+        if exc.filename is not None:
+            if os.fspath(exc.filename) not in names:
+                return None
+        elif code not in _ROOM_FAULTS and not any(n in str(exc) for n in names):
+            return None
+    return OutputWriteError(
+        f"cannot be written: {os.strerror(code)} ({errno.errorcode.get(code, code)}); "
+        "nothing was written", file=destination,
+    )
+
+
+@contextlib.contextmanager
+def output_set(allowed: Iterable[str | os.PathLike[str]] | None = None) -> Iterator[None]:
+    """Write every file of the block first, then rename them all, or none.
+
+    Parameters
+    ----------
+    allowed : iterable of path, optional
+        The planned outputs (:class:`calibfit.io.outputs.OutputPlan`); writing
+        any other file inside the block is a bug and raises RuntimeError.
+
+    Yields
+    ------
+    None
+    """
+    s = _Set(None if allowed is None else frozenset(file_identity(p) for p in allowed))
+    token = _ACTIVE.set(s)
+    try:
+        yield
+    except BaseException:
+        _ACTIVE.reset(token)
+        _discard(s.staged)
+        raise
+    _ACTIVE.reset(token)
+    _rename_all(s.staged)
 
 
 @contextlib.contextmanager
 def atomic_path(destination: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path to write; rename it to ``destination`` on success.
+
+    Inside :func:`output_set` the rename waits for the end of the set.
 
     Parameters
     ----------
@@ -31,27 +165,48 @@ def atomic_path(destination: str | os.PathLike[str]) -> Iterator[Path]:
     Path
         A fresh, empty temporary file in the same folder; write it (for
         example with h5py) and close it before the block ends.
+
+    Raises
+    ------
+    CalibfitError
+        The destination exists and is not a regular file.
+    OutputWriteError
+        The disk is full, or the folder read-only or not writable.
     """
     dest = Path(destination)
+    active = _ACTIVE.get()
+    if active is not None and active.allowed is not None \
+            and file_identity(dest) not in active.allowed:
+        raise RuntimeError(f"{dest} was not planned as an output of this command")
     if dest.exists() and not dest.is_file():
-        from calibfit.core.errors import CalibfitError
-
         # renaming over a device, fifo or folder (as root: /dev/null) would replace it
         raise CalibfitError("output exists and is not a regular file; give a file path", file=dest)
     folder = dest.parent if str(dest.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=folder)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        fault = write_fault(exc, dest, any_file=True)
+        if fault is None:
+            raise
+        raise fault from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
-        if dest.exists():
-            with contextlib.suppress(OSError):
-                os.chmod(tmp_path, dest.stat().st_mode & 0o7777)
+        _set_mode(tmp_path, dest)
+        if active is None:
+            os.replace(tmp_path, dest)
         else:
-            os.chmod(tmp_path, 0o666 & ~_umask())
-        os.replace(tmp_path, dest)
+            active.staged.append((tmp_path, dest))
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp_path.unlink()
+        fault = write_fault(exc, dest, others=(tmp_path,))
+        if fault is None:
+            raise
+        raise fault from None
     except BaseException:
         with contextlib.suppress(OSError):
             tmp_path.unlink()
@@ -70,6 +225,153 @@ def atomic_write_text(destination: str | os.PathLike[str], text: str) -> None:
     """
     with atomic_path(destination) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def atomic_write_bytes(destination: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``destination`` atomically.
+
+    Parameters
+    ----------
+    destination
+        The final path.
+    data
+        The whole content.
+    """
+    with atomic_path(destination) as tmp:
+        tmp.write_bytes(data)
+
+
+@contextlib.contextmanager
+def atomic_hdf5(destination: str | os.PathLike[str], *,
+                in_memory: bool = True) -> Iterator[h5py.File]:
+    """Yield a new, writable HDF5 file that replaces ``destination`` once whole.
+
+    Parameters
+    ----------
+    destination
+        The final path.
+    in_memory : bool
+        True (default): the file is built in memory (HDF5's ``core`` driver,
+        the same bytes as on disk) and written by Python, so a full disk is a
+        clean :class:`OutputWriteError`. False, for files too large to hold
+        in memory (streamed writers): written to the temporary file through
+        a guard that records the first failed write and lets libhdf5 close
+        cleanly, then raises it.
+
+    Yields
+    ------
+    h5py.File
+    """
+    import h5py  # reason: heavy; calibfit --help must not import it
+
+    if in_memory:
+        # a name libhdf5 needs but never opens; unique among the files open at once
+        fh = h5py.File(f"calibfit-in-memory-{next(_MEMORY_FILES)}", "w", driver="core",
+                       backing_store=False)
+        try:
+            yield fh
+            fh.flush()
+            image = fh.id.get_file_image()
+        finally:
+            fh.close()
+        atomic_write_bytes(destination, image)
+        return
+    with atomic_path(destination) as tmp:
+        with open(tmp, "r+b", buffering=0) as raw:
+            guard = _GuardedFile(raw)
+            with h5py.File(guard, "w") as fh:
+                yield fh
+            if guard.error is not None:
+                raise guard.error
+
+
+class _GuardedFile(io.RawIOBase):
+    """A file for libhdf5 that never fails a write: the first error is kept to raise later."""
+
+    def __init__(self, raw: io.FileIO) -> None:
+        super().__init__()
+        self._raw = raw
+        self.error: OSError | None = None
+
+    def readable(self) -> bool:
+        return True
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._raw.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def readinto(self, buffer: bytearray | memoryview) -> int:  # type: ignore[override]
+        return self._raw.readinto(buffer) or 0
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:  # type: ignore[override]
+        n = len(memoryview(data).cast("B"))
+        if self.error is None:
+            try:
+                written = self._raw.write(data)
+                return n if written is None else written
+            except OSError as exc:
+                self.error = exc
+        self._raw.seek(n, os.SEEK_CUR)
+        return n
+
+    def truncate(self, size: int | None = None) -> int:
+        if self.error is None:
+            try:
+                return self._raw.truncate(size)
+            except OSError as exc:
+                self.error = exc
+        return self.tell() if size is None else size
+
+    def flush(self) -> None:
+        if self.error is None:
+            try:
+                self._raw.flush()
+            except OSError as exc:
+                self.error = exc
+
+
+# ----------------------------------------------------------------------------- steps
+def _set_mode(tmp: Path, dest: Path) -> None:
+    """The destination's permissions when it exists, else the umask's."""
+    if dest.exists():
+        with contextlib.suppress(OSError):
+            os.chmod(tmp, dest.stat().st_mode & 0o7777)
+    else:
+        os.chmod(tmp, 0o666 & ~_umask())
+
+
+def _discard(staged: list[tuple[Path, Path]]) -> None:
+    for tmp, _ in staged:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
+def _rename_all(staged: list[tuple[Path, Path]]) -> None:
+    """Rename every staged temporary over its destination, signals held back meanwhile."""
+    block = threading.current_thread() is threading.main_thread()
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM}) \
+        if block else None
+    try:
+        for i, (tmp, dest) in enumerate(staged):
+            try:
+                os.replace(tmp, dest)
+            except OSError as exc:
+                _discard(staged[i:])
+                fault = write_fault(exc, dest, any_file=True)
+                if fault is None:
+                    raise
+                raise fault from None
+    finally:
+        if previous is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _umask() -> int:

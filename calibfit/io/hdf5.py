@@ -16,7 +16,7 @@ import numpy as np
 
 from calibfit.core.errors import RecordingError
 from calibfit.core.recording import NAME_PATTERN, RAW_DTYPES, Recording, resolve_g_local
-from calibfit.io.atomic import atomic_path
+from calibfit.io.atomic import atomic_hdf5
 
 __all__ = ["read_hdf5", "write_hdf5"]
 
@@ -235,10 +235,8 @@ def write_hdf5(
     compression
         h5py compression filter of the large datasets.
     """
-    import h5py
-
     datasets = datasets or {}
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as fh:
+    with atomic_hdf5(path) as fh:
         for k, v in (file_attrs or {}).items():
             fh.attrs[k] = v
         root = fh.create_group("recordings")

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from calibfit.cli.commands._common import add_output, check_output_path
+from calibfit.cli.commands._common import add_output
+from calibfit.io.outputs import plan_outputs
 
 HELP = "apply a coefficient file to every recording of INPUT (writes accel in m/s²)"
 
@@ -22,6 +23,8 @@ def run(args: argparse.Namespace) -> int:
     """Apply the calibration; see :func:`calibfit.app.pipeline.apply_file`."""
     from calibfit.app.pipeline import apply_file
 
-    out = check_output_path(args.output, [args.coeffs, args.input])
-    apply_file(args.coeffs, args.input, out)
+    plan = plan_outputs(inputs=[("COEFFS.json", args.coeffs), ("INPUT", args.input)],
+                        outputs=[("-o", args.output)])
+    with plan.commit():
+        apply_file(args.coeffs, args.input, args.output)
     return 0

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from calibfit.cli.commands._common import add_output, check_output_path
+from calibfit.cli.commands._common import add_output
+from calibfit.io.outputs import plan_outputs
 
 HELP = "write the coefficients in another format (json, hdf5, csv, c-header, px4, ardupilot, …)"
 
@@ -64,10 +65,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Read, convert, report the loss, write."""
     from calibfit.io.coefficients import read_coefficients
-    from calibfit.outputs.export import ExportOptions, export_calibration, format_module
+    from calibfit.outputs.export import (
+        ExportOptions,
+        export_calibration,
+        export_reads,
+        format_module,
+    )
 
     format_module(args.format)  # refuse an unknown format before touching files
-    out = check_output_path(args.output, [args.coeffs] + ([args.samples] if args.samples else []))
+    out = args.output
     cal = read_coefficients(args.coeffs)
     kw = {}
     if args.temperature_c is not None:
@@ -80,7 +86,11 @@ def run(args: argparse.Namespace) -> int:
         samples=args.samples,
         **kw,
     )
-    result = export_calibration(cal, args.format, out, opts, coeffs_path=args.coeffs)
+    plan = plan_outputs(inputs=[("COEFFS.json", args.coeffs),
+                                *export_reads(cal, args.format, opts, args.coeffs)],
+                        outputs=[("-o", out)])
+    with plan.commit():
+        result = export_calibration(cal, args.format, out, opts, coeffs_path=args.coeffs)
     if result.loss is not None:
         sys.stderr.write(f"calibfit: export {args.format}: {result.loss.summary()}\n")
     return 0

@@ -20,10 +20,12 @@ import argparse
 import importlib
 import importlib.util
 import sys
+from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING
 
-from calibfit.cli.commands._common import add_output, check_output_path, non_negative_float
+from calibfit.cli.commands._common import add_output, non_negative_float
+from calibfit.io.outputs import plan_outputs
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.app.pipeline import FitOptions
@@ -161,10 +163,16 @@ def run(args: argparse.Namespace) -> int:
     from calibfit.app.pipeline import fit_files
     from calibfit.io.coefficients import write_coefficients
 
-    out = check_output_path(args.output, list(args.inputs))
+    out = Path(args.output)
     options = build_options(args)
-    cal = fit_files(args.inputs, options)
-    write_coefficients(cal, out)
+    samples = options.thermal.get("samples") if options.mcmc else None
+    named = ("--samples" if getattr(args, "samples", None)
+             else "--samples (default OUT.samples.h5; set --samples FILE or --no-samples)")
+    plan = plan_outputs(inputs=[("INPUT", p) for p in args.inputs],
+                        outputs=[("-o", out), (named, samples)])
+    with plan.commit():  # the coefficient and samples files appear together
+        cal = fit_files(args.inputs, options)
+        write_coefficients(cal, out)
     if not args.quiet:
         print(summary(cal, str(out)))
     return 0

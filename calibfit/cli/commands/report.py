@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from calibfit.io.outputs import plan_outputs
+
 HELP = "write the uncertainty report of a coefficient file (HTML or PDF; text on stdout)"
 
 
@@ -51,14 +53,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the report; see :func:`calibfit.outputs.report.write_report`."""
-    from calibfit.cli.commands._common import check_output_path
     from calibfit.core.errors import CalibfitError
     from calibfit.core.model import COEFF_NAMES
     from calibfit.io.coefficients import read_coefficients
+    from calibfit.io.samples import samples_path
     from calibfit.outputs.report import collect, fit_report, render_html
     from calibfit.outputs.report.pdf import write_pdf
 
-    inputs = [args.coeffs, *args.data, *args.validate]
+    inputs = [("COEFFS.json", args.coeffs), *(("--data", p) for p in args.data),
+              *(("--validate", p) for p in args.validate)]
     for name in args.corner:
         if name not in COEFF_NAMES:
             raise CalibfitError(f"--corner {name}: not a coefficient (one of "
@@ -76,25 +79,28 @@ def run(args: argparse.Namespace) -> int:
             for note in d.notes:
                 print(f"note: {note}")
         return 0
-    out = check_output_path(args.output, inputs) if args.output else None
+    out = Path(args.output) if args.output else None
     pdf_out = None
     if args.pdf is True:
         pdf_out = out.with_suffix(".pdf") if out.suffix.lower() != ".pdf" else out
     elif isinstance(args.pdf, str):
         pdf_out = Path(args.pdf)
-    if pdf_out is not None:
-        pdf_out = check_output_path(str(pdf_out), inputs)
-    d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate,
-                cross_validate=args.cross_validate)
-    corner = tuple(args.corner)
-    if out is not None and out.suffix.lower() != ".pdf":
-        from calibfit.io.atomic import atomic_write_text
+    samples = ("the samples file COEFFS.json names",
+               samples_path(cal.fit, Path(args.coeffs).parent))
+    plan = plan_outputs(inputs=[*inputs, samples], outputs=[
+        ("-o", out), ("--pdf", pdf_out if pdf_out != out else None)])
+    with plan.commit():  # the HTML and the PDF appear together
+        d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate,
+                    cross_validate=args.cross_validate)
+        corner = tuple(args.corner)
+        if out is not None and out.suffix.lower() != ".pdf":
+            from calibfit.io.atomic import atomic_write_text
 
-        atomic_write_text(out, render_html(d, min_correl=args.min_correl, corner=corner))
-    elif out is not None:
-        write_pdf(d, out, min_correl=args.min_correl, corner=corner)
-    if pdf_out is not None and pdf_out != out:
-        write_pdf(d, pdf_out, min_correl=args.min_correl, corner=corner)
+            atomic_write_text(out, render_html(d, min_correl=args.min_correl, corner=corner))
+        elif out is not None:
+            write_pdf(d, out, min_correl=args.min_correl, corner=corner)
+        if pdf_out is not None and pdf_out != out:
+            write_pdf(d, pdf_out, min_correl=args.min_correl, corner=corner)
     return 0
 
 

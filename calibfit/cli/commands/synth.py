@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from calibfit.cli.commands._common import check_output_path
+from calibfit.io.outputs import plan_outputs
 
 HELP = "write synthetic recordings (OUT.h5) and their true coefficients (OUT.truth.json)"
 
@@ -144,8 +144,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.output:
         raise CalibfitError("-o OUT.h5 is required (or --list)", field="--output")
-    out = check_output_path(args.output)
+    out = Path(args.output)
     from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
+
+    truth = ("companion OUT.truth.json", truth_path(out))
+    plan = plan_outputs(outputs=[("-o", out), truth])
 
     if args.scenario not in SCENARIOS:
         raise CalibfitError(f"unknown scenario {args.scenario!r}; known: "
@@ -166,13 +169,16 @@ def run(args: argparse.Namespace) -> int:
         else:
             paths += [out.with_name(f"{out.with_suffix('').name}.{r.name}.csv")
                       for r in scen.recordings]
-        for rec, path in zip(scen.recordings, paths, strict=True):
-            atomic_write_text(path, recording_csv(rec))
-        tp = truth_path(out)
-        write_coefficients(scen.truth, tp)
+        plan = plan_outputs(outputs=[*(("-o (as CSV)", p) for p in paths), truth])
+        with plan.commit():
+            for rec, path in zip(scen.recordings, paths, strict=True):
+                atomic_write_text(path, recording_csv(rec))
+            tp = truth_path(out)
+            write_coefficients(scen.truth, tp)
         written = [str(p) for p in paths]
     else:
-        tp = write_scenario(scen, out, truth_datasets=args.truth_datasets)
+        with plan.commit():
+            tp = write_scenario(scen, out, truth_datasets=args.truth_datasets)
         written = [str(out)]
     n = sum(r.n_samples for r in scen.recordings)
     print(f"{args.scenario}: {len(scen.recordings)} recording(s), {n} samples, unit "

@@ -35,6 +35,7 @@ __all__ = [
     "ExportResult",
     "ExportWarning",
     "export_calibration",
+    "export_reads",
     "format_module",
     "render_checked",
 ]
@@ -114,6 +115,38 @@ def render_checked(cal, fmt: str, opts: ExportOptions | None = None):
         first, _, rest = text.partition("\n")
         text = first + "\n" + f"# loss: {loss.summary()}\n" + rest
     return text, list(notes), loss
+
+
+def export_reads(
+    cal, fmt: str, opts: ExportOptions | None = None,
+    coeffs_path: str | os.PathLike[str] | None = None,
+) -> tuple[tuple[str, Path], ...]:
+    """The files an export reads besides the coefficient file, as (role, path).
+
+    Parameters
+    ----------
+    cal : Calibration
+    fmt : str
+        One of :data:`FORMATS`.
+    opts : ExportOptions, optional
+    coeffs_path : path, optional
+        The coefficient file ``cal`` came from.
+
+    Returns
+    -------
+    tuple of (str, Path)
+        ``--samples`` when given; for ``hdf5`` without it, the posterior
+        samples file the coefficient file names (copied in).
+    """
+    opts = opts or ExportOptions()
+    if opts.samples:
+        return (("--samples", Path(opts.samples)),)
+    if fmt != "hdf5":
+        return ()
+    from calibfit.outputs.export.hdf5_file import samples_source
+
+    src = samples_source(cal, opts, Path(coeffs_path).parent if coeffs_path else None)
+    return () if src is None else (("the samples file COEFFS.json names", src),)
 
 
 def export_calibration(

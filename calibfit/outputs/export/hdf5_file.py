@@ -44,7 +44,7 @@ import numpy as np
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError
-from calibfit.io.atomic import atomic_path
+from calibfit.io.atomic import atomic_hdf5
 from calibfit.io.coefficients import calibration_to_dict
 from calibfit.outputs.export._common import ExportOptions
 
@@ -140,7 +140,7 @@ def write(
     src = samples_source(cal, opts, Path(coeffs_path).parent if coeffs_path else None)
     samples = read_samples(src) if src is not None else None
     doc = calibration_to_dict(cal)
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as fh:
+    with atomic_hdf5(path) as fh:
         a = fh.attrs
         a["format"], a["format_version"] = FORMAT, FORMAT_VERSION
         for key in (
