@@ -916,7 +916,8 @@ def run_recipe(recipe: Recipe, *, synth: bool = True,
         _expand(recipe, "fit")
         if recipe.section("inputs").get("heldout"):
             _expand(recipe, "heldout")
-    targets = plan_outputs(*_planned_files(recipe, synth), make_folders=True).outputs
+    read, written = _planned_files(recipe, synth)
+    targets = plan_outputs(inputs=read, outputs=written, make_folders=True).outputs
     for t in targets:  # outputs' folders are created; inputs' are not
         t.path.parent.mkdir(parents=True, exist_ok=True)
 
