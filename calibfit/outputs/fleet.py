@@ -5,7 +5,10 @@ per unit, and :class:`FleetResult`); this module turns them into the fleet
 table, flags outlier units by a robust z-score (median and MAD, within each
 population of the same raw units and frame) and renders the self-contained
 HTML page (matplotlib, imported only when drawing). It reads no recording
-and runs no fit: :mod:`calibfit.app.batch` does.
+and runs no fit: :mod:`calibfit.app.batch` does. Every ``fleet.csv`` cell
+goes through :func:`calibfit.io.safe_text.csv_cell` (no formula from a
+hostile ``sensor_id``), every value of the page through
+:mod:`calibfit.outputs._html`.
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, Literal
+
+from calibfit.io.safe_text import csv_cell
+from calibfit.outputs._html import Html, escape
 
 __all__ = [
     "COEFFS_NAME",
@@ -233,8 +239,7 @@ def _csv_text(rows: list[dict[str, Any]]) -> str:
         w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
         w.writeheader()
         for r in rows:
-            w.writerow({k: ("" if v is None else repr(v) if isinstance(v, float) else v)
-                        for k, v in r.items()})  # fmt: skip
+            w.writerow({k: csv_cell(v) for k, v in r.items()})
     return buf.getvalue()
 
 
@@ -286,24 +291,18 @@ def write_fleet(fleet: FleetResult, meta: Mapping[str, Any] | None = None) -> tu
 
 
 # ----------------------------------------------------------------------------- fleet.html
-_CSS: Final = """body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1100px;
+_CSS: Final = Html("""body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1100px;
 color:#222831;padding:0 1em}h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em}
 table{border-collapse:collapse;font-size:12px;margin:.5em 0}td,th{border:1px solid #ccd;
 padding:2px 6px;text-align:left}th{background:#eef1f5}td.n{text-align:right;
 font-variant-numeric:tabular-nums}.bad{color:#b3261e}.flag{background:#fde7e4}
-.note{color:#555}img{max-width:100%}"""
+.note{color:#555}img{max-width:100%}""")
 
 
-def _esc(x: Any) -> str:
-    import html
-
-    return html.escape("" if x is None else str(x))
-
-
-def _num(x: Any, sig: int = 6) -> str:
+def _num(x: Any, sig: int = 6) -> Html:
     if isinstance(x, bool) or not isinstance(x, int | float):
-        return _esc(x)
-    return f"{x:.{sig}g}"
+        return escape(x)
+    return Html("{:.{}g}").format(x, sig)
 
 
 def _term_unit(name: str, k: int, raw_units: str) -> str:
@@ -349,17 +348,71 @@ def _distribution_png(pop: Sequence[UnitResult], terms: Sequence[tuple[str, int]
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _table(head: Sequence[str], rows: Sequence[Sequence[str]], classes: Sequence[str] = ()) -> str:
-    th = "".join(f"<th>{_esc(h)}</th>" for h in head)
+def _table(head: Sequence[str], rows: Sequence[Sequence[Html]],
+           classes: Sequence[str] = ()) -> Html:  # fmt: skip
+    th = Html("").join(Html("<th>{}</th>").format(h) for h in head)
     body = []
     for i, r in enumerate(rows):
-        cls = f' class="{classes[i]}"' if i < len(classes) and classes[i] else ""
-        body.append(f"<tr{cls}>" + "".join(r) + "</tr>")
-    return f"<table><tr>{th}</tr>{''.join(body)}</table>"
+        cls = Html(' class="{}"').format(classes[i]) if i < len(classes) and classes[i] else ""
+        body.append(Html("<tr{}>{}</tr>").format(cls, Html("").join(r)))
+    return Html("<table><tr>{}</tr>{}</table>").format(th, Html("").join(body))
+
+
+def _failed_html(failed: Sequence[UnitResult]) -> Html:
+    return Html("<h2>Failed units</h2>") + _table(("sensor_id", "inputs", "error"), [
+        (Html("<td>{}</td>").format(u.sensor_id or "(unreadable)"),
+         Html("<td>{}</td>").format(Html("<br>").join(p for p, _ in u.inputs)),
+         Html("<td class='bad'>{}</td>").format(u.error)) for u in failed])  # fmt: skip
+
+
+def _outliers_html(fleet: FleetResult) -> Html:
+    trs = [(Html("<td>{}</td>").format(sid), Html("<td>{}</td>").format(t),
+            Html("<td class='n'>{}</td>").format(_num(v)),
+            Html("<td class='n'>{}</td>").format(_num(m)),
+            Html("<td class='n'>{:+.1f}</td>").format(z))
+           for sid, flags in sorted(fleet.outliers.items())
+           for t, v, m, z in flags]  # fmt: skip
+    return Html("<h2>Outlier units</h2>") + _table(
+        ("sensor_id", "term", "value", "fleet median", "z"), trs)
+
+
+def _distributions_html(fleet: FleetResult) -> Html:
+    parts = []
+    for (units_, frame), pop in sorted(_populations(fleet.units).items()):
+        terms = fleet_terms(pop)
+        by_k: dict[int, list[tuple[str, int]]] = {}
+        for t in terms:
+            by_k.setdefault(t[1], []).append(t)
+        parts.append(Html("<h2>Coefficient distributions: {} unit(s), raw units {}, frame {}"
+                          "</h2>").format(len(pop), units_, frame))
+        for k, ts in sorted(by_k.items()):
+            png = _distribution_png(pop, ts, fleet.outliers, f"C{k} of every coefficient")
+            parts.append(Html("<img alt='distribution of C{} of every coefficient' "
+                              "src='data:image/png;base64,{}'>").format(k, png))
+    return Html("").join(parts)
+
+
+def _units_html(rows: Sequence[Mapping[str, Any]]) -> Html:
+    cols = ("sensor_id", "status", "frame", "norm_residual_mg_rms", "reference_residual_mg_rms",
+            "chi2_per_dof", "windows", "warnings", "outlier_terms", "report")  # fmt: skip
+    trs, classes = [], []
+    for r in rows:
+        link = (Html("<a href='{}/{}'>{}</a>").format(r["folder"], COEFFS_NAME, r["sensor_id"])
+                if r["status"] != "failed" else escape(r["sensor_id"] or "(unreadable)"))
+        cells = [Html("<td>{}</td>").format(link)] + [
+            Html("<td class='n'>{}</td>").format(_num(r[col], 4))
+            if isinstance(r[col], int | float) and not isinstance(r[col], bool)
+            else Html("<td>{}</td>").format(escape(r[col])) for col in cols[1:]
+        ]  # fmt: skip
+        trs.append(cells)
+        classes.append("flag" if r["outlier"] else "bad" if r["status"] == "failed" else "")
+    return Html("<h2>All units</h2>") + _table(cols, trs, classes)
 
 
 def render_fleet_html(fleet: FleetResult, rows: Sequence[Mapping[str, Any]]) -> str:
     """The self-contained fleet page (no external resource; figures as base64 PNG).
+
+    Every value is escaped on its way into the page (:mod:`calibfit.outputs._html`).
 
     Parameters
     ----------
@@ -374,53 +427,24 @@ def render_fleet_html(fleet: FleetResult, rows: Sequence[Mapping[str, Any]]) -> 
     from calibfit import __version__
 
     c = {s: fleet.count(s) for s in ("ok", "skipped", "failed")}
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-             f"<title>calibfit fleet: {len(fleet.units)} units</title><style>{_CSS}</style>"
-             f"</head><body><h1>Fleet calibration: {len(fleet.units)} unit(s)</h1>"
-             f"<p>{c['ok']} fitted, {c['skipped']} up to date (skipped), "
-             f"<span class='{'bad' if c['failed'] else ''}'>{c['failed']} failed</span>; "
-             f"{len(fleet.outliers)} outlier unit(s) at |z| &gt; {fleet.outlier_z:g} "
-             f"(modified z-score 0.6745·(x − median)/MAD). calibfit {_esc(__version__)}, "
-             f"output {_esc(fleet.outdir)}.</p>"]  # fmt: skip
-    parts += [f"<p class='note'>{_esc(n)}</p>" for n in fleet.notes]
+    parts = [Html("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+                  "<title>calibfit fleet: {n} units</title><style>{css}</style>"
+                  "</head><body><h1>Fleet calibration: {n} unit(s)</h1>"
+                  "<p>{ok} fitted, {skipped} up to date (skipped), "
+                  "<span class='{bad}'>{failed} failed</span>; "
+                  "{outliers} outlier unit(s) at |z| &gt; {z:g} "
+                  "(modified z-score 0.6745·(x − median)/MAD). calibfit {version}, "
+                  "output {outdir}.</p>").format(
+        n=len(fleet.units), css=_CSS, ok=c["ok"], skipped=c["skipped"],
+        bad="bad" if c["failed"] else "", failed=c["failed"], outliers=len(fleet.outliers),
+        z=fleet.outlier_z, version=__version__, outdir=fleet.outdir)]  # fmt: skip
+    parts += [Html("<p class='note'>{}</p>").format(n) for n in fleet.notes]
     failed = [u for u in fleet.units if u.status == "failed"]
     if failed:
-        parts.append("<h2>Failed units</h2>")
-        parts.append(_table(("sensor_id", "inputs", "error"), [
-            (f"<td>{_esc(u.sensor_id or '(unreadable)')}</td>",
-             f"<td>{'<br>'.join(_esc(p) for p, _ in u.inputs)}</td>",
-             f"<td class='bad'>{_esc(u.error)}</td>") for u in failed]))  # fmt: skip
+        parts.append(_failed_html(failed))
     if fleet.outliers:
-        parts.append("<h2>Outlier units</h2>")
-        trs = [(f"<td>{_esc(sid)}</td>", f"<td>{_esc(t)}</td>", f"<td class='n'>{_num(v)}</td>",
-                f"<td class='n'>{_num(m)}</td>", f"<td class='n'>{z:+.1f}</td>")
-               for sid, flags in sorted(fleet.outliers.items())
-               for t, v, m, z in flags]  # fmt: skip
-        parts.append(_table(("sensor_id", "term", "value", "fleet median", "z"), trs))
-    for (units_, frame), pop in sorted(_populations(fleet.units).items()):
-        terms = fleet_terms(pop)
-        by_k: dict[int, list[tuple[str, int]]] = {}
-        for t in terms:
-            by_k.setdefault(t[1], []).append(t)
-        parts.append(f"<h2>Coefficient distributions: {len(pop)} unit(s), raw units "
-                     f"{_esc(units_)}, frame {_esc(frame)}</h2>")  # fmt: skip
-        for k, ts in sorted(by_k.items()):
-            png = _distribution_png(pop, ts, fleet.outliers, f"C{k} of every coefficient")
-            parts.append(f"<img alt='distribution of C{k} of every coefficient' "
-                         f"src='data:image/png;base64,{png}'>")  # fmt: skip
-    parts.append("<h2>All units</h2>")
-    cols = ("sensor_id", "status", "frame", "norm_residual_mg_rms", "reference_residual_mg_rms",
-            "chi2_per_dof", "windows", "warnings", "outlier_terms", "report")  # fmt: skip
-    trs, classes = [], []
-    for r in rows:
-        link = (f"<a href='{_esc(r['folder'])}/{COEFFS_NAME}'>{_esc(r['sensor_id'])}</a>"
-                if r["status"] != "failed" else _esc(r["sensor_id"] or "(unreadable)"))
-        cells = [f"<td>{link}</td>"] + [
-            f"<td class='n'>{_num(r[col], 4)}</td>" if isinstance(r[col], int | float)
-            and not isinstance(r[col], bool) else f"<td>{_esc(r[col])}</td>" for col in cols[1:]
-        ]  # fmt: skip
-        trs.append(cells)
-        classes.append("flag" if r["outlier"] else "bad" if r["status"] == "failed" else "")
-    parts.append(_table(cols, trs, classes))
-    parts.append("</body></html>\n")
-    return "".join(parts)
+        parts.append(_outliers_html(fleet))
+    parts.append(_distributions_html(fleet))
+    parts.append(_units_html(rows))
+    parts.append(Html("</body></html>\n"))
+    return str(Html("").join(parts))

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning
+from calibfit.io.safe_text import escape_controls
 
 __all__ = [
     "MG",
@@ -217,7 +218,12 @@ def float32_text(value: float) -> str:
 
 
 def comment_block(cal: Calibration, title: str, lines: list[str], prefix: str = "# ") -> str:
-    """A comment header: title, sensor, provenance and the given lines."""
+    """A comment header: title, sensor, provenance and the given lines.
+
+    Every line goes through :func:`calibfit.io.safe_text.escape_controls`: a
+    string from the coefficient file (``sensor_id``, ``raw_units``) cannot
+    end the comment and start a live parameter line.
+    """
     out = [
         title,
         f"sensor_id: {cal.sensor_id}",
@@ -231,4 +237,4 @@ def comment_block(cal: Calibration, title: str, lines: list[str], prefix: str = 
     prov = json.dumps(dict(cal.provenance), sort_keys=True, default=str, ensure_ascii=True)
     out.append(f"provenance: {prov}")
     out.extend(lines)
-    return "".join(f"{prefix}{line}".rstrip() + "\n" for line in out)
+    return "".join(f"{prefix}{escape_controls(line)}".rstrip() + "\n" for line in out)

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
+from calibfit.io.safe_text import escape_controls
 from calibfit.outputs.export import _common as c
 
 NAME = "c-header"
@@ -40,7 +41,9 @@ GUARD = "CALIBFIT_COEFFICIENTS_H"
 
 
 def _comment_safe(text: str) -> str:
-    return text.encode("ascii", "backslashreplace").decode("ascii").replace("*/", "* /")
+    """Text for inside the header's ``/* */`` comment: one line, ASCII, no ``*/``."""
+    line = escape_controls(text).encode("ascii", "backslashreplace").decode("ascii")
+    return line.replace("*/", "* /")
 
 
 def _c_string(text: str) -> str:

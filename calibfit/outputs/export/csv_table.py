@@ -8,6 +8,10 @@ posterior's 2.5 % and 97.5 % quantiles when the file's ``fit`` carries them
 ``fit["mcmc"]["quantiles"]`` or ``fit["quantiles"]`` in any of the forms
 ``{"NAME.k": [q2.5, q97.5]}``, ``{"NAME": [[q2.5, q97.5] × 4]}`` or
 ``{"2.5": {"NAME": [4 values]}, "97.5": {...}}``.
+
+Cells go through :func:`calibfit.io.safe_text.csv_cell`: a ``units`` cell
+built from a hostile ``raw_units`` such as ``=HYPERLINK(...)`` is written
+``'=HYPERLINK(...)``, never as a formula.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import numpy as np
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
+from calibfit.io.safe_text import csv_row
 from calibfit.outputs.export import _common as c
 
 NAME = "csv"
@@ -88,18 +93,8 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
         for k in range(model.N_TERMS):
             v, s = float(cal.terms[i, k]), float(cal.std[i, k])
             lo, hi = (v - Z95 * s, v + Z95 * s) if q is None else (q[i, k, 0], q[i, k, 1])
-            w.writerow(
-                [
-                    name,
-                    k,
-                    repr(v),
-                    repr(s),
-                    repr(float(lo)),
-                    repr(float(hi)),
-                    method,
-                    units(name, k, cal.raw_units),
-                ]
-            )
+            w.writerow(csv_row([name, k, v, s, float(lo), float(hi), method,
+                                units(name, k, cal.raw_units)]))
     return buf.getvalue(), [], ()
 
 
