@@ -1,8 +1,10 @@
 """The contract's coefficient file (JSON, ``format_version`` 1).
 
 The reader is strict: it refuses another ``format``, a newer
-``format_version``, a missing or misshapen coefficient, non-finite values, a
-zero scale factor and an unknown frame, with a :class:`CoefficientFileError`
+``format_version``, a key repeated in one JSON object, an empty ``sensor_id``
+or ``raw_units``, a missing or misshapen coefficient, non-finite values, an
+unknown frame, and a calibration that cannot be inverted somewhere in its
+valid range (:func:`check_invertible`), with a :class:`CoefficientFileError`
 that names the file and the field. The writer is atomic.
 """
 
@@ -13,7 +15,7 @@ import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -27,6 +29,7 @@ __all__ = [
     "FORMAT_VERSION",
     "calibration_from_dict",
     "calibration_to_dict",
+    "check_invertible",
     "jsonable",
     "read_coefficients",
     "write_coefficients",
@@ -34,6 +37,10 @@ __all__ = [
 
 FORMAT = "calibfit.coefficients"
 FORMAT_VERSION = 1
+#: Largest condition number of ``M·diag(1/S)`` accepted anywhere in the valid range.
+MAX_CONDITION: Final = 1e10
+#: Temperatures checked across the valid range (plus the roots of each S(T)).
+_GRID: Final = 201
 
 
 def jsonable(obj: Any) -> Any:
@@ -142,6 +149,72 @@ def _terms(obj: Any, file: object, where_: str, allow_missing: bool = False) -> 
     return out
 
 
+def check_invertible(terms: np.ndarray, valid: tuple[float, float] | None,
+                     file: object = None) -> None:
+    """Refuse a calibration whose ``K = M·diag(1/S)`` is singular or nearly so where it is valid.
+
+    ``apply`` computes ``A = K·(B_D + B − V)``: where a scale factor ``S(T)``
+    crosses 0, or ``M`` loses rank, ``A`` is infinite or meaningless. The
+    check covers the valid temperature range (25 °C alone when the file has
+    none): every real root of each ``S(T)`` inside it, and a grid of 201
+    temperatures, where ``K`` must be finite with a condition number below
+    :data:`MAX_CONDITION`.
+
+    Parameters
+    ----------
+    terms : ndarray, shape (12, 4)
+    valid : (low, high) or None
+        ``valid_temperature_c``.
+    file : path-like, optional
+        Named in the message.
+
+    Raises
+    ------
+    CoefficientFileError
+        Naming the coefficient and the temperature where it fails.
+    """
+    t_ref = model.REFERENCE_TEMPERATURE_C
+    lo, hi = valid if valid is not None else (t_ref, t_ref)
+    where = f"inside the valid range {lo:.4g} … {hi:.4g} °C" if valid is not None \
+        else "the file has no valid range: checked at 25 °C"
+    for j, name in enumerate(("S_X", "S_Y", "S_Z")):
+        for root in _real_roots(terms[6 + j], lo - t_ref, hi - t_ref):
+            raise _fail(file, f"coefficients.{name}",
+                        f"{name}(T) crosses 0 at {root + t_ref:.4g} °C, {where}: the "
+                        "calibration is singular there")  # fmt: skip
+    temps = np.linspace(lo, hi, _GRID) if hi > lo else np.array([lo])
+    with np.errstate(all="ignore"):
+        M, S, _ = model.unpack(model.coefficients_at(terms, temps))
+        K = model.k_from_ms(M, S)
+        finite = np.all(np.isfinite(K), axis=(1, 2))
+        cond = np.full(len(temps), np.inf)
+        cond[finite] = np.linalg.cond(K[finite])
+    if not np.all(finite):
+        i = int(np.argmin(finite))
+        j = int(np.argmin(np.abs(S[i])))
+        name = ("S_X", "S_Y", "S_Z")[j]
+        raise _fail(file, f"coefficients.{name}",
+                    f"{name} = {S[i, j]:.3g} at {temps[i]:.4g} °C ({where}) is too close to 0: "
+                    f"1/{name} overflows")  # fmt: skip
+    bad = ~(cond < MAX_CONDITION)
+    if not np.any(bad):
+        return
+    i = int(np.argmax(bad))  # the first (coolest) temperature where it fails
+    raise _fail(file, "coefficients",
+                f"M·diag(1/S) is singular or nearly so at {temps[i]:.4g} °C ({where}): "
+                f"condition number {cond[i]:.3g}, above {MAX_CONDITION:.0e}")
+
+
+def _real_roots(c: np.ndarray, lo: float, hi: float) -> list[float]:
+    """Real roots in ``[lo, hi]`` of ``c0 + c1·x + c2·x² + c3·x³`` (none for a constant)."""
+    if not np.any(c[1:] != 0):
+        return []
+    with np.errstate(all="ignore"):
+        roots = np.roots(np.asarray(c, dtype=float)[::-1])
+    return sorted(float(r.real) for r in roots
+                  if abs(r.imag) <= 1e-9 * max(1.0, abs(r.real)) and lo <= r.real <= hi)
+
+
 def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
     """Build a :class:`Calibration` from a contract JSON object, strictly.
 
@@ -185,6 +258,8 @@ def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
     for key in ("sensor_id", "raw_units"):
         if not isinstance(doc.get(key), str):
             raise _fail(file, key, "must be a string")
+        if not doc[key].strip():
+            raise _fail(file, key, "must be a non-empty string")
     frame = doc.get("frame")
     if frame not in FRAMES:
         raise _fail(file, "frame", f"must be one of {', '.join(FRAMES)}, got {frame!r}")
@@ -223,6 +298,7 @@ def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
                 raise _fail(
                     file, f"coefficients.{name}", "must be exactly 0 in frame 'sensor-x-xy'"
                 )
+    check_invertible(terms, valid, file=file)
     unc = doc.get("uncertainty")
     if not isinstance(unc, Mapping):
         raise _fail(file, "uncertainty", "is missing or not an object")
@@ -305,7 +381,11 @@ def read_coefficients(path: str | os.PathLike[str]) -> Calibration:
     except (OSError, UnicodeDecodeError) as exc:
         raise CoefficientFileError(f"cannot be read ({exc.__class__.__name__})", file=p) from None
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, object_pairs_hook=_unique_keys)
+    except _DuplicateKey as exc:
+        raise CoefficientFileError(
+            f"has the key {exc.key!r} twice in one JSON object: which one counts is ambiguous; "
+            "refused", file=p, field=exc.key) from None
     except json.JSONDecodeError as exc:
         raise CoefficientFileError(
             f"is not valid JSON ({exc.msg} at line {exc.lineno}); truncated or not a "
@@ -315,6 +395,22 @@ def read_coefficients(path: str | os.PathLike[str]) -> Calibration:
         raise CoefficientFileError("is not a coefficient file (JSON nested too deeply)",
                                    file=p) from None
     return calibration_from_dict(doc, file=p)
+
+
+class _DuplicateKey(ValueError):
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.key = key
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``json.loads`` object hook: a dict, refusing a key given twice (RFC 8259 allows it)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
 
 
 def write_coefficients(cal: Calibration, path: str | os.PathLike[str]) -> None:
