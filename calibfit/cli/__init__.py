@@ -21,6 +21,8 @@ import threading
 import warnings
 from collections.abc import Sequence
 
+from calibfit.io.safe_text import TerminalText, escape_controls
+
 __all__ = ["main"]
 
 #: Verb modules of :mod:`calibfit.cli.commands`, in the order ``--help`` lists them.
@@ -45,7 +47,7 @@ def _on_sigterm(signum: int, frame: object) -> None:
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     text = " ".join(str(message).split("\n"))  # one line per warning, whatever its source
-    sys.stderr.write(f"calibfit: warning: {text}\n")
+    sys.stderr.write(f"calibfit: warning: {escape_controls(text)}\n")
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
@@ -111,9 +113,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             # unclosed sockets/files at teardown are a developer's concern, not the user's
             warnings.simplefilter("ignore", ResourceWarning)
             warnings.showwarning = _show_warning
-            status = args.func(args)
+            stdout, sys.stdout = sys.stdout, TerminalText(sys.stdout)  # no escape sequences
+            try:
+                status = args.func(args)
+            finally:
+                sys.stdout = stdout
     except CalibfitError as exc:
-        sys.stderr.write(f"calibfit: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
+        line = escape_controls(f"{exc}".replace("\n", " ").rstrip())
+        sys.stderr.write(f"calibfit: error: {line}\n")
         return exc.exit_status
     except _Terminated:
         sys.stderr.write("calibfit: error: terminated; no output was written\n")
@@ -125,7 +132,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except Exception as exc:  # a bug: say so plainly, no traceback
         sys.stderr.write(
-            f"calibfit: internal error: {exc.__class__.__name__}: {exc} "
+            f"calibfit: internal error: {exc.__class__.__name__}: {escape_controls(str(exc))} "
             "(this is a bug in calibfit; please report it with the command you ran)\n"
         )
         return 1

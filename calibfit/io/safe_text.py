@@ -25,9 +25,17 @@ function for each (HTML has its own, :mod:`calibfit.outputs._html`):
 
 from __future__ import annotations
 
-from typing import Final
+import io
+from typing import Any, Final, TextIO
 
-__all__ = ["FORMULA_STARTS", "csv_cell", "csv_row", "escape_controls", "terminal_text"]
+__all__ = [
+    "FORMULA_STARTS",
+    "TerminalText",
+    "csv_cell",
+    "csv_row",
+    "escape_controls",
+    "terminal_text",
+]
 
 #: First characters that make a spreadsheet read a text cell as a formula (OWASP).
 FORMULA_STARTS: Final = ("=", "+", "-", "@", "\t", "\r")
@@ -110,3 +118,37 @@ def csv_cell(value: str | float | bool | None) -> str:
 def csv_row(values: list[str | float | bool | None]) -> list[str]:
     """:func:`csv_cell` of every value of a row."""
     return [csv_cell(v) for v in values]
+
+
+class TerminalText(io.TextIOBase):
+    """A text stream that passes everything written through :func:`terminal_text`.
+
+    ``calibfit``'s command line puts one in front of ``sys.stdout`` while a
+    verb runs, so that no report, table or summary line can carry a
+    terminal escape sequence from a file's string to the user's terminal.
+
+    Parameters
+    ----------
+    stream : TextIO
+        The real stream (its other attributes are passed through).
+    """
+
+    def __init__(self, stream: TextIO) -> None:
+        super().__init__()
+        self._stream = stream
+
+    def write(self, text: str) -> int:  # type: ignore[override]
+        self._stream.write(terminal_text(text))
+        return len(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def isatty(self) -> bool:
+        return self._stream.isatty()
+
+    def writable(self) -> bool:
+        return True
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 from calibfit.cli.commands import fit as fit_verb
 from calibfit.cli.commands._common import int_at_least, positive_float
+from calibfit.io.safe_text import escape_controls
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.app.pipeline import FitOptions
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     for u in fleet.units:
         if u.status == "failed":
             who = f"unit '{u.sensor_id}'" if u.sensor_id else "input"
-            sys.stderr.write(f"calibfit: {who} failed: {u.error}\n")
+            sys.stderr.write(escape_controls(f"calibfit: {who} failed: {u.error}") + "\n")
     if not args.quiet:
         print(f"{len(fleet.units)} unit(s): {fleet.count('ok')} fitted, "
               f"{fleet.count('skipped')} up to date, {fleet.n_failed} failed, "
