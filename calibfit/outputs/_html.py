@@ -3,7 +3,8 @@
 :class:`Html` is a ``str`` that is already safe to put in a page. It is made
 only from literal templates in calibfit's own code; every value that goes
 into one, through :meth:`Html.format`, :meth:`Html.join` or ``+``, is escaped
-(``html.escape(..., quote=True)``: ``& < > " '``) unless it is itself an
+(``html.escape(..., quote=True)``: ``& < > " '``; control characters other
+than line breaks and tabs shown as ``\\x1b``) unless it is itself an
 :class:`Html`. So a string from a recording, a coefficient file or a message
 (``sensor_id``, ``fit.mcmc.S_X.acceptance``, a warning) cannot become markup
 on any code path: forgetting to escape it is impossible, and the worst a
@@ -22,6 +23,8 @@ import html
 import string
 from collections.abc import Iterable
 from typing import Any, SupportsIndex
+
+from calibfit.io.safe_text import terminal_text
 
 __all__ = ["Html", "escape"]
 
@@ -73,7 +76,7 @@ def escape(value: Any) -> Html:
     """
     if isinstance(value, Html):
         return value
-    return Html(html.escape("" if value is None else str(value), quote=True))
+    return Html(_text("" if value is None else str(value)))
 
 
 class _EscapingFormatter(string.Formatter):
@@ -82,7 +85,12 @@ class _EscapingFormatter(string.Formatter):
     def format_field(self, value: Any, format_spec: str) -> str:
         if isinstance(value, Html):
             return str.__format__(value, format_spec)
-        return html.escape(format(value, format_spec), quote=True)
+        return _text(format(value, format_spec))
+
+
+def _text(text: str) -> str:
+    """Escaped HTML text: ``& < > " '`` as entities, control characters as visible escapes."""
+    return html.escape(terminal_text(text), quote=True)
 
 
 _FORMATTER = _EscapingFormatter()

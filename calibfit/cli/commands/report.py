@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from calibfit.io.atomic import file_identity
 from calibfit.io.outputs import plan_outputs
 
 HELP = "write the uncertainty report of a coefficient file (HTML or PDF; text on stdout)"
@@ -85,10 +86,13 @@ def run(args: argparse.Namespace) -> int:
         pdf_out = out.with_suffix(".pdf") if out.suffix.lower() != ".pdf" else out
     elif isinstance(args.pdf, str):
         pdf_out = Path(args.pdf)
+    if out is not None and pdf_out is not None and out.suffix.lower() == ".pdf" \
+            and file_identity(pdf_out) == file_identity(out):
+        pdf_out = out  # the one PDF, named twice
     samples = ("the samples file COEFFS.json names",
                samples_path(cal.fit, Path(args.coeffs).parent))
     plan = plan_outputs(inputs=[*inputs, samples], outputs=[
-        ("-o", out), ("--pdf", pdf_out if pdf_out != out else None)])
+        ("-o", out), ("--pdf", pdf_out if pdf_out is not out else None)])
     with plan.commit():  # the HTML and the PDF appear together
         d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate,
                     cross_validate=args.cross_validate)
@@ -99,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
             atomic_write_text(out, render_html(d, min_correl=args.min_correl, corner=corner))
         elif out is not None:
             write_pdf(d, out, min_correl=args.min_correl, corner=corner)
-        if pdf_out is not None and pdf_out != out:
+        if pdf_out is not None and pdf_out is not out:
             write_pdf(d, pdf_out, min_correl=args.min_correl, corner=corner)
     return 0
 

@@ -41,13 +41,29 @@ GUARD = "CALIBFIT_COEFFICIENTS_H"
 
 
 def _comment_safe(text: str) -> str:
-    """Text for inside the header's ``/* */`` comment: one line, ASCII, no ``*/``."""
+    """Text for inside the header's ``/* */`` comment: one line, ASCII, no ``*/`` nor ``/*``."""
     line = escape_controls(text).encode("ascii", "backslashreplace").decode("ascii")
-    return line.replace("*/", "* /")
+    return line.replace("*/", "* /").replace("/*", "/ *")
+
+
+_C_ESCAPES = {'"': '\\"', "\\": "\\\\", "?": "\\?", "\n": "\\n", "\r": "\\r", "\t": "\\t",
+              "\b": "\\b", "\f": "\\f"}
+
+
+def _c_char(ch: str) -> str:
+    code = ord(ch)
+    if ch in _C_ESCAPES:
+        return _C_ESCAPES[ch]
+    if 0x20 <= code < 0x7F:
+        return ch
+    if code < 0xA0 or 0xD800 <= code < 0xE000:  # controls: no universal character name
+        return "".join(f"\\{b:03o}" for b in ch.encode("utf-8", "replace"))
+    return f"\\u{code:04x}" if code < 0x10000 else f"\\U{code:08x}"
 
 
 def _c_string(text: str) -> str:
-    return json.dumps(text, ensure_ascii=True).replace("?", "\\?")
+    """A C99 string literal of ``text``: ASCII, every byte the compiler accepts, no trigraph."""
+    return '"' + "".join(_c_char(ch) for ch in text) + '"'
 
 
 def _d(x: float) -> str:

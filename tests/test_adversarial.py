@@ -1,0 +1,673 @@
+"""The adversarial suite (issue 13): hostile strings, colliding paths, full disks, singular files.
+
+Table-driven, as a hostile user and an unlucky lab would try calibfit:
+
+1. every output of every writing verb (companions included: ``fit``'s samples
+   file, ``report --pdf``, a recipe's steps) pointed at every input and at
+   every other output, by the same path, a symbolic link, a hard link or a
+   ``..`` detour: refused with exit 2 and one line naming both, before any
+   work, every file left as it was;
+2. hostile strings (line breaks that would be live parameter lines, HTML,
+   spreadsheet formulas, terminal escape sequences, bidirectional overrides,
+   a C comment end, mathtext) as ``sensor_id`` and ``raw_units`` through every
+   export format, the HTML/PDF/text reports, ``fleet.csv`` and
+   ``fleet.html``, and a coefficient file whose every ``fit`` string is hostile;
+3. a full disk (a patched writer, and a real file-size limit under libhdf5),
+   a read-only folder and a pseudo file system: exit 4 with one line, no
+   temporary file left, an existing output unchanged; an interrupt while the
+   set of a fit's outputs is written leaves neither;
+4. coefficient files whose scale or misalignment is singular somewhere in the
+   valid range, that repeat a key, or have an empty ``sensor_id``: exit 2;
+5. a ``sensor_id`` named like a fleet file gets another unit folder.
+
+Each case failed before the fixes of issue 13 and passes now (see
+``docs/reliability.md``). The whole module runs in well under two minutes.
+"""
+
+from __future__ import annotations
+
+import csv
+import errno
+import io
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tokenize
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import h5py
+import pytest
+from conftest import good_calibration, six_face_recording, snapshot_file, write_recording_file
+
+from calibfit.io.coefficients import calibration_to_dict, read_coefficients, write_coefficients
+from calibfit.io.safe_text import FORMULA_STARTS
+from calibfit.outputs.export import FORMATS, ExportOptions, export_calibration
+
+data_synth = pytest.importorskip("data_synth")
+
+REPO = Path(__file__).resolve().parents[1]
+CC = shutil.which("gcc") or shutil.which("cc")
+DRIVER = ("px4", "ardupilot", "vectornav")  # formats that need --nominal-scale for counts
+K = "208.8"
+
+#: name -> a string a hostile file could carry
+HOSTILE: dict[str, str] = {
+    "px4-line": "X\n1\t1\tSYS_AUTOSTART\t4001\t6\n",
+    "parm-line": "X\r\nINS_ACCOFFS_X 99\r\n",
+    "vn-command": "X\n$VNWRG,06,0*XX\n",
+    "script": "<script>alert(1)</script>",
+    "attribute": "\" onmouseover=\"alert(1)",
+    "formula": '=HYPERLINK("http://evil.example","x")',
+    "at": "@SUM(1)",
+    "plus": "+1+1",
+    "minus": "-1+1",
+    "tab": "\t=1",
+    "escape": "\x1b]0;pwned\x07\x1b[2J",
+    "bidi": "abc\u202edcba\u2066",
+    "c-comment": "*/ int evil; /*",
+    "mathtext": "$\\frac{1}{0}$ $^",
+    "quotes": "'\"&amp;",
+}
+#: what must never appear raw in an HTML page for each of them
+RAW_HTML = ("<script", "onmouseover=\"", "\x1b", "'\"&amp;")
+
+
+# ----------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def base(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A rig recording and its fit; a small thermal run fitted with a short MCMC."""
+    from calibfit.cli import main
+
+    d = tmp_path_factory.mktemp("adversarial")
+    small = {"bias_rw_mg": 0.0, "hold_s": 1.5}
+    data_synth.write_scenario(data_synth.make_scenario("rig6", seed=1, unit_seed=5, **small),
+                              d / "rig.h5")
+    data_synth.write_scenario(data_synth.make_scenario("rig6", seed=2, unit_seed=5, **small),
+                              d / "held.h5")
+    assert main(["fit", str(d / "rig.h5"), "-o", str(d / "rig.json"), "--quiet"]) == 0
+    data_synth.write_scenario(data_synth.make_scenario(
+        "thermal-plateaus", seed=1, unit_seed=5, poses=6, temperatures=[0, 30, 60], rate_hz=50,
+        soak_s=5, tau_s=1, **small), d / "th.h5")
+    assert main(["fit", str(d / "th.h5"), "-o", str(d / "th.json"), "--quiet", "--seed", "1",
+                 "--walkers", "16", "--max-steps", "300"]) == 0
+    assert (d / "th.samples.h5").is_file()
+    return d
+
+
+def _files(folder: Path) -> dict[Path, object]:
+    return {p: snapshot_file(p) for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _one_error(status: int, stderr: str, code: int = 2) -> str:
+    """The one error line (after any warnings), checking the exit status."""
+    assert status == code, f"exit status {status}, stderr: {stderr!r}"
+    lines = [ln for ln in stderr.splitlines() if not ln.startswith("calibfit: warning: ")]
+    assert len(lines) == 1 and lines[0].startswith("calibfit: error: "), lines
+    assert "Traceback" not in stderr and "internal error" not in stderr
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------- 1. collisions
+@dataclass(frozen=True)
+class Verb:
+    """A writing verb: the files it reads and writes, by role, and its argv."""
+
+    id: str
+    inputs: dict[str, str]  # role -> file of the base folder copied into the work folder
+    outputs: dict[str, str]  # role -> default name in the work folder
+    argv: Callable[[dict[str, Path]], list[object]]
+
+
+RECIPE = """
+[inputs]
+fit = ["{fit}"]
+heldout = ["{heldout}"]
+[mcmc]
+seed = 1
+samples = "{samples}"
+[outputs]
+coefficients = "{coefficients}"
+report = "{report}"
+[[outputs.exports]]
+format = "csv"
+path = "{export}"
+"""
+
+VERBS = [
+    Verb("fit", {"INPUT": "th.h5"}, {"-o": "c.json", "--samples": "s.h5"},
+         lambda p: ["fit", p["INPUT"], "-o", p["-o"], "--samples", p["--samples"]]),
+    Verb("apply", {"COEFFS": "rig.json", "INPUT": "held.h5"}, {"-o": "a.h5"},
+         lambda p: ["apply", p["COEFFS"], p["INPUT"], "-o", p["-o"]]),
+    *(Verb(f"export-{fmt}", {"COEFFS": "rig.json"}, {"-o": f"e.{fmt}"},
+           lambda p, fmt=fmt: ["export", p["COEFFS"], "--format", fmt, "-o", p["-o"],
+                               *(["--nominal-scale", K] if fmt in DRIVER else [])])
+      for fmt in FORMATS),
+    Verb("export-hdf5-samples", {"COEFFS": "th.json", "--samples": "th.samples.h5"},
+         {"-o": "e.h5"},
+         lambda p: ["export", p["COEFFS"], "--format", "hdf5", "--samples", p["--samples"],
+                    "-o", p["-o"]]),
+    Verb("export-hdf5-named-samples", {"COEFFS": "th.json", "NAMED": "th.samples.h5"},
+         {"-o": "e.h5"}, lambda p: ["export", p["COEFFS"], "--format", "hdf5", "-o", p["-o"]]),
+    Verb("report", {"COEFFS": "rig.json", "--data": "rig.h5", "--validate": "held.h5"},
+         {"-o": "r.html", "--pdf": "r.pdf"},
+         lambda p: ["report", p["COEFFS"], "--data", p["--data"], "--validate", p["--validate"],
+                    "-o", p["-o"], "--pdf", p["--pdf"]]),
+    Verb("run", {"RECIPE": "", "fit": "th.h5", "heldout": "held.h5"},
+         {"coefficients": "c.json", "samples": "s.h5", "report": "r.html", "export": "e.csv"},
+         lambda p: ["run", p["RECIPE"], "--no-synth"]),
+]
+
+
+def _collisions() -> list[tuple[str, str, str, str]]:
+    out = []
+    for v in VERBS:
+        for o in v.outputs:
+            for i in v.inputs:
+                if not (v.id == "export-hdf5-named-samples" and i == "NAMED"):
+                    modes = ("same", "symlink", "hardlink", "dotdot")
+                else:  # the coefficient file names it relative to itself: same path only
+                    modes = ("same",)
+                out += [(v.id, o, i, m) for m in modes]
+            for o2 in v.outputs:
+                if o2 != o and (v.id, o) != ("report", "-o"):  # -o X.pdf --pdf X.pdf: one PDF
+                    out += [(v.id, o, o2, m) for m in ("same", "dotdot", "symlink")]
+    return out
+
+
+def _alias(target: Path, mode: str, work: Path) -> Path:
+    if mode == "same":
+        return target
+    if mode == "dotdot":
+        return work / "sub" / ".." / target.name
+    link = work / f"alias-{mode}{target.suffix}"
+    if mode == "symlink":
+        link.symlink_to(target.name)
+    else:
+        os.link(target, link)
+    return link
+
+
+def _prepare(v: Verb, base: Path, work: Path) -> dict[str, Path]:
+    (work / "sub").mkdir(parents=True)
+    paths: dict[str, Path] = {}
+    for role, name in v.inputs.items():
+        if role == "RECIPE":
+            continue
+        dest = work / name
+        shutil.copy2(base / name, dest)
+        paths[role] = dest
+    paths.update({role: work / name for role, name in v.outputs.items()})
+    return paths
+
+
+def _write_recipe(paths: dict[str, Path], work: Path) -> None:
+    """``work/recipe.toml`` with the paths of ``paths``; ``paths["RECIPE"]`` names it."""
+    recipe = work / "recipe.toml"
+    recipe.write_text(RECIPE.format(**{k: str(paths[k]) for k in (
+        "fit", "heldout", "samples", "coefficients", "report", "export")}))
+    paths["RECIPE"] = recipe
+
+
+@pytest.mark.parametrize(("verb", "out_role", "victim", "mode"), _collisions(),
+                         ids=["-".join(c) for c in _collisions()])
+def test_every_output_colliding_with_every_input_or_output_is_refused_before_work(
+        verb: str, out_role: str, victim: str, mode: str, base: Path, cli, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """Case 1: exit 2, one line naming both files, nothing written, nothing read for work."""
+    import calibfit.app.pipeline as pipeline
+
+    def no_work(*a: object, **k: object) -> None:
+        raise AssertionError("the work started before the outputs were checked")
+
+    monkeypatch.setattr(pipeline, "fit_recordings", no_work)
+    monkeypatch.setattr(pipeline, "fit_files", no_work)
+    v = next(x for x in VERBS if x.id == verb)
+    work = tmp_path / "w"
+    paths = _prepare(v, base, work)
+    if "RECIPE" in v.inputs:
+        _write_recipe(paths, work)  # exists before an output is aliased to it
+    target = paths[victim]
+    if victim in v.outputs and mode == "symlink":
+        paths[out_role] = work / f"alias{target.suffix}"
+        paths[out_role].symlink_to(target.name)  # a dangling link to the other output
+    else:
+        paths[out_role] = _alias(target, mode, work)
+    if "RECIPE" in v.inputs:
+        _write_recipe(paths, work)
+    before = _files(work)
+    listing = sorted(work.rglob("*"))
+    status, _, stderr = cli(*v.argv(paths))
+    line = _one_error(status, stderr)
+    assert "overwrite an input" in line or "two outputs" in line, line
+    assert sorted(work.rglob("*")) == listing, "a file appeared or vanished"
+    assert _files(work) == before, "a file was modified"
+
+
+def test_default_samples_companion_that_is_an_input_is_refused(base: Path, cli,
+                                                               tmp_path: Path) -> None:
+    """Case 1: ``fit X.samples.h5 -o X.json`` would write the samples over the input."""
+    shutil.copy2(base / "th.h5", tmp_path / "X.samples.h5")
+    before = _files(tmp_path)
+    status, _, err = cli("fit", tmp_path / "X.samples.h5", "-o", tmp_path / "X.json")
+    line = _one_error(status, err)
+    assert "X.samples.h5" in line and "--no-samples" in line
+    assert _files(tmp_path) == before
+
+
+def test_fit_outputs_are_one_set_an_interrupt_leaves_neither(base: Path, cli, tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:  # fmt: skip
+    """Case 1 (and 8's "new samples beside old coefficients"): both files, or neither."""
+    import calibfit.io.atomic as atomic
+
+    (tmp_path / "c.json").write_text("old coefficients\n")
+    (tmp_path / "c.samples.h5").write_bytes(b"old samples\n")
+    before = _files(tmp_path)
+    calls = []
+    real = os.fsync
+
+    def fsync(fd: int) -> None:  # the samples file is complete; Ctrl-C on the coefficients
+        calls.append(fd)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        real(fd)
+
+    monkeypatch.setattr(atomic.os, "fsync", fsync)
+    status, _, err = cli("fit", base / "th.h5", "-o", tmp_path / "c.json", "--seed", "1",
+                         "--walkers", "16", "--max-steps", "300", "--quiet")
+    assert status == 130, err
+    assert len(calls) == 2
+    assert _files(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == [
+        "c.json", "c.samples.h5"]
+
+
+# ----------------------------------------------------------------------------- 2. strings
+def _hostile_cal(field: str, text: str):
+    cal = good_calibration()
+    return replace(cal, **{field: text})
+
+
+def _check_px4(text: str) -> None:
+    for line in text.splitlines():
+        if line.startswith("#") or not line:
+            continue
+        m = re.fullmatch(r"1\t1\t((?:CAL_ACC|TC_A)[A-Z0-9_]+)\t-?[0-9.]+\t[69]", line)
+        assert m is not None, repr(line)
+
+
+def _check_ardupilot(text: str) -> None:
+    for line in text.splitlines():
+        if line.startswith("#") or not line:
+            continue
+        assert re.fullmatch(r"INS_[A-Z0-9_]+ -?[0-9.]+", line), line
+
+
+def _check_vectornav(text: str) -> None:
+    live = [ln for ln in text.splitlines() if ln and not ln.startswith("#")]
+    assert len(live) == 2 and live[0].startswith("$VNWRG,25,") and live[1] == "$VNWNV*57", live
+
+
+def _check_c_header(text: str, tmp: Path) -> None:
+    code = re.sub(r'#define CALIBFIT_SENSOR_ID "(?:[^"\\\n]|\\.)*"\n', "", text)  # the string
+    code = re.sub(r"/\*.*?\*/", "", code, flags=re.S)  # then the comments
+    assert "evil" not in code and "CALIBFIT_SENSOR_ID" not in code, code[:400]
+    if CC is not None:
+        (tmp / "calib.h").write_text(text, encoding="utf-8")
+        (tmp / "t.c").write_text('#include "calib.h"\nconst char *id(void);\n'
+                                 "const char *id(void) { return CALIBFIT_SENSOR_ID; }\n")
+        res = subprocess.run([CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-c",
+                              "t.c", "-o", "t.o"], cwd=tmp, capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+
+
+def _check_csv(text: str) -> None:
+    rows = list(csv.reader(io.StringIO(text)))
+    assert len(rows) == 49 and all(len(r) == 8 for r in rows)
+    for r in rows[1:]:
+        for cell in r[6:]:  # the text cells; the others are numbers
+            assert not cell.startswith(FORMULA_STARTS), r
+            assert cell.isprintable(), r
+
+
+@pytest.mark.parametrize("name", HOSTILE)
+@pytest.mark.parametrize("field", ["sensor_id", "raw_units"])
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_hostile_string_through_every_export_format(fmt: str, field: str, name: str,
+                                                    tmp_path: Path) -> None:
+    """Case 2 and 4: no live parameter line, no formula, the data formats keep the string."""
+    text = HOSTILE[name]
+    cal = _hostile_cal(field, text)
+    out = tmp_path / f"out.{fmt}"
+    opts = ExportOptions(nominal_scale=float(K)) if fmt in DRIVER else ExportOptions()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the notes of lossy formats
+        export_calibration(cal, fmt, out, opts)
+    if fmt == "json":
+        assert getattr(read_coefficients(out), field) == text
+        assert out.read_text(encoding="utf-8").isascii()
+        return
+    if fmt == "hdf5":
+        with h5py.File(out, "r") as fh:
+            assert fh.attrs[field] == text
+        return
+    body = out.read_text(encoding="utf-8")
+    {"px4": _check_px4, "ardupilot": _check_ardupilot, "vectornav": _check_vectornav,
+     "csv": _check_csv}.get(fmt, lambda t: _check_c_header(t, tmp_path))(body)
+    for line in body.splitlines():
+        assert line.isprintable() or "\t" in line, repr(line)  # PX4 rows are tab-separated
+
+
+def _poisoned(doc: object) -> object:
+    """Every string, bool and null of a JSON tree replaced by a script tag."""
+    if isinstance(doc, dict):
+        return {k: _poisoned(v) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [_poisoned(v) for v in doc]
+    if isinstance(doc, str) or isinstance(doc, bool) or doc is None:
+        return HOSTILE["script"]
+    return doc
+
+
+@pytest.mark.parametrize("source", ["th.json", "rig.json"])
+def test_hostile_coefficient_file_through_the_reports(source: str, base: Path, cli,
+                                                      tmp_path: Path) -> None:
+    """Case 3: every string of ``fit`` and ``provenance`` hostile; HTML and PDF and text."""
+    doc = json.loads((base / source).read_text())
+    doc["fit"] = _poisoned(doc["fit"])
+    doc["provenance"] = _poisoned(doc["provenance"])
+    doc["fit"]["mcmc"] = {**(doc["fit"].get("mcmc") or {}), "S_X": {
+        "acceptance": HOSTILE["script"], "converged": HOSTILE["attribute"],
+        "n_effective": HOSTILE["quotes"], "tau": [HOSTILE["script"]], "n_steps": "<b>"}}
+    doc["fit"][HOSTILE["script"]] = HOSTILE["attribute"]
+    doc["sensor_id"], doc["raw_units"] = HOSTILE["script"], HOSTILE["quotes"]
+    doc["uncertainty"]["method"] = HOSTILE["attribute"]
+    hostile = tmp_path / "hostile.json"
+    hostile.write_text(json.dumps(doc))
+    status, _, err = cli("report", hostile, "--data", base / "rig.h5", "-o", tmp_path / "r.html",
+                         "--pdf")
+    assert status == 0, err
+    assert "internal error" not in err and "Traceback" not in err
+    page = (tmp_path / "r.html").read_text(encoding="utf-8")
+    for raw in RAW_HTML:
+        assert raw not in page
+    assert "&lt;script&gt;" in page
+    assert (tmp_path / "r.pdf").read_bytes()[:5] == b"%PDF-"
+    status, out, err = cli("report", hostile)
+    assert status == 0 and "\x1b" not in out
+
+
+@pytest.mark.parametrize("name", HOSTILE)
+def test_hostile_sensor_id_of_a_recording_through_fit_report_and_exports(
+        name: str, cli, tmp_path: Path) -> None:  # fmt: skip
+    """Cases 2-4 and Low: from an HDF5 attribute to every output and the terminal."""
+    cal = good_calibration(sensor_id=HOSTILE[name])
+    rec = write_recording_file(tmp_path / "in.h5", [six_face_recording(cal=cal, n_per_pose=300)])
+    c = tmp_path / "c.json"
+    status, out, err = cli("fit", rec, "-o", c)
+    assert status == 0, err
+    assert read_coefficients(c).sensor_id == HOSTILE[name]
+    status, out, err = cli("validate", c, rec)
+    assert status == 0, err
+    for stream in (out, err):
+        assert "\x1b" not in stream and "\u202e" not in stream and "\r" not in stream
+    status, _, err = cli("report", c, "-o", tmp_path / "r.html", "--pdf")
+    assert status == 0, err
+    page = (tmp_path / "r.html").read_text(encoding="utf-8")
+    assert not any(raw in page for raw in RAW_HTML)
+    for fmt in FORMATS:
+        status, _, err = cli("export", c, "--format", fmt, "-o", tmp_path / f"e.{fmt}",
+                             *(["--nominal-scale", K] if fmt in DRIVER else []))
+        assert status == 0, err
+    _check_px4((tmp_path / "e.px4").read_text())
+    _check_ardupilot((tmp_path / "e.ardupilot").read_text())
+    _check_vectornav((tmp_path / "e.vectornav").read_text())
+
+
+def test_fleet_files_neutralise_hostile_sensor_ids(tmp_path: Path) -> None:
+    """Case 4 (and 3 for fleet.html): ``=...``, ``@SUM(1)`` never a formula, never markup."""
+    from calibfit.outputs.fleet import FleetResult, UnitResult, write_fleet
+
+    units = tuple(UnitResult(text, f"u{i}", "failed", inputs=((f"{text}.h5", "0" * 64),),
+                             error=text) for i, text in enumerate(HOSTILE.values()))
+    fleet = FleetResult(tmp_path, units, {}, 3.5, (HOSTILE["script"],))
+    write_fleet(fleet, {"inputs": list(HOSTILE.values())})
+    rows = list(csv.reader(io.StringIO((tmp_path / "fleet.csv").read_text(encoding="utf-8"))))
+    assert len(rows) == 1 + len(HOSTILE)
+    for r in rows[1:]:
+        for cell in r:
+            assert not cell.startswith(FORMULA_STARTS) and cell.isprintable(), r
+    assert rows[1 + list(HOSTILE).index("formula")][0] == "'" + HOSTILE["formula"]
+    page = (tmp_path / "fleet.html").read_text(encoding="utf-8")
+    assert not any(raw in page for raw in RAW_HTML)
+    doc = json.loads((tmp_path / "fleet.json").read_text())
+    assert [u["sensor_id"] for u in doc["units"]] == list(HOSTILE.values())
+
+
+@pytest.mark.parametrize("module", ["calibfit/outputs/report/html.py",
+                                    "calibfit/outputs/report/html_tables.py",
+                                    "calibfit/outputs/fleet.py"])
+def test_html_is_built_only_from_escaping_templates(module: str) -> None:
+    """Case 3: no f-string holds markup and nothing is declared markup but literals."""
+    src = (REPO / module).read_text(encoding="utf-8")
+    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+        if tok.type == tokenize.STRING and re.match(r"(?i)[rb]*f", tok.string):
+            assert not re.search(r"<[a-z/!]", tok.string), (module, tok.start, tok.string)
+    for m in re.finditer(r"\bHtml\((?!\)|\s*[\"'])", src):
+        raise AssertionError(f"{module}: Html(...) of a variable at offset {m.start()}")
+
+
+# ----------------------------------------------------------------------------- 3. the machine
+WRITERS: dict[str, Callable[[Path, Path], list[object]]] = {
+    "fit": lambda b, o: ["fit", b / "rig.h5", "-o", o / "c.json"],
+    "fit-samples": lambda b, o: ["fit", b / "th.h5", "-o", o / "c.json", "--walkers", "16",
+                                 "--max-steps", "300", "--seed", "1"],
+    "apply": lambda b, o: ["apply", b / "rig.json", b / "held.h5", "-o", o / "a.h5"],
+    "synth": lambda b, o: ["synth", "--scenario", "rig6", "--hold", "1", "-o", o / "s.h5"],
+    **{f"export-{fmt}": (lambda b, o, fmt=fmt: ["export", b / "th.json", "--format", fmt,
+                                                  "-o", o / f"e.{fmt}",
+                                                  *(["--nominal-scale", K] if fmt in DRIVER
+                                                    else [])]) for fmt in FORMATS},
+    "report-html-pdf": lambda b, o: ["report", b / "rig.json", "-o", o / "r.html", "--pdf"],
+}
+
+
+@pytest.mark.parametrize("verb", [v for v in WRITERS if v != "fit-samples"])
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EDQUOT])
+def test_full_disk_is_one_line_exit_4_and_leaves_nothing(verb: str, code: int, base: Path, cli,
+                                                         tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:  # fmt: skip
+    """Case 5: a write that fails for want of room; an existing output is kept."""
+    import calibfit.io.atomic as atomic
+
+    def fsync(fd: int) -> None:
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(atomic.os, "fsync", fsync)
+    argv = WRITERS[verb](base, tmp_path)
+    out = Path(argv[argv.index("-o") + 1])
+    out.write_text("old\n")
+    status, _, err = cli(*argv)
+    line = _one_error(status, err, code=4)
+    assert os.strerror(code) in line
+    assert [p.name for p in tmp_path.iterdir()] == [out.name] and out.read_text() == "old\n"
+
+
+@pytest.mark.parametrize("verb", ["apply", "synth", "export-hdf5", "export-json",
+                                  "report-html-pdf", "fit-samples"])
+def test_file_size_limit_under_libhdf5_is_exit_4_not_a_crash(verb: str, base: Path,
+                                                             tmp_path: Path) -> None:
+    """Case 5: a real failing write (RLIMIT_FSIZE: EFBIG) where libhdf5 used to segfault."""
+    script = ("import resource, signal, sys\n"
+              "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+              "resource.setrlimit(resource.RLIMIT_FSIZE, (2000, resource.RLIM_INFINITY))\n"
+              "from calibfit.cli import main\nsys.exit(main(sys.argv[1:]))\n")
+    argv = [str(a) for a in WRITERS[verb](base, tmp_path)]
+    res = subprocess.run([sys.executable, "-c", script, *argv], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+    _one_error(res.returncode, res.stderr, code=4)
+    assert "File too large" in res.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_read_only_folder_is_refused_before_the_work(base: Path, cli, tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """Case 5: the folder is probed first (as root, chmod cannot make one read-only)."""
+    import tempfile
+
+    import calibfit.app.pipeline as pipeline
+    import calibfit.io.outputs as outputs
+
+    def mkstemp(*a: object, **k: object) -> tuple[int, str]:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(tmp_path))
+
+    def no_work(*a: object, **k: object) -> None:
+        raise AssertionError("the fit started before the output folder was checked")
+
+    monkeypatch.setattr(outputs, "tempfile", type("T", (), {"mkstemp": staticmethod(mkstemp)}))
+    monkeypatch.setattr(pipeline, "fit_files", no_work)
+    status, _, err = cli("fit", base / "rig.h5", "-o", tmp_path / "c.json")
+    assert "Read-only file system" in _one_error(status, err, code=4)
+    assert tempfile.gettempdir()  # the real module is untouched
+
+
+@pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="no /sys")
+@pytest.mark.parametrize("folder", ["/sys/kernel", "/proc/self"])
+def test_pseudo_file_system_output_is_refused_before_the_work(folder: str, base: Path,
+                                                              cli) -> None:
+    """Case 5: ``-o /sys/...`` or ``/proc/...`` is one line before the fit, exit 2 or 4."""
+    status, _, err = cli("fit", base / "rig.h5", "-o", f"{folder}/calibfit-test.json")
+    assert status in (2, 4), err
+    _one_error(status, err, code=status)
+
+
+# ----------------------------------------------------------------------------- 4. files
+def _singular(kind: str) -> dict:
+    doc = calibration_to_dict(good_calibration())
+    c = doc["coefficients"]
+    if kind == "subnormal-scale":
+        c["S_X"] = [1e-320, 0.0, 0.0, 0.0]
+    elif kind == "scale-crosses-zero":
+        c["S_Y"] = [-10.0, -1.0, 0.0, 0.0]  # 0 at 15 °C, inside -10 … 60 °C
+    elif kind == "scale-cubic-root":
+        c["S_Z"] = [-200.0, 0.0, 0.0, 1e-2]  # 0 at 25 + 27.1 °C
+    elif kind == "misalignment-singular":
+        c["M_XY"], c["M_YX"] = [1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
+        c["M_XZ"], c["M_YZ"] = [0.0] * 4, [0.0] * 4
+    elif kind == "axis-near-zero":
+        c["S_X"] = [-1e-9, 0.0, 0.0, 0.0]
+    return doc
+
+
+BAD_FILES = {
+    "subnormal-scale": ("S_X", lambda d: json.dumps(_singular("subnormal-scale"))),
+    "scale-crosses-zero": ("15 °C", lambda d: json.dumps(_singular("scale-crosses-zero"))),
+    "scale-cubic-root": ("S_Z", lambda d: json.dumps(_singular("scale-cubic-root"))),
+    "misalignment-singular": ("singular", lambda d: json.dumps(_singular("misalignment-singular"))),
+    "axis-near-zero": ("condition number", lambda d: json.dumps(_singular("axis-near-zero"))),
+    "duplicate-key": ("twice", lambda d: json.dumps(d).replace(
+        '"frame": "reference"', '"frame": "reference", "frame": "sensor-x-xy"')),
+    "empty-sensor-id": ("sensor_id", lambda d: json.dumps({**d, "sensor_id": ""})),
+    "blank-sensor-id": ("sensor_id", lambda d: json.dumps({**d, "sensor_id": "  "})),
+}
+
+
+@pytest.mark.parametrize("kind", BAD_FILES)
+@pytest.mark.parametrize("verb", ["apply", "validate", "export", "report"])
+def test_bad_coefficient_file_is_refused_by_every_reader(kind: str, verb: str, base: Path, cli,
+                                                         tmp_path: Path) -> None:
+    """Case 9 and Low: refused with exit 2, saying where, no inf written, no numpy warning."""
+    words, make = BAD_FILES[kind]
+    bad = tmp_path / "bad.json"
+    bad.write_text(make(calibration_to_dict(good_calibration())))
+    argv = {"apply": ["apply", bad, base / "rig.h5", "-o", tmp_path / "a.h5"],
+            "validate": ["validate", bad, base / "rig.h5"],
+            "export": ["export", bad, "--format", "c-header", "-o", tmp_path / "e.h"],
+            "report": ["report", bad, "-o", tmp_path / "r.html"]}[verb]
+    status, _, err = cli(*argv)
+    assert words in _one_error(status, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json"]
+
+
+def test_good_files_pass_the_invertibility_check(base: Path, tmp_path: Path) -> None:
+    """The check refuses nothing a fit writes (thermal and constant)."""
+    for name in ("rig.json", "th.json"):
+        read_coefficients(base / name)
+    write_coefficients(good_calibration(), tmp_path / "g.json")
+    read_coefficients(tmp_path / "g.json")
+
+
+# ----------------------------------------------------------------------------- 5. batch
+@pytest.mark.parametrize("sid", ["fleet.csv", "FLEET.JSON", "fleet.html", "Fleet.Csv"])
+def test_unit_folder_never_named_like_a_fleet_file(sid: str) -> None:
+    """Case 12: the unit folder of such a sensor_id is hashed, so the fleet files fit beside."""
+    from calibfit.app.batch import safe_folder
+    from calibfit.outputs.fleet import FLEET_NAMES
+
+    folder = safe_folder(sid)
+    assert folder.casefold() not in {n.casefold() for n in FLEET_NAMES}
+    assert folder.startswith(sid + "-")
+
+
+def test_batch_with_a_unit_named_fleet_csv_writes_every_file(tmp_path: Path) -> None:
+    """Case 12 end to end: used to fit every unit, then exit 2 without fleet files."""
+    distributed = pytest.importorskip("dask.distributed")
+    from calibfit.app.batch import fit_fleet
+    from calibfit.app.pipeline import FitOptions
+
+    inp = tmp_path / "in"
+    inp.mkdir()
+    cal = good_calibration(sensor_id="fleet.csv")
+    write_recording_file(inp / "u.h5", [six_face_recording(cal=cal, n_per_pose=300)])
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Port .* is already in use")
+        client = distributed.Client(processes=False, n_workers=1, threads_per_worker=1,
+                                    dashboard_address=None)
+    try:
+        fleet = fit_fleet([inp], tmp_path / "out", FitOptions(mcmc=False, progress=False),
+                          client=client, report=False, progress=False)
+    finally:
+        client.close()
+    assert fleet.n_failed == 0
+    out = tmp_path / "out"
+    assert all((out / n).is_file() for n in ("fleet.csv", "fleet.json", "fleet.html"))
+    assert (out / fleet.units[0].folder / "coefficients.json").is_file()
+
+
+# ----------------------------------------------------------------------------- the set
+def test_a_set_is_renamed_whole_even_when_a_signal_arrives_meanwhile(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """SIGINT during the renames waits until every file of the set is in place."""
+    import calibfit.io.atomic as atomic
+    from calibfit.io.atomic import atomic_write_text, output_set
+
+    real = os.replace
+    renamed: list[str] = []
+
+    def replace_(src: object, dst: object) -> None:
+        if not renamed:
+            os.kill(os.getpid(), signal.SIGINT)  # held back: delivered after the last rename
+        real(src, dst)
+        renamed.append(Path(dst).name)
+
+    monkeypatch.setattr(atomic.os, "replace", replace_)
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    with pytest.raises(KeyboardInterrupt), output_set([tmp_path / "a", tmp_path / "b"]):
+        atomic_write_text(tmp_path / "a", "a")
+        atomic_write_text(tmp_path / "b", "b")
+        assert not (tmp_path / "a").exists()  # nothing renamed before the set ends
+    assert renamed == ["a", "b"]
+    assert (tmp_path / "a").read_text() == "a" and (tmp_path / "b").read_text() == "b"
+    assert signal.pthread_sigmask(signal.SIG_BLOCK, []) == before
+    with pytest.raises(RuntimeError, match="not planned"), output_set([tmp_path / "a"]):
+        atomic_write_text(tmp_path / "c", "c")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
