@@ -517,6 +517,23 @@ def test_file_size_limit_under_libhdf5_is_exit_4_not_a_crash(verb: str, base: Pa
     assert list(tmp_path.iterdir()) == []
 
 
+def test_file_size_limit_under_the_streamed_apply_is_exit_4_not_a_crash(base: Path,
+                                                                       tmp_path: Path) -> None:
+    """Case 5: the chunked writer (no in-memory image) keeps libhdf5 away from the failure."""
+    script = ("import resource, signal, sys\n"
+              "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+              "resource.setrlimit(resource.RLIMIT_FSIZE, (3000, resource.RLIM_INFINITY))\n"
+              "from calibfit.app import stream\nfrom calibfit.core.errors import CalibfitError\n"
+              "try:\n    stream.apply_file(*sys.argv[1:4], chunk_samples=500)\n"
+              "except CalibfitError as exc:\n    print(exc.exit_status, exc)\n")
+    res = subprocess.run([sys.executable, "-c", script, str(base / "rig.json"),
+                          str(base / "held.h5"), str(tmp_path / "a.h5")], capture_output=True,
+                         text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    assert res.stdout.startswith("4 ") and "File too large" in res.stdout
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_read_only_folder_is_refused_before_the_work(base: Path, cli, tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     """Case 5: the folder is probed first (as root, chmod cannot make one read-only)."""
