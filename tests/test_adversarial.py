@@ -537,22 +537,19 @@ def test_file_size_limit_under_the_streamed_apply_is_exit_4_not_a_crash(base: Pa
 def test_read_only_folder_is_refused_before_the_work(base: Path, cli, tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     """Case 5: the folder is probed first (as root, chmod cannot make one read-only)."""
-    import tempfile
-
     import calibfit.app.pipeline as pipeline
     import calibfit.io.outputs as outputs
 
-    def mkstemp(*a: object, **k: object) -> tuple[int, str]:
-        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(tmp_path))
+    def make_temporary(folder: object, name: str) -> Path:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(folder))
 
     def no_work(*a: object, **k: object) -> None:
         raise AssertionError("the fit started before the output folder was checked")
 
-    monkeypatch.setattr(outputs, "tempfile", type("T", (), {"mkstemp": staticmethod(mkstemp)}))
+    monkeypatch.setattr(outputs, "make_temporary", make_temporary)
     monkeypatch.setattr(pipeline, "fit_files", no_work)
     status, _, err = cli("fit", base / "rig.h5", "-o", tmp_path / "c.json")
     assert "Read-only file system" in _one_error(status, err, code=4)
-    assert tempfile.gettempdir()  # the real module is untouched
 
 
 @pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="no /sys")
@@ -663,7 +660,7 @@ def test_batch_with_a_unit_named_fleet_csv_writes_every_file(tmp_path: Path) -> 
 # ----------------------------------------------------------------------------- the set
 def test_a_set_is_renamed_whole_even_when_a_signal_arrives_meanwhile(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
-    """SIGINT during the renames waits until every file of the set is in place."""
+    """SIGINT during the renames waits until every file of the set is in place, then counts."""
     import calibfit.io.atomic as atomic
     from calibfit.io.atomic import atomic_write_text, output_set
 
@@ -685,6 +682,7 @@ def test_a_set_is_renamed_whole_even_when_a_signal_arrives_meanwhile(
     assert renamed == ["a", "b"]
     assert (tmp_path / "a").read_text() == "a" and (tmp_path / "b").read_text() == "b"
     assert signal.pthread_sigmask(signal.SIG_BLOCK, []) == before
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
     with pytest.raises(RuntimeError, match="not planned"), output_set([tmp_path / "a"]):
         atomic_write_text(tmp_path / "c", "c")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]

@@ -7,7 +7,8 @@ removed and an existing destination is left byte for byte as it was.
 
 Inside :func:`output_set` the renames wait: every file of the block is
 written to its temporary first, and only when the whole block has succeeded
-are they renamed, one after the other with SIGINT and SIGTERM held back, so
+are they renamed, one after the other with SIGINT and SIGTERM held back
+(noted, and raised again once the last file is in place), so
 that a command's outputs (``fit``'s coefficient and samples files, say)
 change together. A failure anywhere in the block removes every temporary.
 
@@ -27,11 +28,11 @@ import io
 import itertools
 import os
 import signal
-import tempfile
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
 from typing import TYPE_CHECKING
 
 from calibfit.core.errors import CalibfitError, OutputWriteError
@@ -46,6 +47,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "file_identity",
+    "make_temporary",
     "output_set",
     "write_fault",
 ]
@@ -53,6 +55,8 @@ __all__ = [
 #: errno values that mean "the machine cannot store this file", not bad input nor a bug.
 WRITE_FAULTS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES,
                           errno.EPERM})  # fmt: skip
+#: A Python signal handler, as :func:`signal.signal` takes and returns it.
+_Handler = Callable[[int, FrameType | None], object] | int | signal.Handlers
 _ROOM_FAULTS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})  # never raised by a read
 
 
@@ -183,14 +187,12 @@ def atomic_path(destination: str | os.PathLike[str]) -> Iterator[Path]:
         raise CalibfitError("output exists and is not a regular file; give a file path", file=dest)
     folder = dest.parent if str(dest.parent) else Path(".")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=folder)
+        tmp_path = make_temporary(folder, dest.name)
     except OSError as exc:
         fault = write_fault(exc, dest, any_file=True)
         if fault is None:
             raise
         raise fault from None
-    os.close(fd)
-    tmp_path = Path(tmp)
     try:
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
@@ -211,6 +213,37 @@ def atomic_path(destination: str | os.PathLike[str]) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp_path.unlink()
         raise
+
+
+def make_temporary(folder: str | os.PathLike[str], name: str) -> Path:
+    """Create a new, empty file ``folder/.<name>.<random>.tmp`` (mode 0600) and return it.
+
+    What :func:`tempfile.mkstemp` does, without importing :mod:`tempfile`
+    (which ``calibfit --help`` would pay for).
+
+    Parameters
+    ----------
+    folder : path
+    name : str
+        The destination's file name.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    OSError
+        The file cannot be created (read-only file system, no permission, …).
+    """
+    for _ in range(100):
+        path = Path(folder) / f".{name}.{os.urandom(6).hex()}.tmp"
+        try:
+            os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(errno.EEXIST, "no free temporary file name", os.fspath(folder))
 
 
 def atomic_write_text(destination: str | os.PathLike[str], text: str) -> None:
@@ -355,10 +388,15 @@ def _discard(staged: list[tuple[Path, Path]]) -> None:
 
 
 def _rename_all(staged: list[tuple[Path, Path]]) -> None:
-    """Rename every staged temporary over its destination, signals held back meanwhile."""
-    block = threading.current_thread() is threading.main_thread()
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM}) \
-        if block else None
+    """Rename every staged temporary over its destination, SIGINT and SIGTERM held meanwhile.
+
+    The Python handlers are swapped for one that only notes the signal (a
+    signal mask would not do: another thread, OpenBLAS's say, would take the
+    signal); once the last file is in place the old handlers are back and a
+    noted signal is raised again, so Ctrl-C still ends the command.
+    """
+    pending: list[int] = []
+    previous = _hold_signals(pending)
     try:
         for i, (tmp, dest) in enumerate(staged):
             try:
@@ -370,8 +408,23 @@ def _rename_all(staged: list[tuple[Path, Path]]) -> None:
                     raise
                 raise fault from None
     finally:
-        if previous is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        for signum in dict.fromkeys(pending):
+            signal.raise_signal(signum)
+
+
+def _hold_signals(pending: list[int]) -> dict[int, _Handler]:
+    """Install a handler that appends SIGINT/SIGTERM to ``pending``; return the old ones."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}  # only the main thread receives Python's signal handlers
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        old = signal.getsignal(signum)
+        if old is None:  # installed outside Python: leave it
+            continue
+        previous[signum] = signal.signal(signum, lambda n, _f: pending.append(n))
+    return previous
 
 
 def _umask() -> int:

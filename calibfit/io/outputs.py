@@ -26,13 +26,12 @@ import contextlib
 import errno
 import os
 import stat
-import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from calibfit.core.errors import CalibfitError, OutputWriteError
-from calibfit.io.atomic import file_identity, output_set, write_fault
+from calibfit.io.atomic import file_identity, make_temporary, output_set, write_fault
 
 __all__ = ["OutputPlan", "PlannedFile", "plan_outputs"]
 
@@ -213,14 +212,13 @@ def _folders(outputs: Iterable[PlannedFile]) -> dict[Path, PlannedFile]:
 def _probe_folder(folder: Path, out: PlannedFile) -> None:
     """Create and remove a temporary file in ``folder``; refuse a full disk."""
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.path.name}.", suffix=".tmp", dir=folder)
+        tmp = make_temporary(folder, out.path.name)
     except OSError as exc:
         fault = write_fault(exc, out.path, any_file=True)
         if fault is not None:
             raise fault from None
         raise CalibfitError(f"no file can be created in {folder} ({exc.strerror})",
                             file=out.path, field=out.role) from None
-    os.close(fd)
     os.unlink(tmp)
     try:
         vfs = os.statvfs(folder)
