@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING
 from calibfit.core.errors import CalibfitError
 from calibfit.io.atomic import atomic_write_text
 from calibfit.io.coefficients import read_coefficients, write_coefficients
-from calibfit.io.paths import check_output_path
-from calibfit.outputs.export import ExportResult, export_calibration, format_module
+from calibfit.io.outputs import plan_outputs
+from calibfit.outputs.export import ExportResult, export_calibration, export_reads, format_module
 from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
 from data_synth.csv_out import recording_csv
 
@@ -140,7 +140,9 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
         An unknown scenario (field ``--scenario``), a bad scenario option
         (``--scenario options``) or an output folder that does not exist.
     """
-    out = check_output_path(str(output))
+    out = Path(output)
+    truth_file = ("companion OUT.truth.json", truth_path(out))
+    plan = plan_outputs(outputs=[("-o", out), truth_file])
     if scenario not in SCENARIOS:
         raise CalibfitError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}",
                             field="--scenario")
@@ -151,12 +153,15 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
     if csv:
         paths = [out.with_suffix(".csv")] if len(scen.recordings) == 1 else [
             out.with_name(f"{out.with_suffix('').name}.{r.name}.csv") for r in scen.recordings]
-        for rec, path in zip(scen.recordings, paths, strict=True):
-            atomic_write_text(path, recording_csv(rec))
-        truth = truth_path(out)
-        write_coefficients(scen.truth, truth)
+        plan = plan_outputs(outputs=[*(("-o (as CSV)", p) for p in paths), truth_file])
+        with plan.commit():
+            for rec, path in zip(scen.recordings, paths, strict=True):
+                atomic_write_text(path, recording_csv(rec))
+            truth = truth_path(out)
+            write_coefficients(scen.truth, truth)
     else:
-        truth = Path(write_scenario(scen, out, truth_datasets=truth_datasets))
+        with plan.commit():
+            truth = Path(write_scenario(scen, out, truth_datasets=truth_datasets))
         paths = [out]
     n = sum(r.n_samples for r in scen.recordings)
     summary = (f"{scenario}: {len(scen.recordings)} recording(s), {n} samples, unit "
@@ -192,10 +197,12 @@ def export_file(coeffs: str | os.PathLike[str], fmt: str, output: str | os.PathL
         an option the format does not use.
     """
     format_module(fmt)  # refuse an unknown format before touching files
-    inputs = [str(coeffs)] + ([options.samples] if options.samples else [])
-    out = check_output_path(str(output), inputs)
     cal = read_coefficients(coeffs)
-    result = export_calibration(cal, fmt, out, options, coeffs_path=coeffs)
+    plan = plan_outputs(inputs=[("COEFFS.json", coeffs),
+                                *export_reads(cal, fmt, options, coeffs)],
+                        outputs=[("-o", output)])
+    with plan.commit():
+        result = export_calibration(cal, fmt, output, options, coeffs_path=coeffs)
     if result.loss is not None:
         sys.stderr.write(f"calibfit: export {fmt}: {result.loss.summary()}\n")
     return result

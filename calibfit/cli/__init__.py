@@ -6,7 +6,8 @@ imported inside ``run`` so that ``calibfit --help`` stays fast.
 
 Exit status: 0 success; 1 an internal error (a bug: please report it) or a
 failed ``--strict`` check; 2 bad input or usage (one line on stderr starting
-``calibfit: error:``); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); in
+``calibfit: error:``); 4 an output cannot be written (disk full, read-only
+folder); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); in
 both no partial output is left.
 """
 
@@ -22,6 +23,7 @@ from collections.abc import Sequence
 
 from calibfit import __version__
 from calibfit.core.errors import CalibfitError
+from calibfit.io.safe_text import TerminalText, escape_controls
 
 __all__ = ["main"]
 
@@ -47,7 +49,7 @@ def _on_sigterm(signum: int, frame: object) -> None:
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     text = " ".join(str(message).split("\n"))  # one line per warning, whatever its source
-    sys.stderr.write(f"calibfit: warning: {text}\n")
+    sys.stderr.write(f"calibfit: warning: {escape_controls(text)}\n")
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
@@ -109,10 +111,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             # unclosed sockets/files at teardown are a developer's concern, not the user's
             warnings.simplefilter("ignore", ResourceWarning)
             warnings.showwarning = _show_warning
-            status = args.func(args)
+            stdout, sys.stdout = sys.stdout, TerminalText(sys.stdout)  # no escape sequences
+            try:
+                status = args.func(args)
+            finally:
+                sys.stdout = stdout
     except CalibfitError as exc:
-        sys.stderr.write(f"calibfit: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
-        return 2
+        line = escape_controls(f"{exc}".replace("\n", " ").rstrip())
+        sys.stderr.write(f"calibfit: error: {line}\n")
+        return exc.exit_status
     except _Terminated:
         sys.stderr.write("calibfit: error: terminated; no output was written\n")
         return 143
@@ -123,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except Exception as exc:  # a bug: say so plainly, no traceback
         sys.stderr.write(
-            f"calibfit: internal error: {exc.__class__.__name__}: {exc} "
+            f"calibfit: internal error: {exc.__class__.__name__}: {escape_controls(str(exc))} "
             "(this is a bug in calibfit; please report it with the command you ran)\n"
         )
         return 1

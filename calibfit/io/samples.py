@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from calibfit.core import model
 from calibfit.core.errors import CalibfitError
-from calibfit.io.atomic import atomic_path
+from calibfit.io.atomic import atomic_hdf5
 
 if TYPE_CHECKING:  # pragma: no cover
     import h5py
@@ -216,9 +216,8 @@ def write_samples(path: str | os.PathLike[str], posterior: Posterior) -> None:
     path : path-like
     posterior : Posterior
     """
-    import h5py  # heavy (~0.2 s): only the samples file needs it
 
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as fh:
+    with atomic_hdf5(path) as fh:
         fh.attrs["format"] = FORMAT
         fh.attrs["format_version"] = FORMAT_VERSION
         fh.attrs["sensor_id"] = posterior.sensor_id

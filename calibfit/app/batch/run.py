@@ -23,6 +23,7 @@ from calibfit.app.batch.unit import (
 )
 from calibfit.core.errors import CalibfitError
 from calibfit.core.options import FitOptions, as_record
+from calibfit.io.outputs import plan_outputs
 from calibfit.outputs.fleet import (
     COEFFS_NAME,
     DEFAULT_OUTLIER_Z,
@@ -139,6 +140,10 @@ def fit_fleet(
     """
     out = _check(outdir, outlier_z)
     specs = scan_inputs(inputs, exclude=out)
+    plan_outputs(inputs=[("INPUT", p) for s in specs for p in s.inputs], outputs=[
+        *((f"fleet file {n}", out / n) for n in FLEET_NAMES),
+        *((f"unit '{s.sensor_id}'", out / s.folder / COEFFS_NAME) for s in specs if s.folder)],
+        make_folders=True)  # fmt: skip
     base = options or FitOptions()
     keys = [s.folder or f"#{i}" for i, s in enumerate(specs)]
     opts = {k: unit_options(base, out / s.folder, unit_seed(seed, s.sensor_id), samples=samples)

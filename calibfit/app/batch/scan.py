@@ -18,10 +18,12 @@ from typing import Final
 from calibfit.core.errors import CalibfitError, RecordingError
 from calibfit.io.csv import _stem_name
 from calibfit.io.readers import CSV_SUFFIXES, HDF5_SUFFIXES, _is_hdf5
+from calibfit.outputs.fleet import FLEET_NAMES
 
 __all__ = ["UnitSpec", "hashed", "safe_folder", "scan_inputs"]
 
 _MAX_FOLDER: Final = 96
+_FLEET_FILES: Final = frozenset(n.casefold() for n in FLEET_NAMES)
 _RESERVED: Final = frozenset(
     ["con", "prn", "aux", "nul"] + [f"com{i}" for i in range(1, 10)]
     + [f"lpt{i}" for i in range(1, 10)]
@@ -59,7 +61,8 @@ def safe_folder(sensor_id: str) -> str:
     Rule: characters other than ASCII letters, digits, ``.``, ``_`` and ``-``
     become ``_``; leading dots and dashes are dropped; the name is cut to 96
     characters. When any of that changed the id (or it is empty, or a
-    reserved Windows device name such as ``CON``), ``-`` and the first 8 hex
+    reserved Windows device name such as ``CON``, or the name of a fleet file
+    such as ``fleet.csv``), ``-`` and the first 8 hex
     digits of the id's SHA-256 are appended, so two ids never share a
     folder. (:func:`scan_inputs` also adds the hash when two ids differ only
     in letter case, for case-insensitive file systems.)
@@ -73,7 +76,8 @@ def safe_folder(sensor_id: str) -> str:
     str
     """
     name = re.sub(r"[^A-Za-z0-9._-]", "_", sensor_id).lstrip(".-")[:_MAX_FOLDER]
-    if name == sensor_id and name and name.split(".")[0].lower() not in _RESERVED:
+    if name == sensor_id and name and name.split(".")[0].lower() not in _RESERVED \
+            and name.casefold() not in _FLEET_FILES:
         return name
     return hashed(name or "unit", sensor_id)
 

@@ -9,7 +9,9 @@ Each step calls the library function its verb calls, with the option object
 
 from __future__ import annotations
 
+import glob
 import json
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +22,7 @@ from calibfit.app.recipe.document import Recipe
 from calibfit.app.recipe.inputs import apply_metadata, expand_inputs
 from calibfit.app.recipe.options import given_values, options_of
 from calibfit.app.recipe.schema import RecipeError
-from calibfit.app.recipe.steps import ExportSpec, Step, SynthSpec, plan
+from calibfit.app.recipe.steps import ExportSpec, Step, SynthSpec, as_list, plan
 from calibfit.checks.holdout import split_windows
 from calibfit.checks.validate import (
     ValidationResult,
@@ -34,7 +36,7 @@ from calibfit.core.options import AcceptanceLimits, FitOptions, ValidateOptions
 from calibfit.core.recording import Recording
 from calibfit.io.atomic import atomic_write_text
 from calibfit.io.coefficients import jsonable, write_coefficients
-from calibfit.io.paths import check_output_path
+from calibfit.io.outputs import plan_outputs
 from calibfit.io.readers import read_recordings
 from calibfit.outputs.export import format_module
 from calibfit.outputs.report import write_report
@@ -115,18 +117,43 @@ def check_recipe(recipe: Recipe, *, synth: bool = True) -> tuple[Step, ...]:
     return steps
 
 
-def _targets(recipe: Recipe, synth: bool) -> list[Path]:
-    """Every file the run may write (their folders are created before any step)."""
-    outs = recipe.section("outputs")
-    targets = [recipe.resolve(str(t["output"])) for t in recipe.section("synth").values()] \
-        if synth else []
-    targets += [recipe.resolve(str(outs["coefficients"]))]
-    targets += [recipe.resolve(str(outs[k])) for k in ("validation", "report") if k in outs]
-    targets += [recipe.resolve(str(e["path"])) for e in outs.get("exports", [])]
-    samples = recipe.section("mcmc").get("samples")
-    if isinstance(samples, str):
-        targets.append(recipe.resolve(samples))
-    return targets
+Named = tuple[str, Path]
+
+
+def _planned_files(r: Recipe, synth: bool) -> tuple[list[Named], list[Named]]:
+    """(inputs, outputs) of a whole run, each named by its recipe key, for :func:`plan_outputs`.
+
+    Inputs are the files the recipe's patterns match now, except those a synth
+    step of this run writes; outputs include the companions (truth files, the
+    default samples file beside the coefficients).
+    """
+    outs, mc = r.section("outputs"), r.section("mcmc")
+    made: list[Named] = []
+    for name, t in (r.section("synth").items() if synth else ()):
+        out = r.resolve(str(t["output"]))
+        made.append((f"synth.{name}.output", out.with_suffix(".csv") if t.get("csv") else out))
+        made.append((f"synth.{name}.output (truth)", out.with_name(out.stem + ".truth.json")))
+    coeffs = r.resolve(str(outs["coefficients"]))
+    written = [*made, ("outputs.coefficients", coeffs)]
+    if mc.get("enabled") is not False and mc.get("samples") is not False:
+        samples = mc.get("samples")
+        written.append(("mcmc.samples", r.resolve(samples)) if isinstance(samples, str) else
+                       ("mcmc.samples (default)", coeffs.with_name(coeffs.stem + ".samples.h5")))
+    written += [(f"outputs.{k}", r.resolve(str(outs[k])))
+                for k in ("validation", "report") if k in outs]
+    exports = list(enumerate(outs.get("exports", [])))
+    written += [(f"outputs.exports[{i}].path", r.resolve(str(e["path"]))) for i, e in exports]
+    synthetic = {os.path.realpath(p) for _, p in made}
+    read = [("RECIPE.toml", r.path)] if r.where is not None else []
+    read += [(f"outputs.exports[{i}].samples", r.resolve(str(e["samples"])))
+             for i, e in exports if "samples" in e]
+    for key in ("fit", "heldout"):
+        for i, pattern in enumerate(as_list(r.section("inputs").get(key))):
+            p = str(r.resolve(pattern))
+            hits = glob.glob(p, recursive=True) if glob.has_magic(p) else [p]
+            read += [(f"inputs.{key}[{i}]", Path(h)) for h in sorted(hits) if Path(h).is_file()
+                     and os.path.realpath(h) not in synthetic]
+    return read, written
 
 
 def _prepare(recipe: Recipe, synth: bool) -> None:
@@ -136,8 +163,10 @@ def _prepare(recipe: Recipe, synth: bool) -> None:
         expand_inputs(recipe, "fit")
         if recipe.section("inputs").get("heldout"):
             expand_inputs(recipe, "heldout")
-    for t in _targets(recipe, synth):  # outputs' folders are created; inputs' are not
-        t.parent.mkdir(parents=True, exist_ok=True)
+    read, written = _planned_files(recipe, synth)
+    plan = plan_outputs(inputs=read, outputs=written, make_folders=True)
+    for t in plan.outputs:  # outputs' folders are created; inputs' are not
+        t.path.parent.mkdir(parents=True, exist_ok=True)
 
 
 def _synth(step: Step, say: Echo) -> tuple[Path, ...]:
@@ -153,12 +182,16 @@ def _synth(step: Step, say: Echo) -> tuple[Path, ...]:
 def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Calibration:
     options = step.spec
     assert isinstance(options, FitOptions)
-    out = check_output_path(step.output, list(step.inputs))
+    out = Path(step.output)
     check_samples_folder(options.thermal.samples)
+    samples = options.thermal.samples if options.mcmc else None
+    fit_plan = plan_outputs(inputs=[("inputs.fit", Path(p)) for p in step.inputs],
+                            outputs=[("outputs.coefficients", out), ("mcmc.samples", samples)])
     prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in step.inputs],
             "recipe": {**recipe.provenance(), "metadata": recipe.section("metadata")}}
-    cal = fit_recordings(recs, options, provenance=prov)
-    write_coefficients(cal, out)
+    with fit_plan.commit():  # the coefficient and samples files appear together
+        cal = fit_recordings(recs, options, provenance=prov)
+        write_coefficients(cal, out)
     say(fit_summary(cal, str(out)))
     return cal
 
@@ -228,9 +261,14 @@ class _Run:
     def report(self, step: Step, cal: Calibration) -> None:
         """The report (``calibfit report``) with the fit data and the held-out data."""
         self.say(f"calibfit run: report: {step.command()}")
-        out = check_output_path(step.output, [self.coeffs, *self.files, *self.held_files])
-        write_report(cal, out, coeffs_path=self.coeffs, recordings=self.recs,
-                     heldout_recordings=self.held_recs)
+        out = Path(step.output)
+        plan = plan_outputs(inputs=[("outputs.coefficients", Path(self.coeffs)),
+                                    *(("inputs", Path(p)) for p in (*self.files,
+                                                                    *self.held_files))],
+                            outputs=[("outputs.report", out)])
+        with plan.commit():
+            write_report(cal, out, coeffs_path=self.coeffs, recordings=self.recs,
+                         heldout_recordings=self.held_recs)
         self.written.append(out)
 
 
@@ -299,7 +337,9 @@ def run_recipe(recipe: Recipe, *, synth: bool = True, echo: Echo | None = print)
         done.append(s)
     outs = recipe.section("outputs")
     if "validation" in outs and (run.validation is not None or holdout is not None):
-        vpath = check_output_path(str(recipe.resolve(str(outs["validation"]))), [run.coeffs])
+        vpath = recipe.resolve(str(outs["validation"]))
+        plan_outputs(inputs=[("outputs.coefficients", Path(run.coeffs))],
+                     outputs=[("outputs.validation", vpath)])
         atomic_write_text(vpath, _validation_json(run.validation, holdout, cal, run.coeffs))
         run.written.append(vpath)
     passed = all(run.checks) if run.checks else None

@@ -19,12 +19,10 @@ from calibfit.core.options.values import (
     positive,
     whole_at_least,
 )
-from calibfit.io.paths import check_output_path
 
 __all__ = [
     "add_output",
     "argparse_type",
-    "check_output_path",
     "float_list",
     "int_at_least",
     "non_negative_float",

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
-from calibfit.cli.commands._common import add_output, check_output_path
+from calibfit.cli.commands._common import add_output
+from calibfit.io.outputs import plan_outputs
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.core.options import FitOptions, HoldoutSpec
@@ -115,10 +117,16 @@ def run(args: argparse.Namespace) -> int:
     from calibfit.app.pipeline import fit_files  # reason: fast --help
     from calibfit.io.coefficients import write_coefficients  # reason: fast --help
 
-    out = check_output_path(args.output, list(args.inputs))
+    out = Path(args.output)
     options = build_options(args)
-    cal = fit_files(args.inputs, options)
-    write_coefficients(cal, out)
+    samples = options.thermal.samples if options.mcmc else None
+    named = ("--samples" if getattr(args, "samples", None)
+             else "--samples (default OUT.samples.h5; set --samples FILE or --no-samples)")
+    plan = plan_outputs(inputs=[("INPUT", p) for p in args.inputs],
+                        outputs=[("-o", out), (named, samples)])
+    with plan.commit():  # the coefficient and samples files appear together
+        cal = fit_files(args.inputs, options)
+        write_coefficients(cal, out)
     if not args.quiet:
         print(fit_summary(cal, str(out)))
     return 0
