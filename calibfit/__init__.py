@@ -7,6 +7,7 @@ The public API is listed in ``__all__``; names are imported lazily so that
 from __future__ import annotations
 
 import importlib
+import sys
 from typing import Any
 
 __version__ = "0.1.0"
@@ -47,6 +48,32 @@ _EXPORTS = {
 }
 
 __all__ = ["__version__", *sorted(_EXPORTS)]
+
+
+def _register_notebook_display(shell: Any) -> None:
+    """Show a :class:`Calibration` as its HTML coefficient table in IPython and Jupyter.
+
+    The core type knows nothing of HTML (the layers import one way); the
+    table is :func:`calibfit.outputs.report.html.notebook_html`, registered by
+    type name with IPython's display formatter, so nothing is imported until
+    a calibration is shown.
+    """
+    html = shell.display_formatter.formatters["text/html"]
+    html.for_type_by_name("calibfit.core.calibration", "Calibration", _notebook_html)
+
+
+def _notebook_html(cal: Any) -> str:
+    return importlib.import_module("calibfit.outputs.report.html").notebook_html(cal)
+
+
+def _in_ipython() -> Any:
+    """The running IPython shell, or None (IPython is never imported here)."""
+    ipython = sys.modules.get("IPython")
+    return ipython.get_ipython() if ipython is not None else None
+
+
+if (_shell := _in_ipython()) is not None:
+    _register_notebook_display(_shell)
 
 
 def __getattr__(name: str) -> Any:

@@ -21,6 +21,7 @@ from calibfit.core.calibration import Calibration
 from calibfit.io.coefficients import read_coefficients, write_coefficients
 from calibfit.outputs.report import collect, fit_report, render_html
 from calibfit.outputs.report._format import fmt_pair
+from calibfit.outputs.report.html import notebook_html
 from calibfit.outputs.report.tables import (
     Z95,
     band_from_covariance,
@@ -208,8 +209,23 @@ def test_html_table_reads_back_as_the_coefficient_file(fitted: dict[str, Path]) 
     cal = read_coefficients(fitted["coeffs"])
     page = render_html(collect(cal, coeffs_path=fitted["coeffs"]))
     _check_table_against_json(page, fitted["coeffs"])
-    _check_table_against_json(cal._repr_html_(), fitted["coeffs"])
-    assert "<img" not in cal._repr_html_()
+    _check_table_against_json(notebook_html(cal), fitted["coeffs"])
+    assert "<img" not in notebook_html(cal)
+
+
+def test_ipython_shows_a_calibration_as_its_table(fitted: dict[str, Path]) -> None:
+    from IPython.core.interactiveshell import InteractiveShell
+
+    import calibfit
+
+    cal = read_coefficients(fitted["coeffs"])
+    shell = InteractiveShell.instance()
+    try:
+        calibfit._register_notebook_display(shell)
+        data, _ = shell.display_formatter.format(cal)
+    finally:
+        InteractiveShell.clear_instance()
+    assert data["text/html"] == notebook_html(cal)
 
 
 def test_html_is_self_contained_with_every_section(fitted: dict[str, Path]) -> None:

@@ -105,12 +105,6 @@ class Calibration:
         set_(self, "fit", MappingProxyType(dict(self.fit)))
         set_(self, "provenance", MappingProxyType(dict(self.provenance)))
 
-    def _repr_html_(self) -> str:
-        """The coefficient table for notebooks (see ``notebook_html``)."""
-        from calibfit.outputs.report.html import notebook_html
-
-        return notebook_html(self)
-
     # ------------------------------------------------------------------ queries
     @property
     def is_thermal(self) -> bool:

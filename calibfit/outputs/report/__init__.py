@@ -4,8 +4,9 @@
   a percentage, correlations, warnings), after lmfit's ``fit_report``.
 - :func:`write_report` — the HTML or PDF report of a calibration, with
   optional recordings (timeline, residuals) and held-out data (validation).
-- :func:`coefficient_table_html` — the table a notebook shows
-  (``Calibration._repr_html_``).
+- :func:`coefficient_table_html` — the coefficient table; with the
+  header and correlations it is what IPython and Jupyter show for a
+  :class:`Calibration` (``notebook_html``, registered by ``import calibfit``).
 
 Numbers come from :mod:`calibfit.outputs.report.tables`, figures from
 :mod:`calibfit.outputs.report.plots` (matplotlib, imported only when drawing).

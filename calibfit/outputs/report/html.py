@@ -1,7 +1,7 @@
 """The HTML report: one self-contained page (inline CSS, images as base64 PNG, no script).
 
-:func:`coefficient_table_html` is also what a :class:`Calibration` shows in a
-notebook (``_repr_html_``). Every number cell of the coefficient table carries
+:func:`notebook_html` is what a :class:`Calibration` shows in IPython and
+Jupyter (registered with IPython's display formatter by ``import calibfit``). Every number cell of the coefficient table carries
 its exact value in ``data-exact`` (``repr`` of the float), so a program can
 read the page back without losing digits.
 
