@@ -1,9 +1,10 @@
 """The HTML report: one self-contained page (inline CSS, images as base64 PNG, no script).
 
 :func:`notebook_html` is what a :class:`Calibration` shows in IPython and
-Jupyter (registered with IPython's display formatter by ``import calibfit``). Every number cell of the coefficient table carries
-its exact value in ``data-exact`` (``repr`` of the float), so a program can
-read the page back without losing digits.
+Jupyter (registered with IPython's display formatter by ``import calibfit``).
+Every number cell of the coefficient table carries its exact value in
+``data-exact`` (``repr`` of the float), so a program can read the page back
+without losing digits.
 
 Every fragment is an :class:`~calibfit.outputs._html.Html` built from a
 literal template: each value put into it (a sensor id, a warning, a field of
