@@ -34,7 +34,7 @@ _EXPORTS = {
     "collect_windows": "calibfit.app.pipeline",
     "StaticWindow": "calibfit.windows.static",
     "WindowOptions": "calibfit.windows.static",
-    "find_windows": "calibfit.windows.static",
+    "find_windows": "calibfit.windows.collect",
     "TumbleFit": "calibfit.fit.tumble",
     "TumbleOptions": "calibfit.fit.tumble",
     "fit_tumble": "calibfit.fit.tumble",

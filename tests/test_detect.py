@@ -13,7 +13,9 @@ from scipy import stats
 from calibfit.core import model
 from calibfit.core.errors import CalibfitError, IdentifiabilityError
 from calibfit.core.recording import Recording
+from calibfit.fit.sweep import tumble_score
 from calibfit.fit.tumble import MG, TumbleOptions, fit_tumble
+from calibfit.windows.collect import find_windows
 from calibfit.windows.detect import (
     DEFAULT_SWEEP,
     analyse_static,
@@ -22,7 +24,7 @@ from calibfit.windows.detect import (
     match_windows,
     moving_variance,
 )
-from calibfit.windows.static import WindowOptions, find_windows
+from calibfit.windows.static import WindowOptions
 
 G = 9.80665
 RATE = 100.0
@@ -241,7 +243,7 @@ def test_slow_drift_is_cut_into_pieces() -> None:
 
 def test_sweep_picks_the_best_fit() -> None:
     rec, holds, _ = tumble(seed=9, n_poses=14)
-    det = analyse_static(rec, threshold="sweep")
+    det = analyse_static(rec, threshold="sweep", score=tumble_score)
     assert len(det.sweep) == len(DEFAULT_SWEEP)
     finite = [p for p in det.sweep if np.isfinite(p.chi2_per_dof)]
     assert finite

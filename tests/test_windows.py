@@ -29,7 +29,7 @@ expectation ``tr(Q·A·T·Aᵀ)·γ₀`` and the sample variance
 ratio of expectations) and its residual bias against the true factor
 ``1ᵀT1/n/(E s²/γ₀)`` (≈ (1+φ)/(1−φ)) follow exactly. Its spread is
 bounded by the white-noise variance of the Richardson combination
-(:func:`calibfit.windows.static._richardson_var`) over ``K`` window axes; the
+(:func:`calibfit.windows.inflation.richardson_var`) over ``K`` window axes; the
 check is ``|estimate − E| ≤ 4·sd`` (false failure 6e-5 per φ), and the
 residual bias itself must stay below 4 % of the true factor.
 """
@@ -41,7 +41,8 @@ import pytest
 from scipy import stats
 
 from calibfit.core.recording import Recording
-from calibfit.windows.static import WindowOptions, _batch_ratio, _richardson_var, window_stats
+from calibfit.windows.inflation import batch_ratio, richardson_var
+from calibfit.windows.static import WindowOptions, window_stats
 
 RATE = 200.0
 
@@ -110,12 +111,12 @@ def test_white_noise_ratios_have_expectation_one_and_the_stated_spread() -> None
     assert np.trace(m1) == pytest.approx(1, abs=1e-12)
     assert np.trace(m2) == pytest.approx(1, abs=1e-12)
     rich = 2 * m2 - m1
-    assert 2 * np.trace(rich @ rich) == pytest.approx(_richardson_var(m), rel=1e-12)
+    assert 2 * np.trace(rich @ rich) == pytest.approx(richardson_var(m), rel=1e-12)
     # and on data: a batch ratio is the quadratic form of the batch means
     rng = np.random.default_rng(11)
     x = rng.standard_normal((m * 40, 3))
     z = x.reshape(m, 40, 3).mean(axis=1) * np.sqrt(40) / np.sqrt(x.var(axis=0, ddof=1))
-    r = _batch_ratio(x, m)
+    r = batch_ratio(x, m)
     np.testing.assert_allclose(r[0], np.einsum("ia,ij,ja->a", z, m1, z), rtol=1e-12)
     np.testing.assert_allclose(r[1], np.einsum("ia,ij,ja->a", z, m2, z), rtol=1e-12)
 
@@ -146,7 +147,7 @@ def test_ar1_factor_against_the_true_one(phi: float) -> None:
     expected, true, old = _expected_factor(phi, n, m)
     assert abs(expected - true) / true < 0.04, (expected, true)  # residual bias, derived
     assert abs(true - (1 + phi) / (1 - phi)) / true < 0.03  # finite-n factor ≈ asymptotic
-    sd = expected * np.sqrt(_richardson_var(m) / (3 * n_w))
+    sd = expected * np.sqrt(richardson_var(m) / (3 * n_w))
     assert abs(est - expected) <= 4 * sd, (est, expected, sd, true)
     # plain batch means (the estimator before the Richardson step) are biased 25 % low at 0.9
     if phi == 0.9:
@@ -174,7 +175,7 @@ def test_one_wandering_window_does_not_inflate_the_others() -> None:
     limit = stats.chi2.isf(1e-3 / n_w, dof) / dof  # pooled ratio ≈ 1
     assert r1 > 5 * limit, (r1, limit)  # the planted walk is clearly detectable
     ws = _windows(x, n_w, n)
-    own = float(np.mean(_batch_ratio(x[7 * n : 8 * n], m)[0]))
+    own = float(np.mean(batch_ratio(x[7 * n : 8 * n], m)[0]))
     assert own > limit
     assert ws[7].inflation >= own
     assert all(w.inflation == 1.0 for i, w in enumerate(ws) if i != 7)
@@ -200,7 +201,7 @@ def test_linear_trend_inside_windows_is_not_noise() -> None:
         x = white + ramp[None, :, None] * rng.uniform(0, 2 * sd, (n_w, 1, 3))
         if r == 0:
             for w in range(n_w):
-                a, c = _batch_ratio(x[w], m), _batch_ratio(white[w], m)
+                a, c = batch_ratio(x[w], m), batch_ratio(white[w], m)
                 scale = white[w].var(axis=0, ddof=1) / x[w].var(axis=0, ddof=1)
                 np.testing.assert_allclose(a, c * scale, rtol=1e-9)
         ws = _windows(x.reshape(n_w * n, 3), n_w, n)

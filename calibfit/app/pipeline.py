@@ -2,30 +2,43 @@
 
 recording ─▶ static windows ─▶ per-temperature tumble fits ─▶ thermal fit
   ─▶ posterior ─▶ Calibration ─▶ validation ─▶ export and report
+
+A recording file is read whole or, when long, chunk by chunk
+(:func:`calibfit.io.readers.open_sources`); either way each verb has one body
+over the recordings as sources (:mod:`calibfit.io.chunks`), so the windows,
+the numbers and the messages are the same.
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
 import warnings
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
-from calibfit.core.errors import CalibfitError, CalibfitWarning
-from calibfit.core.recording import Recording
-from calibfit.fit.tumble import TumbleFit, TumbleOptions, fit_tumble
+from calibfit.core.errors import CalibfitError, ExtrapolationWarning
+from calibfit.core.recording import Recording, RecordingHeader
+from calibfit.fit.calibrate import calibration_from_tumble
+from calibfit.fit.calibrate import fit_windows as _fit_windows
+from calibfit.fit.sweep import tumble_score
+from calibfit.fit.tumble import TumbleOptions
+from calibfit.io.chunks import MemorySource, RecordingSource, drain, with_progress
 from calibfit.io.coefficients import read_coefficients
-from calibfit.io.readers import read_recordings
-from calibfit.windows.static import StaticWindow, WindowOptions, find_windows
+from calibfit.io.readers import file_sha256, open_sources, should_stream
+from calibfit.windows import collect
+from calibfit.windows.static import StaticWindow, WindowOptions
+
+if TYPE_CHECKING:  # pragma: no cover
+    import h5py
 
 __all__ = [
+    "APPLY_CHUNK_SAMPLES",
     "FitOptions",
     "apply_file",
     "calibration_from_tumble",
@@ -36,6 +49,9 @@ __all__ = [
     "fit_recordings",
     "fit_windows",
 ]  # fmt: skip
+
+#: Samples per chunk of a streamed ``apply`` (the model makes (n, 3, 3) temporaries).
+APPLY_CHUNK_SAMPLES = 1 << 18
 
 
 @dataclass(frozen=True)
@@ -71,35 +87,26 @@ class FitOptions:
     holdout: Any = None
 
 
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    """SHA-256 of a file's bytes, hex."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+def _sensor_problem(first: RecordingHeader, rec: RecordingHeader) -> CalibfitError | None:
+    """Why ``rec`` is not the same sensor as ``first`` (None when it is)."""
+    for key in ("sensor_id", "raw_units"):
+        if getattr(rec, key) != getattr(first, key):
+            return CalibfitError(
+                f"{key} is {getattr(rec, key)!r} but {first.label} has "
+                f"{getattr(first, key)!r}; fit one sensor at a time",
+                file=rec.source, recording=rec.name, field=key)
+    if not np.array_equal(rec.b_d, first.b_d):
+        return CalibfitError(f"B_D differs from {first.label}; one calibration has one fixed "
+                             "offset", file=rec.source, recording=rec.name, field="B_D")
+    return None
 
 
-def _sensor_of(recs: Sequence[Recording]) -> Recording:
-    first = recs[0]
+def _sensor_of(recs: Sequence[RecordingHeader]) -> RecordingHeader:
     for r in recs[1:]:
-        for key in ("sensor_id", "raw_units"):
-            if getattr(r, key) != getattr(first, key):
-                raise CalibfitError(
-                    f"{key} is {getattr(r, key)!r} but {first.label} has "
-                    f"{getattr(first, key)!r}; fit one sensor at a time",
-                    file=r.source,
-                    recording=r.name,
-                    field=key,
-                )
-        if not np.array_equal(r.b_d, first.b_d):
-            raise CalibfitError(
-                f"B_D differs from {first.label}; one calibration has one fixed offset",
-                file=r.source,
-                recording=r.name,
-                field="B_D",
-            )
-    return first
+        problem = _sensor_problem(recs[0], r)
+        if problem is not None:
+            raise problem
+    return recs[0]
 
 
 def collect_windows(
@@ -107,9 +114,8 @@ def collect_windows(
 ) -> tuple[StaticWindow, ...]:
     """Static windows of every recording; windows with saturated samples dropped.
 
-    A window that holds any saturated sample is dropped whole (with a
-    warning): dropping only the clipped samples would leave a truncated,
-    biased mean on that axis.
+    :func:`calibfit.windows.collect.collect_windows`, with the sweep of
+    static detection scored by :func:`calibfit.fit.sweep.tumble_score`.
 
     Parameters
     ----------
@@ -120,71 +126,7 @@ def collect_windows(
     -------
     tuple of StaticWindow
     """
-    from calibfit.core.recording import saturated_mask
-
-    out: list[StaticWindow] = []
-    for rec in recordings:
-        mask = saturated_mask(rec)
-        found = find_windows(rec, options)
-        if mask.any():
-            kept = tuple(w for w in found if not mask[w.start : w.stop].any())
-            warnings.warn(
-                f"{rec.label}: {int(mask.sum())} saturated sample(s); "
-                f"{len(found) - len(kept)} static window(s) holding them dropped from the fit",
-                CalibfitWarning,
-                stacklevel=2,
-            )
-            found = kept
-        out.extend(found)
-    return tuple(out)
-
-
-def _temperature_range(windows: Sequence[StaticWindow]) -> tuple[float, float] | None:
-    t = np.array([w.temperature_c for w in windows])
-    if not np.all(np.isfinite(t)):
-        return None
-    span = np.array([w.temperature_span_c for w in windows])
-    return float(np.min(t - span / 2)), float(np.max(t + span / 2))
-
-
-def calibration_from_tumble(
-    fit: TumbleFit, rec: Recording, *, fit_info: dict[str, Any], provenance: dict[str, Any]
-) -> Calibration:
-    """A constant-coefficient :class:`Calibration` (C1 = C2 = C3 = 0) from one tumble fit.
-
-    Parameters
-    ----------
-    fit : TumbleFit
-    rec : Recording
-        Any recording of the sensor (for sensor_id, raw_units, B_D).
-    fit_info, provenance : dict
-        Diagnostics and provenance to store.
-
-    Returns
-    -------
-    Calibration
-    """
-    n = len(model.COEFF_NAMES)
-    terms = np.zeros((n, model.N_TERMS))
-    terms[:, 0] = fit.values
-    std = np.zeros_like(terms)
-    std[:, 0] = fit.std
-    cov = np.zeros((n * model.N_TERMS, n * model.N_TERMS))
-    idx = np.arange(n) * model.N_TERMS
-    cov[np.ix_(idx, idx)] = fit.covariance
-    return Calibration(
-        sensor_id=rec.sensor_id,
-        raw_units=rec.raw_units,
-        frame=fit.frame,  # type: ignore[arg-type]
-        b_d=rec.b_d,
-        terms=terms,
-        std=std,
-        uncertainty_method="laplace",
-        covariance=cov,
-        valid_temperature_c=_temperature_range(fit.windows),
-        fit=fit_info,
-        provenance=provenance,
-    )
+    return collect.collect_windows(recordings, options, score=tumble_score)
 
 
 def fit_recordings(
@@ -209,28 +151,54 @@ def fit_recordings(
     -------
     Calibration
     """
-
     opts = options or FitOptions()
     if not recordings:
         raise CalibfitError("no recordings to fit")
-    _sensor_of(recordings)  # one sensor, before any work
-    with warnings.catch_warnings(record=True) as early:  # saturation, detection: record them too
+    _sensor_of([r.header for r in recordings])  # one sensor, before any work
+    return _fit_sources([MemorySource(r) for r in recordings], opts,
+                        lambda: dict(provenance or {}))
+
+
+def _fit_sources(sources: Iterable[RecordingSource], opts: FitOptions,
+                 provenance: Callable[[], dict[str, Any]], *,
+                 buffer_samples: int | None = None) -> Calibration:
+    """The fit's one body: each recording's windows found as it is read, then the fit.
+
+    A recording of another sensor is refused once every recording's samples
+    have been checked (a broken rule in any of them is reported first).
+    ``provenance`` is asked once every input has been read.
+    """
+    used: list[RecordingSource] = []
+    windows: list[StaticWindow] = []
+    it = iter(sources)
+    with warnings.catch_warnings(record=True) as early:  # saturation, detection: record them
         warnings.simplefilter("always")
-        windows = collect_windows(recordings, opts.windows)
-    return fit_found_windows(windows, recordings, opts, early=early, provenance=provenance,
-                             recordings=recordings)
+        for src in it:
+            problem = _sensor_problem(used[0].header, src.header) if used else None
+            if problem is not None:
+                drain([src])
+                drain(it)
+                raise problem
+            windows.extend(collect.source_windows(src, opts.windows, score=tumble_score,
+                                                  buffer_samples=buffer_samples,
+                                                  progress=opts.progress))
+            used.append(src)
+    if not used:
+        raise CalibfitError("no recordings to fit")
+    return fit_found_windows(windows, [s.header for s in used], opts, early=early,
+                             provenance=provenance(), recordings=used)
 
 
 def fit_found_windows(
     windows: Sequence[StaticWindow],
-    sensors: Sequence[Recording],
+    sensors: Sequence[RecordingHeader],
     options: FitOptions | None = None,
     *,
     early: Sequence[warnings.WarningMessage] = (),
     provenance: dict[str, Any] | None = None,
-    recordings: Sequence[Recording] = (),
+    recordings: Sequence[Recording | RecordingSource] = (),
 ) -> Calibration:
-    """Fit the windows of recordings already read (in memory or streamed).
+    """Fit the windows of recordings already read.
 
     Splits off the held-out windows (``options.holdout``), fits the rest
     (:func:`fit_windows`), records the warnings met while finding the windows
@@ -239,18 +207,19 @@ def fit_found_windows(
     Parameters
     ----------
     windows : sequence of StaticWindow
-    sensors : sequence of Recording
-        The recordings the windows came from (or their metadata-only stubs):
-        sensor, raw units, ``B_D`` and names.
+    sensors : sequence of RecordingHeader
+        The recordings the windows came from (their headers; a
+        :class:`~calibfit.core.recording.Recording` will do): sensor, raw
+        units, ``B_D`` and names.
     options : FitOptions, optional
     early : sequence of warnings.WarningMessage
         Warnings caught while finding the windows: re-issued and recorded
         first in ``fit.warnings``.
     provenance : dict, optional
         Merged into the result's provenance.
-    recordings : sequence of Recording
-        The full recordings, when in memory (per-sample averaging of held-out
-        windows whose temperature varies).
+    recordings : sequence of Recording or RecordingSource
+        Where to read the samples of held-out windows whose temperature
+        varies (they are averaged per sample).
 
     Returns
     -------
@@ -283,35 +252,32 @@ def fit_found_windows(
     }
     cal = fit_windows(fit_ws, rec0, opts, provenance=prov, n_recordings=len(sensors))
     if early:
-        import dataclasses
-
         notes = [str(w.message) for w in early] + list(cal.fit.get("warnings", []))
-        cal = dataclasses.replace(cal, fit={**cal.fit, "warnings": notes})
+        cal = replace(cal, fit={**cal.fit, "warnings": notes})
     if held:
         from calibfit.checks.holdout import attach_holdout
 
-        cal = attach_holdout(cal, held, opts.holdout, recordings=recordings, n_fit=len(fit_ws))
+        cal = attach_holdout(cal, held, opts.holdout, recordings=recordings,  # type: ignore[arg-type]
+                             n_fit=len(fit_ws))
     return cal
 
 
 def fit_windows(
     windows: Sequence[StaticWindow],
-    rec0: Recording,
+    rec0: RecordingHeader | Recording,
     options: FitOptions | None = None,
     *,
     provenance: dict[str, Any] | None = None,
     n_recordings: int = 1,
 ) -> Calibration:
-    """Fit a calibration to static windows already found (the tail of :func:`fit_recordings`).
+    """Fit a calibration to static windows already found.
 
-    Thermal terms when the windows span enough temperatures (see
-    :mod:`calibfit.fit.thermal`), constant terms otherwise. Used by the held-out
-    options and the leave-one-temperature-out cross-validation.
+    :func:`calibfit.fit.calibrate.fit_windows` with the default options.
 
     Parameters
     ----------
     windows : sequence of StaticWindow
-    rec0 : Recording
+    rec0 : RecordingHeader or Recording
         Any recording of the sensor (sensor_id, raw_units, B_D).
     options : FitOptions, optional
     provenance : dict, optional
@@ -322,41 +288,8 @@ def fit_windows(
     -------
     Calibration
     """
-    from calibfit.fit import thermal
-
-    opts = options or FitOptions()
-    prov = dict(provenance or {})
-    if thermal.wants_thermal(windows, opts.thermal):
-        return thermal.calibration_from_windows(windows, rec0, opts, provenance=prov)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        fit = fit_tumble(windows, opts.tumble)
-    for w in caught:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    info = {
-        "estimate": "tumble",
-        "n_recordings": n_recordings,
-        "n_temperatures": 1,
-        **fit.diagnostics(),
-        "windows": [_window_row(i, w, fit) for i, w in enumerate(fit.windows)],
-        "warnings": [str(w.message) for w in caught],
-    }
-    return calibration_from_tumble(fit, rec0, fit_info=info, provenance=prov)
-
-
-def _window_row(i: int, w: StaticWindow, fit: TumbleFit) -> dict[str, Any]:
-    return {
-        "recording": w.recording,
-        "start": w.start,
-        "stop": w.stop,
-        "label": w.label,
-        "n": w.n,
-        "temperature_c": None if np.isnan(w.temperature_c) else w.temperature_c,
-        "norm_residual_mg": float(fit.norm_residual_mg[i]),
-        "reference_residual_mg": (
-            None if fit.reference_residual_mg is None else float(fit.reference_residual_mg[i])
-        ),
-    }
+    return _fit_windows(windows, rec0, options or FitOptions(),  # type: ignore[arg-type]
+                        provenance=provenance, n_recordings=n_recordings)
 
 
 def _options_dict(opts: FitOptions) -> dict[str, Any]:
@@ -368,6 +301,8 @@ def fit_files(
     options: FitOptions | None = None,
     *,
     streaming: bool | None = None,
+    chunk_samples: int | None = None,
+    buffer_samples: int | None = None,
 ) -> Calibration:
     """Read recording files and fit them (the ``calibfit fit`` job).
 
@@ -377,21 +312,28 @@ def fit_files(
         Recording files (HDF5 or CSV); every recording in them is used.
     options : FitOptions, optional
     streaming : bool or None
-        Read HDF5 recordings chunk by chunk (:func:`calibfit.app.stream.fit_files`);
-        None: when a recording has more than ``calibfit.app.stream.STREAM_THRESHOLD`` samples.
+        Read HDF5 recordings chunk by chunk; None: when a recording has more
+        than :data:`calibfit.io.readers.STREAM_THRESHOLD` samples
+        (:func:`calibfit.io.readers.should_stream`).
+    chunk_samples, buffer_samples : int, optional
+        Samples per chunk read (:class:`calibfit.io.chunks.Hdf5Source`) and
+        longest static piece held in memory (:class:`calibfit.windows.pieces.Pieces`).
 
     Returns
     -------
     Calibration
-        With provenance naming the inputs and their SHA-256.
+        With provenance naming the inputs and their SHA-256 (and
+        ``reader: streaming`` when read in chunks).
     """
-    from calibfit.app import stream
+    stream = should_stream(inputs, streaming)
 
-    if stream.should_stream(inputs, streaming):
-        return stream.fit_files(inputs, options)
-    recs = read_recordings(inputs)
-    prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
-    return fit_recordings(recs, options, provenance=prov)
+    def provenance() -> dict[str, Any]:
+        prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
+        return {**prov, "reader": "streaming"} if stream else prov
+
+    sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples)
+    return _fit_sources(sources, options or FitOptions(), provenance,
+                        buffer_samples=buffer_samples)
 
 
 def apply_file(
@@ -400,6 +342,7 @@ def apply_file(
     output: str | os.PathLike[str],
     *,
     streaming: bool | None = None,
+    chunk_samples: int | None = None,
 ) -> None:
     """Write calibrated ``accel`` for every recording of ``input_path``.
 
@@ -411,44 +354,63 @@ def apply_file(
         Recording file (HDF5 or CSV).
     output
         HDF5 file with ``/recordings/<name>/accel`` [N, 3] float64 in m/s²,
-        plus ``time`` and (when present) ``temperature``; written atomically.
+        plus ``time`` and (when present) ``temperature``, ``pose`` and
+        ``reference``; written atomically.
     streaming : bool or None
-        Read, correct and write chunk by chunk (:func:`calibfit.app.stream.apply_file`,
-        HDF5 input); None: when a recording has more than
-        ``calibfit.app.stream.STREAM_THRESHOLD`` samples.
+        Read, correct and write chunk by chunk; None: when a recording has
+        more than :data:`calibfit.io.readers.STREAM_THRESHOLD` samples.
+    chunk_samples : int, optional
+        Samples per chunk when streaming (default :data:`APPLY_CHUNK_SAMPLES`).
     """
-    import h5py
-
-    from calibfit.app import stream
-    from calibfit.io.atomic import atomic_path
-
-    if stream.should_stream([input_path], streaming):
-        return stream.apply_file(coeffs, input_path, output)
+    import h5py  # slow to import (calibfit --help)
 
     from calibfit.checks.validate import check_units
+    from calibfit.io.atomic import atomic_path
 
     cal = read_coefficients(coeffs)
-    recs = read_recordings(input_path)
-    accel = {}
-    for rec in recs:
-        check_units(cal, rec)  # other raw units: refused; other unit or B_D: warned
-        accel[rec.name] = cal.correct(rec.raw, rec.temperature, context=rec.label)
+    stream = should_stream([input_path], streaming)
     with atomic_path(output) as tmp, h5py.File(tmp, "w") as fh:
         fh.attrs["calibfit_coefficients"] = str(Path(coeffs))
         fh.attrs["calibfit_coefficients_sha256"] = file_sha256(coeffs)
         root = fh.create_group("recordings")
-        for rec in recs:
-            g = root.create_group(rec.name)
-            g.attrs["sensor_id"] = rec.sensor_id
-            g.attrs["sample_rate_hz"] = rec.sample_rate_hz
-            g.attrs["units"] = "m/s^2"
-            g.attrs["g_local"] = rec.g_local
-            kw = {"compression": "gzip"} if rec.n_samples > 1000 else {}
-            g.create_dataset("accel", data=accel[rec.name], **kw)
-            g.create_dataset("time", data=rec.time, **kw)
-            if rec.temperature is not None:
-                g.create_dataset("temperature", data=rec.temperature, **kw)
-            if rec.pose is not None:
-                g.create_dataset("pose", data=rec.pose.astype(np.int32), **kw)
-            if rec.reference is not None:
-                g.create_dataset("reference", data=rec.reference)
+        sources = open_sources([input_path], streaming=stream,
+                               chunk_samples=chunk_samples or APPLY_CHUNK_SAMPLES)
+        for src in sources:
+            try:
+                check_units(cal, src.header)  # other raw units: refused; other unit or B_D: warned
+            except CalibfitError:
+                drain([src])  # every recording's samples are checked first
+                drain(sources)
+                raise
+            _apply_one(cal, src, root)
+
+
+def _apply_one(cal: Calibration, src: RecordingSource, root: h5py.Group) -> None:
+    """One recording's ``accel`` (and copies of time, temperature, pose, reference)."""
+    hdr, n = src.header, src.header.n_samples
+    g = root.create_group(hdr.name)
+    g.attrs["sensor_id"] = hdr.sensor_id
+    g.attrs["sample_rate_hz"] = hdr.sample_rate_hz
+    g.attrs["units"] = "m/s^2"
+    g.attrs["g_local"] = hdr.g_local
+    kw: dict[str, Any] = {"compression": "gzip"} if n > 1000 else {}
+    d_acc = g.create_dataset("accel", (n, 3), np.float64, **kw)
+    d_time = g.create_dataset("time", (n,), np.float64, **kw)
+    d_temp = g.create_dataset("temperature", (n,), np.float64, **kw) if hdr.has_temperature \
+        else None
+    d_pose = g.create_dataset("pose", (n,), np.int32, **kw) if hdr.has_pose else None
+    if hdr.reference is not None:
+        g.create_dataset("reference", data=hdr.reference)
+    t_lo, t_hi = np.inf, -np.inf
+    for c in with_progress(src.chunks(), src, "applying", True):
+        d_acc[c.start:c.stop] = model.forward(c.raw, cal.terms, c.temperature, cal.b_d)
+        d_time[c.start:c.stop] = c.time
+        if d_temp is not None and c.temperature is not None:
+            d_temp[c.start:c.stop] = c.temperature
+            t_lo, t_hi = min(t_lo, float(c.temperature.min())), max(t_hi,
+                                                                    float(c.temperature.max()))
+        if d_pose is not None and c.pose is not None:
+            d_pose[c.start:c.stop] = c.pose.astype(np.int32)
+    if hdr.has_temperature and cal.extrapolated(np.array([t_lo, t_hi])):
+        warnings.warn(cal.extrapolation_message(t_lo, t_hi, hdr.label), ExtrapolationWarning,
+                      stacklevel=3)

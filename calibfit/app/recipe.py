@@ -259,7 +259,7 @@ def _check_detector(table: Any, path: object) -> None:
     from calibfit.windows.detect import analyse_static
 
     known = [p for p in inspect.signature(analyse_static).parameters
-             if p not in ("rec", "window_options")]
+             if p not in ("rec", "window_options", "score")]
     for key in table:
         if key not in known:
             raise RecipeError(f"unknown detector option (known: {', '.join(known)})",

@@ -358,7 +358,7 @@ def cross_validate_temperatures(
 ) -> CrossValidation:
     """Refit with each temperature plateau left out and predict it.
 
-    Each fold is a full fit (:func:`calibfit.app.pipeline.fit_windows`: thermal
+    Each fold is a full fit (:func:`calibfit.fit.calibrate.fit_windows`: thermal
     when the remaining plateaus allow it, constant terms otherwise) on the
     other plateaus, validated on the left-out one. An end plateau is then
     predicted by extrapolation, which the fold reports.
@@ -366,7 +366,7 @@ def cross_validate_temperatures(
     Parameters
     ----------
     windows : sequence of StaticWindow
-        Every static window (e.g. :func:`calibfit.app.pipeline.collect_windows`).
+        Every static window (e.g. :func:`calibfit.windows.collect.collect_windows`).
     options : FitOptions, optional
     sensor : Recording
         Any recording of the sensor (sensor_id, raw_units, B_D).
@@ -387,8 +387,9 @@ def cross_validate_temperatures(
     """
     import numpy as np
 
-    from calibfit.app.pipeline import FitOptions, fit_windows
+    from calibfit.app.pipeline import FitOptions  # moves to calibfit.core.options
     from calibfit.checks.validate import group_temperatures, validate_windows
+    from calibfit.fit.calibrate import fit_windows
 
     opts = options or FitOptions()
     temps = np.array([w.temperature_c for w in windows])

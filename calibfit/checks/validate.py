@@ -28,20 +28,36 @@ This module holds the one implementation of the residual computation; the
 from __future__ import annotations
 
 import math
+import os
 import warnings
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from collections.abc import Iterable, Sequence
+from dataclasses import replace
 
 import numpy as np
-from numpy.typing import NDArray
 
-from calibfit.core import model
+from calibfit.checks.residuals import (
+    align_to_reference,
+    group_temperatures,
+    summarise,
+    window_accel,
+    window_residual,
+)
+from calibfit.checks.results import (
+    MG,
+    RecordingSummary,
+    TemperatureSummary,
+    ValidationResult,
+    WindowResidual,
+    rms,
+)
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning, ExtrapolationWarning
-from calibfit.core.gravity import STANDARD_GRAVITY
 from calibfit.core.options import AcceptanceLimits
-from calibfit.core.recording import Recording
+from calibfit.core.recording import Recording, RecordingHeader
+from calibfit.fit.sweep import tumble_score
+from calibfit.io.chunks import MemorySource, RecordingSource, drain
+from calibfit.io.readers import open_sources, should_stream
+from calibfit.windows.collect import source_windows
 from calibfit.windows.static import StaticWindow, WindowOptions
 
 __all__ = [
@@ -54,445 +70,19 @@ __all__ = [
     "check_units",
     "format_validation",
     "group_temperatures",
+    "validate_files",
     "validate_recordings",
+    "validate_sources",
     "validate_windows",
     "window_accel",
 ]
-
-#: One milli-g in m/s².
-MG = STANDARD_GRAVITY * 1e-3
-
-
-@dataclass(frozen=True)
-class WindowResidual:
-    """Residuals of one held-out static window.
-
-    Attributes
-    ----------
-    recording, source : str
-    start, stop, label, n : int
-        Sample range (half-open), pose label (−1 detected), samples used.
-    temperature_c : float
-        Mean temperature, NaN when unknown.
-    temperature_span_c : float
-    accel : ndarray, shape (3,)
-        Mean calibrated specific force ``Ā``, m/s².
-    norm_mg : float
-        ``|Ā| − g_local``, mg.
-    reference_mg : float
-        ``|Ā − g_local·r|``, mg; NaN without a reference.
-    expected_norm_mg : float
-        Standard deviation of ``norm_mg`` under a perfect calibration with
-        the stated uncertainty (window noise + calibration covariance).
-    expected_reference_mg : float
-        RMS of ``reference_mg`` expected likewise (``√trace`` of the
-        covariance of ``Ā``); NaN without a reference.
-    per_sample : bool
-        ``Ā`` averaged over samples (temperature varied in the window).
-    extrapolated : bool
-        The window's temperature lies outside the fitted range.
-    """
-
-    recording: str
-    source: str
-    start: int
-    stop: int
-    label: int
-    n: int
-    temperature_c: float
-    temperature_span_c: float
-    accel: NDArray[np.float64]
-    norm_mg: float
-    reference_mg: float
-    expected_norm_mg: float
-    expected_reference_mg: float
-    per_sample: bool
-    extrapolated: bool
-
-    @property
-    def has_reference(self) -> bool:
-        """True when the window's pose has a reference."""
-        return not math.isnan(self.reference_mg)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready row."""
-        return {
-            "recording": self.recording,
-            "start": self.start,
-            "stop": self.stop,
-            "label": self.label,
-            "n": self.n,
-            "temperature_c": _num(self.temperature_c),
-            "temperature_span_c": self.temperature_span_c,
-            "accel_m_s2": [float(x) for x in self.accel],
-            "norm_residual_mg": self.norm_mg,
-            "reference_residual_mg": _num(self.reference_mg),
-            "expected_norm_mg": self.expected_norm_mg,
-            "expected_reference_mg": _num(self.expected_reference_mg),
-            "per_sample": self.per_sample,
-            "extrapolated": self.extrapolated,
-        }
-
-
-@dataclass(frozen=True)
-class RecordingSummary:
-    """Residuals of one held-out recording, against the limits.
-
-    Attributes
-    ----------
-    name, source : str
-    poses : int
-        Static windows validated.
-    labels : int
-        Distinct pose labels among them (detected windows count as none).
-    temperature_c : (float, float) or None
-        Range of the windows' temperatures; None without temperature.
-    extrapolated : bool
-    norm_rms_mg, reference_rms_mg : float
-        RMS residuals; ``reference_rms_mg`` NaN without reference.
-    expected_norm_rms_mg, expected_reference_rms_mg : float
-        What a perfect calibration would give (noise + stated uncertainty).
-    norm_limit_mg, reference_limit_mg : float
-        Limits used (see :class:`AcceptanceLimits`).
-    passed : bool
-    """
-
-    name: str
-    source: str
-    poses: int
-    labels: int
-    temperature_c: tuple[float, float] | None
-    extrapolated: bool
-    norm_rms_mg: float
-    reference_rms_mg: float
-    expected_norm_rms_mg: float
-    expected_reference_rms_mg: float
-    norm_limit_mg: float
-    reference_limit_mg: float
-    passed: bool
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready, with the contract's keys first."""
-        return {
-            "poses": self.poses,
-            "temperature_c": None if self.temperature_c is None else list(self.temperature_c),
-            "extrapolated": self.extrapolated,
-            "norm_residual_mg_rms": self.norm_rms_mg,
-            "reference_residual_mg_rms": _num(self.reference_rms_mg),
-            "source": self.source,
-            "distinct_labels": self.labels,
-            "expected_norm_residual_mg_rms": self.expected_norm_rms_mg,
-            "expected_reference_residual_mg_rms": _num(self.expected_reference_rms_mg),
-            "norm_limit_mg": self.norm_limit_mg,
-            "reference_limit_mg": _num(self.reference_limit_mg),
-            "pass": self.passed,
-        }
-
-
-@dataclass(frozen=True)
-class TemperatureSummary:
-    """Residuals of the windows of one temperature plateau (all recordings).
-
-    Attributes
-    ----------
-    temperature_c : float
-        Mean of the windows' temperatures (NaN: no temperature known).
-    low_c, high_c : float
-    windows : int
-    norm_rms_mg, reference_rms_mg : float
-    expected_norm_rms_mg : float
-    extrapolated : bool
-    """
-
-    temperature_c: float
-    low_c: float
-    high_c: float
-    windows: int
-    norm_rms_mg: float
-    reference_rms_mg: float
-    expected_norm_rms_mg: float
-    extrapolated: bool
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready row."""
-        return {
-            "temperature_c": _num(self.temperature_c),
-            "range_c": None if math.isnan(self.temperature_c) else [self.low_c, self.high_c],
-            "windows": self.windows,
-            "norm_residual_mg_rms": self.norm_rms_mg,
-            "reference_residual_mg_rms": _num(self.reference_rms_mg),
-            "expected_norm_residual_mg_rms": self.expected_norm_rms_mg,
-            "extrapolated": self.extrapolated,
-        }
-
-
-@dataclass(frozen=True)
-class ValidationResult:
-    """Everything a held-out check found.
-
-    Attributes
-    ----------
-    windows : tuple of WindowResidual
-    recordings : tuple of RecordingSummary
-    temperatures : tuple of TemperatureSummary
-    norm_rms_mg, reference_rms_mg : float
-        Over every window (``reference_rms_mg`` over those with a reference,
-        NaN when none has).
-    expected_norm_rms_mg, expected_reference_rms_mg : float
-    norm_limit_mg, reference_limit_mg : float
-    limits : AcceptanceLimits
-    passed : bool
-        Every recording passes and the overall RMS is within the limits.
-    warnings : tuple of str
-    reference_alignment : str or None
-        How the reference residuals were formed for a calibration in the
-        ``sensor-x-xy`` frame (None: directly, the frames are the same).
-    """
-
-    windows: tuple[WindowResidual, ...]
-    recordings: tuple[RecordingSummary, ...]
-    temperatures: tuple[TemperatureSummary, ...]
-    norm_rms_mg: float
-    reference_rms_mg: float
-    expected_norm_rms_mg: float
-    expected_reference_rms_mg: float
-    norm_limit_mg: float
-    reference_limit_mg: float
-    limits: AcceptanceLimits
-    passed: bool
-    warnings: tuple[str, ...] = field(default=())
-    reference_alignment: str | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        """The ``validate --json`` object (contract section 3, plus extra keys)."""
-        recs: dict[str, Any] = {}
-        for r in self.recordings:
-            key = r.name if r.name not in recs else f"{r.source}:{r.name}"
-            recs[key] = r.to_dict()
-        return {
-            "recordings": recs,
-            "overall": {
-                "norm_residual_mg_rms": self.norm_rms_mg,
-                "reference_residual_mg_rms": _num(self.reference_rms_mg),
-                "pass": self.passed,
-                "poses": len(self.windows),
-                "expected_norm_residual_mg_rms": self.expected_norm_rms_mg,
-                "expected_reference_residual_mg_rms": _num(self.expected_reference_rms_mg),
-                "norm_limit_mg": self.norm_limit_mg,
-                "reference_limit_mg": _num(self.reference_limit_mg),
-                "extrapolated": any(r.extrapolated for r in self.recordings),
-                "reference_alignment": self.reference_alignment,
-            },
-            "limits": asdict(self.limits),
-            "temperatures": [t.to_dict() for t in self.temperatures],
-            "windows": [w.to_dict() for w in self.windows],
-            "warnings": list(self.warnings),
-        }
-
-
-def _num(x: float) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
-
-
-def _rms(x: Sequence[float] | NDArray[np.float64]) -> float:
-    a = np.asarray(x, dtype=float)
-    a = a[np.isfinite(a)]
-    return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
-
-
-# ---------------------------------------------------------------- the residuals
-def _jacobian_terms(
-    cal: Calibration, raw_mean: NDArray[np.float64], temperature_c: float | None
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``K`` at the temperature and ``∂A/∂terms`` (3, 48) at ``raw_mean``.
-
-    ``A = M·u`` with ``u = (B_D + B − V)/S``: ``∂A/∂M_ij = e_i·u_j``,
-    ``∂A/∂S_j = −M[:, j]·u_j/S_j``, ``∂A/∂B_j = M[:, j]/S_j``; each term
-    ``C_k`` of a coefficient enters with ``ΔT^k``.
-    """
-    M, S, B = model.unpack(model.coefficients_at(cal.terms, temperature_c))
-    u = (cal.b_d + B - raw_mean) / S
-    jac = np.zeros((3, len(model.COEFF_NAMES)))
-    for k, (i, j) in enumerate(((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))):
-        jac[i, k] = u[j]
-    for j in range(3):
-        jac[:, 6 + j] = -M[:, j] * u[j] / S[j]
-        jac[:, 9 + j] = M[:, j] / S[j]
-    dt = 0.0 if temperature_c is None else temperature_c - model.REFERENCE_TEMPERATURE_C
-    powers = dt ** np.arange(model.N_TERMS)
-    return model.k_from_ms(M, S), (jac[:, :, None] * powers).reshape(3, -1)
-
-
-def _term_covariance(cal: Calibration) -> NDArray[np.float64] | None:
-    if cal.covariance is not None:
-        cov = np.array(cal.covariance)
-    else:
-        cov = np.diag(np.asarray(cal.std).ravel() ** 2)
-    return cov if np.any(cov) else None
-
-
-def _window_samples(w: StaticWindow, rec: Recording) -> NDArray[np.int64]:
-    """Indices of the samples the window used (saturated ones left out, as the fit did)."""
-    idx = np.arange(w.start, w.stop)
-    if idx.size != w.n:
-        from calibfit.core.recording import saturated_mask
-
-        idx = idx[~saturated_mask(rec)[w.start : w.stop]]
-    return idx
-
-
-def window_accel(
-    cal: Calibration, window: StaticWindow, recording: Recording | None = None
-) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
-    """Mean calibrated specific force of a window and its covariance.
-
-    Parameters
-    ----------
-    cal : Calibration
-    window : StaticWindow
-    recording : Recording, optional
-        The window's recording. When given and the temperature varies in the
-        window, ``Ā`` is averaged over the samples.
-
-    Returns
-    -------
-    accel : ndarray, shape (3,)
-        ``Ā`` in m/s².
-    cov : ndarray, shape (3, 3)
-        Its covariance: window noise ``K·cov_mean·Kᵀ`` plus the
-        calibration's ``J·Σ·Jᵀ``.
-    per_sample : bool
-        Whether ``Ā`` was averaged over samples.
-    """
-    temp = None if math.isnan(window.temperature_c) else float(window.temperature_c)
-    K, jac = _jacobian_terms(cal, np.asarray(window.mean, dtype=float), temp)
-    per_sample = (
-        recording is not None
-        and recording.temperature is not None
-        and window.temperature_span_c > 0
-    )
-    if per_sample:
-        assert recording is not None and recording.temperature is not None
-        idx = _window_samples(window, recording)
-        a = model.forward(recording.raw[idx], cal.terms, recording.temperature[idx], cal.b_d)
-        accel = a.mean(axis=0)
-    else:
-        accel = model.forward(window.mean, cal.terms, temp, cal.b_d)
-    cov = K @ np.asarray(window.cov_mean) @ K.T
-    tcov = _term_covariance(cal)
-    if tcov is not None:
-        cov = cov + jac @ tcov @ jac.T
-    return np.asarray(accel, dtype=float), cov, bool(per_sample)
-
-
-def _residual(
-    cal: Calibration, w: StaticWindow, rec: Recording | None
-) -> WindowResidual:
-    accel, cov, per_sample = window_accel(cal, w, rec)
-    g = w.g_local
-    norm = float(np.linalg.norm(accel))
-    u = accel / norm
-    exp_norm = math.sqrt(max(float(u @ cov @ u), 0.0)) / MG
-    if w.reference is not None:
-        ref = float(np.linalg.norm(accel - g * np.asarray(w.reference))) / MG
-        exp_ref = math.sqrt(max(float(np.trace(cov)), 0.0)) / MG
-    else:
-        ref = exp_ref = float("nan")
-    temp = w.temperature_c
-    lo_hi = None if math.isnan(temp) else [temp - w.temperature_span_c / 2,
-                                            temp + w.temperature_span_c / 2]
-    return WindowResidual(
-        recording=w.recording, source=w.source, start=w.start, stop=w.stop, label=w.label,
-        n=w.n, temperature_c=temp, temperature_span_c=w.temperature_span_c, accel=accel,
-        norm_mg=(norm - g) / MG, reference_mg=ref, expected_norm_mg=exp_norm,
-        expected_reference_mg=exp_ref, per_sample=per_sample,
-        extrapolated=cal.extrapolated(lo_hi),
-    )
-
-
-def group_temperatures(
-    temperatures: Sequence[float] | NDArray[np.float64], tolerance_c: float = 2.0
-) -> NDArray[np.int64]:
-    """Group temperatures into plateaus: sorted values split where a gap exceeds the tolerance.
-
-    Parameters
-    ----------
-    temperatures : sequence of float
-        NaN (unknown) values form their own group.
-    tolerance_c : float
-        Largest gap between neighbouring temperatures of one plateau, °C.
-
-    Returns
-    -------
-    ndarray of int, shape (len(temperatures),)
-        Group index of each value, groups numbered by increasing temperature
-        (the NaN group last).
-    """
-    t = np.asarray(temperatures, dtype=float)
-    out = np.full(t.shape, -1, dtype=np.int64)
-    finite = np.flatnonzero(np.isfinite(t))
-    group = -1
-    if finite.size:
-        order = finite[np.argsort(t[finite], kind="stable")]
-        gaps = np.diff(t[order]) > tolerance_c
-        ids = np.concatenate([[0], np.cumsum(gaps)])
-        out[order] = ids
-        group = int(ids[-1])
-    out[~np.isfinite(t)] = group + 1
-    return out
-
-
-def _summaries(
-    cal: Calibration, rows: Sequence[WindowResidual], limits: AcceptanceLimits,
-    tolerance_c: float,
-) -> tuple[tuple[RecordingSummary, ...], tuple[TemperatureSummary, ...]]:
-    recs: dict[tuple[str, str], list[WindowResidual]] = {}
-    for r in rows:
-        recs.setdefault((r.source, r.recording), []).append(r)
-    out_r = []
-    for (source, name), rs in recs.items():
-        temps = np.array([r.temperature_c for r in rs])
-        spans = np.array([r.temperature_span_c for r in rs])
-        trange = None
-        if np.all(np.isfinite(temps)):
-            trange = (float(np.min(temps - spans / 2)), float(np.max(temps + spans / 2)))
-        norm = _rms([r.norm_mg for r in rs])
-        ref = _rms([r.reference_mg for r in rs])
-        e_norm = _rms([r.expected_norm_mg for r in rs])
-        e_ref = _rms([r.expected_reference_mg for r in rs])
-        lim_n = limits.norm_limit(e_norm)
-        lim_r = limits.reference_limit(e_ref) if math.isfinite(e_ref) else float("nan")
-        passed = norm <= lim_n and (math.isnan(ref) or ref <= lim_r)
-        out_r.append(RecordingSummary(
-            name=name, source=source, poses=len(rs),
-            labels=len({r.label for r in rs if r.label >= 0}), temperature_c=trange,
-            extrapolated=any(r.extrapolated for r in rs), norm_rms_mg=norm,
-            reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
-            norm_limit_mg=lim_n, reference_limit_mg=lim_r, passed=bool(passed),
-        ))
-    groups = group_temperatures([r.temperature_c for r in rows], tolerance_c)
-    out_t = []
-    for gid in np.unique(groups):
-        rs = [r for r, g in zip(rows, groups, strict=True) if g == gid]
-        t = np.array([r.temperature_c for r in rs])
-        known = bool(np.all(np.isfinite(t)))
-        out_t.append(TemperatureSummary(
-            temperature_c=float(np.mean(t)) if known else float("nan"),
-            low_c=float(np.min(t)) if known else float("nan"),
-            high_c=float(np.max(t)) if known else float("nan"),
-            windows=len(rs), norm_rms_mg=_rms([r.norm_mg for r in rs]),
-            reference_rms_mg=_rms([r.reference_mg for r in rs]),
-            expected_norm_rms_mg=_rms([r.expected_norm_mg for r in rs]),
-            extrapolated=any(r.extrapolated for r in rs),
-        ))
-    return tuple(out_r), tuple(out_t)
 
 
 def validate_windows(
     cal: Calibration,
     windows: Sequence[StaticWindow],
     *,
-    recordings: Sequence[Recording] = (),
+    recordings: Sequence[Recording | RecordingSource] = (),
     limits: AcceptanceLimits | None = None,
     temperature_tolerance_c: float = 2.0,
 ) -> ValidationResult:
@@ -502,9 +92,9 @@ def validate_windows(
     ----------
     cal : Calibration
     windows : sequence of StaticWindow
-        The held-out windows (from :func:`calibfit.app.pipeline.collect_windows`
+        The held-out windows (from :func:`calibfit.windows.collect.source_windows`
         or :func:`calibfit.checks.holdout.split_windows`).
-    recordings : sequence of Recording, optional
+    recordings : sequence of Recording or RecordingSource, optional
         Their recordings; needed only to average ``A`` over the samples of
         windows whose temperature varies (matched by source and name).
     limits : AcceptanceLimits, optional
@@ -526,12 +116,13 @@ def validate_windows(
     limits = limits or AcceptanceLimits()
     if not windows:
         raise CalibfitError("no static windows to validate")
-    by_key = {(r.source, r.name): r for r in recordings}
-    rows = [_residual(cal, w, by_key.get((w.source, w.recording))) for w in windows]
+    sources = [MemorySource(r) if isinstance(r, Recording) else r for r in recordings]
+    by_key = {(s.header.source, s.header.name): s for s in sources}
+    rows = [window_residual(cal, w, by_key.get((w.source, w.recording))) for w in windows]
     notes: list[str] = []
     alignment = None
     if cal.frame == "sensor-x-xy" and any(r.has_reference for r in rows):
-        rows = _align_to_reference(rows, windows)
+        rows = align_to_reference(rows, windows)
         alignment = (
             "the calibration's sensor-x-xy frame is not the rig's: reference residuals are "
             "taken after the rotation that best maps it onto the rig frame, fitted per "
@@ -542,7 +133,7 @@ def validate_windows(
         notes.append(msg)
         warnings.warn(msg, cat, stacklevel=3)
 
-    rec_rows, temp_rows = _summaries(cal, rows, limits, temperature_tolerance_c)
+    rec_rows, temp_rows = summarise(cal, rows, limits, temperature_tolerance_c)
     for r in rec_rows:
         label = f"{r.source}: recording '{r.name}'" if r.source else f"recording '{r.name}'"
         if r.extrapolated and r.temperature_c is not None and cal.valid_temperature_c:
@@ -556,10 +147,10 @@ def validate_windows(
                  f"({r.expected_norm_rms_mg:.3g} mg RMS) is too large to test the "
                  f"{limits.max_norm_mg:g} mg limit; using {r.norm_limit_mg:.3g} mg",
                  CalibfitWarning)
-    norm = _rms([r.norm_mg for r in rows])
-    ref = _rms([r.reference_mg for r in rows])
-    e_norm = _rms([r.expected_norm_mg for r in rows])
-    e_ref = _rms([r.expected_reference_mg for r in rows])
+    norm = rms([r.norm_mg for r in rows])
+    ref = rms([r.reference_mg for r in rows])
+    e_norm = rms([r.expected_norm_mg for r in rows])
+    e_ref = rms([r.expected_reference_mg for r in rows])
     lim_n = limits.norm_limit(e_norm)
     lim_r = limits.reference_limit(e_ref) if math.isfinite(e_ref) else float("nan")
     passed = all(r.passed for r in rec_rows) and norm <= lim_n and (
@@ -572,44 +163,14 @@ def validate_windows(
     )
 
 
-def _align_to_reference(
-    rows: Sequence[WindowResidual], windows: Sequence[StaticWindow]
-) -> list[WindowResidual]:
-    """Reference residuals after the best rotation of ``Ā`` onto ``g·r``, per recording.
-
-    A calibration fitted without orientation lives in the ``sensor-x-xy``
-    frame, which differs from a rig's frame by a rotation; comparing the
-    two directly would count that rotation as error. The rotation is the
-    least-squares (Kabsch) solution over the recording's windows with a
-    reference. The expected residual is scaled by ``√(1 − 3/(3·W))`` for the
-    three fitted degrees of freedom.
-    """
-    out = list(rows)
-    groups: dict[tuple[str, str], list[int]] = {}
-    for i, r in enumerate(rows):
-        if r.has_reference:
-            groups.setdefault((r.source, r.recording), []).append(i)
-    for idx in groups.values():
-        a = np.array([rows[i].accel for i in idx])
-        b = np.array([windows[i].g_local * np.asarray(windows[i].reference) for i in idx])
-        u, _, vt = np.linalg.svd(b.T @ a)
-        d = np.sign(np.linalg.det(u @ vt))
-        rot = u @ np.diag([1.0, 1.0, d]) @ vt  # proper rotation, a ↦ b
-        shrink = math.sqrt(max(1.0 - 1.0 / len(idx), 0.0))
-        for k, i in enumerate(idx):
-            ref = float(np.linalg.norm(rot @ a[k] - b[k])) / MG
-            out[i] = replace(rows[i], reference_mg=ref,
-                             expected_reference_mg=rows[i].expected_reference_mg * shrink)
-    return out
-
-
-def check_units(cal: Calibration, rec: Recording, coeffs_file: object = None) -> list[str]:
+def check_units(cal: Calibration, rec: RecordingHeader | Recording,
+                coeffs_file: object = None) -> list[str]:
     """Refuse a recording in other raw units than the coefficients; warn on other mismatches.
 
     Parameters
     ----------
     cal : Calibration
-    rec : Recording
+    rec : RecordingHeader or Recording
     coeffs_file : path, optional
         Named in the messages.
 
@@ -641,27 +202,36 @@ def check_units(cal: Calibration, rec: Recording, coeffs_file: object = None) ->
     return out
 
 
-def validate_recordings(
+def validate_sources(
     cal: Calibration,
-    recordings: Sequence[Recording],
+    sources: Iterable[RecordingSource],
     *,
     window_options: WindowOptions | None = None,
     limits: AcceptanceLimits | None = None,
     coeffs_file: object = None,
     temperature_tolerance_c: float = 2.0,
+    buffer_samples: int | None = None,
 ) -> ValidationResult:
     """Find the static windows of held-out recordings (as ``fit`` does) and validate them.
+
+    The one body of validation: each recording's units are checked against
+    the coefficients, then its windows found as it is read (in memory or in
+    chunks), then every window is validated (:func:`validate_windows`). A
+    recording in other raw units is refused once every recording's samples
+    have been checked (a broken rule in any of them is reported first).
 
     Parameters
     ----------
     cal : Calibration
-    recordings : sequence of Recording
+    sources : iterable of RecordingSource
     window_options : WindowOptions, optional
         The same options as the fit's (``--detect``, ``--trim``, ``--min-duration``).
     limits : AcceptanceLimits, optional
     coeffs_file : path, optional
         For messages.
     temperature_tolerance_c : float
+    buffer_samples : int, optional
+        Longest static piece held in memory (:class:`calibfit.windows.pieces.Pieces`).
 
     Returns
     -------
@@ -672,29 +242,97 @@ def validate_recordings(
     CalibfitError
         Other raw units; a recording without any static window.
     """
-    from calibfit.app.pipeline import collect_windows
-
     notes: list[str] = []
-    for rec in recordings:
-        notes += check_units(cal, rec, coeffs_file)
     windows: list[StaticWindow] = []
-    for rec in recordings:
+    used: list[RecordingSource] = []
+    it = iter(sources)
+    for src in it:
+        hdr = src.header
         try:
-            found = collect_windows([rec], window_options)
-        except ModuleNotFoundError as exc:
-            if exc.name != "calibfit.windows.detect":
-                raise
-            raise CalibfitError(
-                "has no pose labels and static-window detection is not part of this build",
-                file=rec.source or None, recording=rec.name, field="pose") from None
+            notes += check_units(cal, hdr, coeffs_file)
+        except CalibfitError:
+            drain([src])
+            drain(it)
+            raise
+        found = source_windows(src, window_options, score=tumble_score,
+                               buffer_samples=buffer_samples)
         if not found:
             raise CalibfitError(
                 "no static windows found (is the sensor ever held still? see --min-duration)",
-                file=rec.source or None, recording=rec.name)
+                file=hdr.source or None, recording=hdr.name)
         windows.extend(found)
-    res = validate_windows(cal, windows, recordings=recordings, limits=limits,
+        used.append(src)
+    res = validate_windows(cal, windows, recordings=used, limits=limits,
                            temperature_tolerance_c=temperature_tolerance_c)
     return replace(res, warnings=tuple(notes) + res.warnings) if notes else res
+
+
+def validate_recordings(
+    cal: Calibration,
+    recordings: Sequence[Recording],
+    *,
+    window_options: WindowOptions | None = None,
+    limits: AcceptanceLimits | None = None,
+    coeffs_file: object = None,
+    temperature_tolerance_c: float = 2.0,
+) -> ValidationResult:
+    """:func:`validate_sources` of recordings in memory.
+
+    Parameters
+    ----------
+    cal : Calibration
+    recordings : sequence of Recording
+    window_options : WindowOptions, optional
+    limits : AcceptanceLimits, optional
+    coeffs_file : path, optional
+    temperature_tolerance_c : float
+
+    Returns
+    -------
+    ValidationResult
+    """
+    return validate_sources(cal, [MemorySource(r) for r in recordings],
+                            window_options=window_options, limits=limits,
+                            coeffs_file=coeffs_file,
+                            temperature_tolerance_c=temperature_tolerance_c)
+
+
+def validate_files(
+    cal: Calibration,
+    inputs: Sequence[str | os.PathLike[str]],
+    *,
+    streaming: bool | None = None,
+    chunk_samples: int | None = None,
+    buffer_samples: int | None = None,
+    window_options: WindowOptions | None = None,
+    limits: AcceptanceLimits | None = None,
+    coeffs_file: object = None,
+    temperature_tolerance_c: float = 2.0,
+) -> ValidationResult:
+    """:func:`validate_sources` of recording files, read whole or chunk by chunk.
+
+    Parameters
+    ----------
+    cal : Calibration
+    inputs : sequence of path
+    streaming : bool or None
+        Read HDF5 recordings chunk by chunk; None: when a recording has more
+        than :data:`calibfit.io.readers.STREAM_THRESHOLD` samples.
+    chunk_samples, buffer_samples : int, optional
+        See :func:`calibfit.app.pipeline.fit_files`.
+    window_options, limits, coeffs_file, temperature_tolerance_c
+        As for :func:`validate_sources`.
+
+    Returns
+    -------
+    ValidationResult
+    """
+    sources = open_sources(inputs, streaming=should_stream(inputs, streaming),
+                           chunk_samples=chunk_samples)
+    return validate_sources(cal, sources, window_options=window_options, limits=limits,
+                            coeffs_file=coeffs_file,
+                            temperature_tolerance_c=temperature_tolerance_c,
+                            buffer_samples=buffer_samples)
 
 
 # ------------------------------------------------------------------ the table

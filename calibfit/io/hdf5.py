@@ -8,21 +8,37 @@ the recording and the field.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
-from calibfit.core.recording import NAME_PATTERN, RAW_DTYPES, Recording, resolve_g_local
+from calibfit.core.recording import Recording
+from calibfit.core.rules import NAME_PATTERN, RAW_DTYPES, ArraySpec, RecordingSpec, resolve_g_local
 from calibfit.io.atomic import atomic_path
 
-__all__ = ["read_hdf5", "write_hdf5"]
+__all__ = [
+    "SAMPLE_DATASETS",
+    "GroupMeta",
+    "group_of",
+    "iter_hdf5",
+    "open_file",
+    "read_dataset",
+    "read_group_meta",
+    "read_hdf5",
+    "recording_names",
+    "write_hdf5",
+]
 
 _REQUIRED_ATTRS = ("sensor_id", "sample_rate_hz", "raw_units")
 _REQUIRED_DATA = ("time", "raw")
-_KNOWN_DATA = ("time", "raw", "temperature", "pose", "reference", "attitude")
+#: The per-sample datasets the contract's rules concern, with the dtype kinds each may have.
+SAMPLE_DATASETS = {"time": "fiu", "raw": "fiub", "temperature": "fiu", "pose": "iuf",
+                   "attitude": "f"}
 
 
 def _attr_str(value: Any) -> str | None:
@@ -68,10 +84,27 @@ def _checked_dataset(group: Any, key: str, fail: Any, kinds: str) -> Any:
     return obj
 
 
-def _dataset(group: Any, key: str, fail: Any, kinds: str) -> np.ndarray:
-    obj = _checked_dataset(group, key, fail, kinds)
+def read_dataset(ds: Any, fail: Any, key: str, start: int | None = None,
+                 stop: int | None = None) -> NDArray[Any]:
+    """``ds[start:stop]`` (all of it by default; a scalar dataset whole), or ``fail``.
+
+    Parameters
+    ----------
+    ds : h5py.Dataset
+    fail : callable
+        ``fail(field, message)`` returns the error to raise.
+    key : str
+        The dataset's name, for the message.
+    start, stop : int, optional
+
+    Returns
+    -------
+    ndarray
+    """
     try:
-        return np.asarray(obj[()])
+        if ds.shape == () or (start is None and stop is None):
+            return np.asarray(ds[()])
+        return np.asarray(ds[start:stop])
     except (OSError, ValueError, TypeError) as exc:
         msg = str(exc).split("(")[0].strip() or exc.__class__.__name__
         raise fail(key, f"cannot be read ({msg})") from None
@@ -82,7 +115,74 @@ def _printable(name: str) -> str:
     return ascii(name)[1:-1]
 
 
-def _read_group(path: Path, name: str, group: Any) -> Recording:
+@dataclass(frozen=True)
+class GroupMeta:
+    """A recording group after the HDF5 reader's own checks, before any sample is read.
+
+    Attributes
+    ----------
+    path : Path
+    name : str
+    datasets : mapping of str to h5py.Dataset
+        Those of :data:`SAMPLE_DATASETS` present, type-checked.
+    temperature_c : float or None
+        The constant ``temperature_c`` attribute (used without a temperature dataset).
+    fields : mapping
+        The :class:`~calibfit.core.recording.Recording` arguments other than the
+        sample arrays (sensor_id, sample_rate_hz, raw_units, reference, B_D, g_local,
+        scale_sign, full_scale, raw_dtype, attrs, source).
+    """
+
+    path: Path
+    name: str
+    datasets: Mapping[str, Any]
+    temperature_c: float | None
+    fields: Mapping[str, Any]
+
+    def fail(self, fld: str, msg: str) -> RecordingError:
+        """An error naming the file, this recording and ``fld``."""
+        return RecordingError(msg, file=self.path, recording=self.name, field=fld)
+
+    def spec(self) -> RecordingSpec:
+        """What the contract's rules check (:mod:`calibfit.core.rules`), from the datasets."""
+        ds = self.datasets
+
+        def spec_of(key: str) -> ArraySpec | None:
+            return ArraySpec.of(ds[key]) if key in ds else None
+
+        temp = spec_of("temperature")
+        if temp is None and self.temperature_c is not None:
+            temp = ArraySpec(np.dtype(np.float64), ())
+        return RecordingSpec(name=self.name, time=ArraySpec.of(ds["time"]),
+                             raw=ArraySpec.of(ds["raw"]), temperature=temp, pose=spec_of("pose"),
+                             attitude=spec_of("attitude"), **self.fields)
+
+    def recording(self) -> Recording:
+        """Every sample read at once: the in-memory :class:`Recording`."""
+        arrays = {k: read_dataset(d, self.fail, k) for k, d in self.datasets.items()}
+        if "temperature" not in arrays and self.temperature_c is not None:
+            arrays["temperature"] = np.asarray(self.temperature_c)
+        return Recording(name=self.name, **arrays, **self.fields)
+
+
+def read_group_meta(path: Path, name: str, group: Any) -> GroupMeta:
+    """The HDF5 reader's checks of a group's attributes and dataset types (no samples read).
+
+    Parameters
+    ----------
+    path : Path
+    name : str
+    group : h5py.Group
+
+    Returns
+    -------
+    GroupMeta
+
+    Raises
+    ------
+    RecordingError
+        A missing or malformed attribute or dataset.
+    """
     def fail(fld: str, msg: str) -> RecordingError:
         return RecordingError(msg, file=path, recording=name, field=fld)
 
@@ -103,16 +203,24 @@ def _read_group(path: Path, name: str, group: Any) -> Recording:
     if raw_units is None:
         raise fail("raw_units", "must be a string")
     rate = _attr_float(attrs["sample_rate_hz"], fail, "sample_rate_hz")
+    datasets, temp_c, reference = {}, None, None
+    for key in ("time", "raw", "temperature", "pose", "reference", "attitude"):
+        if key == "temperature" and key not in group and "temperature_c" in attrs:
+            temp_c = _attr_float(attrs["temperature_c"], fail, "temperature_c")
+        if key not in group:
+            continue
+        if key == "reference":
+            reference = read_dataset(_checked_dataset(group, key, fail, "fiu"), fail, key)
+        else:
+            datasets[key] = _checked_dataset(group, key, fail, SAMPLE_DATASETS[key])
+    return GroupMeta(path, name, datasets, temp_c, {
+        "sensor_id": sensor_id, "sample_rate_hz": rate, "raw_units": raw_units,
+        "reference": reference, "source": str(path), **_optional_fields(attrs, fail, datasets)})
 
-    time = _dataset(group, "time", fail, "fiu")
-    raw = _dataset(group, "raw", fail, "fiub")
-    temperature = _dataset(group, "temperature", fail, "fiu") if "temperature" in group else None
-    if temperature is None and "temperature_c" in attrs:
-        temperature = np.asarray(_attr_float(attrs["temperature_c"], fail, "temperature_c"))
-    pose = _dataset(group, "pose", fail, "iuf") if "pose" in group else None
-    reference = _dataset(group, "reference", fail, "fiu") if "reference" in group else None
-    attitude = _dataset(group, "attitude", fail, "f") if "attitude" in group else None
 
+def _optional_fields(attrs: Mapping[str, Any], fail: Any, datasets: Mapping[str, Any]
+                     ) -> dict[str, Any]:
+    """B_D, scale_sign, g_local (from the site), full_scale, raw_dtype and the other attributes."""
     b_d = _attr_float(attrs.get("B_D", 0.0), fail, "B_D", allow_vector=True)
     sign = _attr_float(attrs.get("scale_sign", -1.0), fail, "scale_sign", allow_vector=True)
     opt = {}
@@ -122,33 +230,122 @@ def _read_group(path: Path, name: str, group: Any) -> Recording:
     if "latitude_deg" in opt and not -90 <= opt["latitude_deg"] <= 90:
         raise fail("latitude_deg", f"must lie in [-90, 90], got {opt['latitude_deg']}")
     g_local = resolve_g_local(opt.get("g_local"), opt.get("latitude_deg"), opt.get("height_m"))
+    raw = datasets["raw"]
     if raw.dtype.kind == "b":
         raise fail("raw", "must be numeric, found booleans")
-    raw_dtype = raw.dtype.name if raw.dtype.name in RAW_DTYPES else None
     extra = {
         k: (_attr_str(v) if _attr_str(v) is not None else np.asarray(v).tolist())
         for k, v in attrs.items()
         if k not in (*_REQUIRED_ATTRS, "B_D", "scale_sign", "temperature_c")
     }
-    return Recording(
-        name=name,
-        sensor_id=sensor_id,
-        sample_rate_hz=rate,
-        raw_units=raw_units,
-        time=time,
-        raw=raw,
-        temperature=temperature,
-        pose=pose,
-        reference=reference,
-        b_d=b_d,
-        g_local=g_local,
-        scale_sign=sign,
-        source=str(path),
-        attitude=attitude,
-        full_scale=opt.get("full_scale"),
-        attrs=extra,
-        raw_dtype=raw_dtype,
-    )
+    return {"b_d": b_d, "scale_sign": sign, "g_local": g_local,
+            "full_scale": opt.get("full_scale"), "attrs": extra,
+            "raw_dtype": raw.dtype.name if raw.dtype.name in RAW_DTYPES else None}
+
+
+def open_file(path: Path, **kwargs: Any) -> Any:
+    """``h5py.File(path, 'r')``, or a RecordingError saying why the file cannot be read.
+
+    Parameters
+    ----------
+    path : Path
+    **kwargs
+        Passed to :class:`h5py.File` (cache sizes).
+
+    Returns
+    -------
+    h5py.File
+    """
+    import h5py
+
+    if not path.exists():
+        raise RecordingError("no such file", file=path)
+    if path.is_dir():
+        raise RecordingError("is a folder, not a recording file", file=path)
+    try:
+        return h5py.File(path, "r", **kwargs)
+    except (OSError, ValueError) as exc:
+        text = str(exc)
+        if path.is_file() and path.stat().st_size == 0:
+            msg = "is empty (0 bytes), not a readable HDF5 file"
+        elif "truncated" in text:
+            msg = "is truncated: not a readable HDF5 file (an interrupted copy or write?)"
+        elif "signature" in text:
+            msg = "is not a readable HDF5 file (no HDF5 signature; a CSV file needs a .csv suffix)"
+        else:
+            msg = f"is not a readable HDF5 file ({text.split('(')[0].strip() or 'OSError'})"
+        raise RecordingError(msg, file=path) from None
+
+
+def recording_names(fh: Any, path: Path) -> list[str]:
+    """The names under ``/recordings`` of an open file, or a RecordingError.
+
+    Parameters
+    ----------
+    fh : h5py.File
+    path : Path
+        For the messages.
+
+    Returns
+    -------
+    list of str
+        In the file's (alphabetical) order.
+    """
+    import h5py
+
+    recs = fh.get("recordings")
+    if recs is None or not isinstance(recs, h5py.Group):
+        raise RecordingError("has no /recordings group", file=path)
+    names = list(recs.keys())
+    if not names:
+        raise RecordingError("has no recordings in /recordings", file=path)
+    return names
+
+
+def group_of(fh: Any, path: Path, name: str) -> Any:
+    """``/recordings/<name>`` of an open file, which must be a group."""
+    import h5py
+
+    group = fh["recordings"][name]
+    if not isinstance(group, h5py.Group):
+        raise RecordingError("must be a group", file=path, recording=_printable(name))
+    return group
+
+
+def iter_hdf5(path: str | os.PathLike[str]) -> Iterator[Recording]:
+    """The recordings of a contract HDF5 file, read whole one at a time, read-only.
+
+    Parameters
+    ----------
+    path
+
+    Yields
+    ------
+    Recording
+        In the file's (alphabetical) order.
+
+    Raises
+    ------
+    RecordingError
+        The file is missing, not HDF5, has no recordings, or a recording
+        breaks a rule of the contract.
+    """
+    p = Path(path)
+    with open_file(p) as fh:
+        try:
+            names = recording_names(fh, p)
+        except (OSError, KeyError, RuntimeError) as exc:
+            raise _damaged(p, exc) from None
+        for name in names:
+            try:
+                rec = read_group_meta(p, name, group_of(fh, p, name)).recording()
+            except (OSError, KeyError, RuntimeError) as exc:  # truncated or corrupt internals
+                raise _damaged(p, exc) from None
+            yield rec
+
+
+def _damaged(path: Path, exc: Exception) -> RecordingError:
+    return RecordingError(f"is damaged or truncated ({exc.__class__.__name__})", file=path)
 
 
 def read_hdf5(path: str | os.PathLike[str]) -> tuple[Recording, ...]:
@@ -170,45 +367,7 @@ def read_hdf5(path: str | os.PathLike[str]) -> tuple[Recording, ...]:
         The file is missing, not HDF5, has no recordings, or a recording
         breaks a rule of the contract.
     """
-    import h5py
-
-    p = Path(path)
-    if not p.exists():
-        raise RecordingError("no such file", file=p)
-    if p.is_dir():
-        raise RecordingError("is a folder, not a recording file", file=p)
-    try:
-        fh = h5py.File(p, "r")
-    except (OSError, ValueError) as exc:
-        text = str(exc)
-        if p.is_file() and p.stat().st_size == 0:
-            msg = "is empty (0 bytes), not a readable HDF5 file"
-        elif "truncated" in text:
-            msg = "is truncated: not a readable HDF5 file (an interrupted copy or write?)"
-        elif "signature" in text:
-            msg = "is not a readable HDF5 file (no HDF5 signature; a CSV file needs a .csv suffix)"
-        else:
-            msg = f"is not a readable HDF5 file ({text.split('(')[0].strip() or 'OSError'})"
-        raise RecordingError(msg, file=p) from None
-    with fh:
-        try:
-            recs = fh.get("recordings")
-            if recs is None or not isinstance(recs, h5py.Group):
-                raise RecordingError("has no /recordings group", file=p)
-            names = list(recs.keys())
-            if not names:
-                raise RecordingError("has no recordings in /recordings", file=p)
-            out = []
-            for name in names:
-                group = recs[name]
-                if not isinstance(group, h5py.Group):
-                    raise RecordingError("must be a group", file=p, recording=_printable(name))
-                out.append(_read_group(p, name, group))
-        except (OSError, KeyError, RuntimeError) as exc:  # truncated or corrupt internals
-            raise RecordingError(
-                f"is damaged or truncated ({exc.__class__.__name__})", file=p
-            ) from None
-    return tuple(out)
+    return tuple(iter_hdf5(path))
 
 
 def write_hdf5(

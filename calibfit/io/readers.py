@@ -1,30 +1,164 @@
-"""Read recording files of any supported format, chosen by suffix."""
+"""Read recording files of any supported format, chosen by suffix: whole, or as sources.
+
+:func:`read_recordings` returns the recordings in memory. :func:`open_sources`
+hands them out one at a time as :class:`~calibfit.io.chunks.RecordingSource` s,
+read whole (``streaming=False``) or, for HDF5, chunk by chunk
+(``streaming=True``; :func:`should_stream` chooses by size); the verbs run
+one body over either.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 from calibfit.core.errors import RecordingError
 from calibfit.core.recording import Recording
+from calibfit.io.chunks import Hdf5Source, MemorySource, RecordingSource
 
-__all__ = ["CSV_SUFFIXES", "HDF5_SUFFIXES", "read_recordings"]
+__all__ = [
+    "CSV_SUFFIXES",
+    "HDF5_SUFFIXES",
+    "STREAM_THRESHOLD",
+    "file_sha256",
+    "is_hdf5",
+    "open_sources",
+    "read_recordings",
+    "should_stream",
+]
 
 HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf", ".he5")
 CSV_SUFFIXES = (".csv", ".txt", ".tsv")
-
+#: Recordings with more samples than this are read chunk by chunk unless told otherwise.
+STREAM_THRESHOLD = 4_000_000
 
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 
 
-def _is_hdf5(path: Path) -> bool:
+def is_hdf5(path: Path) -> bool:
     """True when ``path`` is a readable file starting with the HDF5 signature."""
     try:
         with open(path, "rb") as fh:
             return fh.read(8) == _HDF5_MAGIC
     except OSError:
         return False
+
+
+_is_hdf5 = is_hdf5  # the name calibfit.app.batch imports
+
+
+def _is_csv(path: Path) -> bool:
+    return path.suffix.lower() in CSV_SUFFIXES and not is_hdf5(path)
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a file's bytes, hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def should_stream(inputs: Sequence[str | os.PathLike[str]], streaming: bool | None) -> bool:
+    """Whether to read HDF5 recordings chunk by chunk: as asked, or (None) by size.
+
+    Parameters
+    ----------
+    inputs : sequence of path
+    streaming : bool or None
+        True or False forces; None streams when any recording of an HDF5
+        input has more than :data:`STREAM_THRESHOLD` samples.
+
+    Returns
+    -------
+    bool
+    """
+    if streaming is not None:
+        return bool(streaming)
+    import h5py
+
+    for p in inputs:
+        if not is_hdf5(Path(p)):
+            continue
+        try:
+            with h5py.File(p, "r") as fh:
+                for g in fh["recordings"].values():
+                    t = g.get("time")
+                    if t is not None and t.shape and t.shape[0] > STREAM_THRESHOLD:
+                        return True
+        except (OSError, KeyError, ValueError, AttributeError, TypeError):
+            continue  # the reader reports what is wrong
+    return False
+
+
+def _hdf5_sources(path: Path, streaming: bool, chunk_samples: int | None
+                  ) -> Iterator[RecordingSource]:
+    if not streaming:
+        from calibfit.io.hdf5 import iter_hdf5
+
+        for rec in iter_hdf5(path):
+            yield MemorySource(rec)
+        return
+    from calibfit.io.hdf5 import open_file, recording_names
+
+    with open_file(path) as fh:
+        names = recording_names(fh, path)
+    for name in names:
+        yield Hdf5Source.open(path, name, default_chunk=chunk_samples)
+
+
+def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], *,
+                 streaming: bool = False, chunk_samples: int | None = None
+                 ) -> Iterator[RecordingSource]:
+    """The recordings of one or more files, one at a time, in order.
+
+    Parameters
+    ----------
+    paths
+        One path or several, as for :func:`read_recordings`.
+    streaming : bool
+        HDF5 recordings chunk by chunk (:class:`~calibfit.io.chunks.Hdf5Source`)
+        instead of whole; CSV files are always read whole.
+    chunk_samples : int, optional
+        Samples per chunk when streaming.
+
+    Yields
+    ------
+    RecordingSource
+        A file is opened when its first recording is asked for; the check
+        that two files do not hold the same recording runs when the next
+        file is.
+
+    Raises
+    ------
+    RecordingError
+        A file is unreadable or breaks the contract; two recordings of
+        different files share a name and a sensor (ambiguous).
+    """
+    if isinstance(paths, str | os.PathLike):
+        paths = [paths]
+    seen: dict[tuple[str, str], str] = {}
+    for p in paths:
+        path = Path(p)
+        if _is_csv(path):
+            from calibfit.io.csv import read_csv
+
+            sources: Iterable[RecordingSource] = [MemorySource(r) for r in read_csv(path)]
+        else:
+            sources = _hdf5_sources(path, streaming, chunk_samples)
+        names = []
+        for src in sources:
+            names.append((src.header.sensor_id, src.header.name))
+            yield src
+        for key in names:
+            if key in seen and seen[key] != str(path):
+                raise RecordingError(
+                    f"has the same name and sensor as a recording of {seen[key]}; rename one",
+                    file=path, recording=key[1])
+            seen[key] = str(path)
 
 
 def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]]) -> tuple[
@@ -51,28 +185,4 @@ def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[s
         A file is unreadable or breaks the contract; two recordings of
         different files share a name and a sensor (ambiguous).
     """
-    from calibfit.io.hdf5 import read_hdf5
-
-    if isinstance(paths, str | os.PathLike):
-        paths = [paths]
-    out: list[Recording] = []
-    seen: dict[tuple[str, str], str] = {}
-    for p in paths:
-        path = Path(p)
-        if path.suffix.lower() in CSV_SUFFIXES and not _is_hdf5(path):
-            from calibfit.io.csv import read_csv
-
-            recs = read_csv(path)
-        else:
-            recs = read_hdf5(path)
-        for r in recs:
-            key = (r.sensor_id, r.name)
-            if key in seen and seen[key] != str(path):
-                raise RecordingError(
-                    f"has the same name and sensor as a recording of {seen[key]}; rename one",
-                    file=path,
-                    recording=r.name,
-                )
-            seen[key] = str(path)
-        out.extend(recs)
-    return tuple(out)
+    return tuple(s.recording for s in open_sources(paths) if isinstance(s, MemorySource))

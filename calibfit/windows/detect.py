@@ -24,31 +24,49 @@ forever"), and are never merged across a non-static blip: two holds at the
 same orientation separated by a tap stay two windows. Runs shorter than
 ``min_duration_s`` are dropped.
 
-Everything is vectorised: moving sums come from cumulative sums taken
-block by block (so their rounding error does not grow with the length of
-the recording), O(N) in time and memory.
+Detection is a reduction over the recording's chunks (a recording in memory
+is one chunk): one pass for the noise level (two for the quantile), one to
+find the runs, each chunk extended by the few samples the moving window
+needs (:mod:`calibfit.windows.moving`), so memory stays bounded by the chunk
+size and the numbers do not depend on it. Moving sums come from cumulative
+sums taken block by block (so their rounding error does not grow with the
+length of the recording), O(N) in time.
 """
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from calibfit.core.errors import CalibfitError, CalibfitWarning
-from calibfit.core.recording import Recording
+from calibfit.core.options import WindowOptions
+from calibfit.core.recording import Recording, RecordingHeader, saturated_samples
+from calibfit.io.chunks import MemorySource, RecordingSource, drain
+from calibfit.windows.match import WindowMatch, labelled_ranges, match_windows
+from calibfit.windows.moving import moving_variance
+from calibfit.windows.noise import NoiseEstimate, chi2_factor, detector_error, estimate_noise
+from calibfit.windows.pieces import Pieces
+from calibfit.windows.runs import RangeSink, static_pass
+from calibfit.windows.static import ResolutionSteps, StaticWindow, build_windows
+from calibfit.windows.summary import WindowSummary
 
 __all__ = [
     "AUTO_THRESHOLD",
+    "DEFAULT_SWEEP",
     "Detection",
+    "DetectorOptions",
     "SweepPoint",
+    "SweepScore",
     "WindowMatch",
+    "analyse_source",
     "analyse_static",
     "detect_static",
+    "detected_summaries",
     "labelled_ranges",
     "match_windows",
     "moving_variance",
@@ -60,7 +78,11 @@ AUTO_THRESHOLD = 5.0
 #: Thresholds tried by ``threshold="sweep"`` unless ``sweep_thresholds`` is given.
 DEFAULT_SWEEP = (2.0, 3.0, 4.0, 5.0, 7.0, 10.0, 15.0, 25.0, 40.0)
 _MIN_WINDOW_SAMPLES = 5
-_BLOCK = 4096
+
+#: Scores the windows one threshold of the sweep finds: (χ²/dof, norm residual RMS in mg),
+#: (inf, NaN) when they cannot be fitted. :func:`calibfit.fit.sweep.tumble_score` is the
+#: unknown-orientation tumble fit's.
+SweepScore = Callable[[Sequence[StaticWindow]], tuple[float, float]]
 
 
 @dataclass(frozen=True)
@@ -119,251 +141,197 @@ class Detection:
 
 
 @dataclass(frozen=True)
-class WindowMatch:
-    """Agreement of detected windows with labelled ones (:func:`match_windows`).
+class DetectorOptions:
+    """The options of :func:`analyse_static` (``WindowOptions.detector`` in a fit).
 
-    Attributes
-    ----------
-    n_detected, n_labelled : int
-    iou : ndarray, shape (L,)
-        Per labelled window, the best intersection-over-union with one detected window.
-    hits : ndarray of int, shape (L,)
-        Per labelled window, the number of detected windows overlapping it.
-    merged : int
-        Detected windows that overlap two or more labelled windows (wrongly merged).
-    precision : float
-        Fraction of detected samples inside some labelled window.
-    coverage : float
-        Fraction of labelled samples inside some detected window.
+    See :func:`analyse_static` for each.
     """
 
-    n_detected: int
-    n_labelled: int
-    iou: NDArray[np.float64]
-    hits: NDArray[np.int64]
-    merged: int
-    precision: float
-    coverage: float
+    window_s: float = 0.5
+    threshold: float | str = "auto"
+    min_duration_s: float = 0.5
+    noise_from: str = "auto"
+    initial_s: float | None = None
+    noise_quantile: float = 0.1
+    noise_sd: float | Sequence[float] | None = None
+    drift_sigma: float | None = 4.0
+    sweep_thresholds: Sequence[float] | None = None
+    window_options: WindowOptions | None = None
 
-    @property
-    def found_fraction(self) -> float:
-        """Fraction of labelled windows overlapped by at least one detected window."""
-        return float(np.mean(self.hits > 0)) if self.n_labelled else 1.0
+    @classmethod
+    def of(cls, options: WindowOptions) -> DetectorOptions:
+        """``options.detector``, trimming by ``options``; TypeError on an unknown option."""
+        unknown = set(options.detector) - {f.name for f in fields(cls)}
+        if unknown:
+            raise TypeError(f"unknown detector option(s) {sorted(unknown)}")
+        return cls(**{"window_options": options, **options.detector})
 
-    @property
-    def mean_iou(self) -> float:
-        """Mean of :attr:`iou` (1 when nothing is labelled)."""
-        return float(np.mean(self.iou)) if self.n_labelled else 1.0
+    def check(self, header: RecordingHeader) -> None:
+        """Refuse a bad option with a CalibfitError naming the recording and the option."""
+        def fail(fld: str, msg: str) -> CalibfitError:
+            return detector_error(header, fld, msg)
 
+        if not (np.isfinite(self.window_s) and self.window_s > 0):
+            raise fail("window_s", f"must be a positive number of seconds, got {self.window_s!r}")
+        if not (np.isfinite(self.min_duration_s) and self.min_duration_s >= 0):
+            raise fail("min_duration_s", f"must be ≥ 0 seconds, got {self.min_duration_s!r}")
+        if not 0 < self.noise_quantile <= 0.5:
+            raise fail("noise_quantile", f"must be in (0, 0.5], got {self.noise_quantile!r}")
+        if self.drift_sigma is not None and not self.drift_sigma > 0:
+            raise fail("drift_sigma", f"must be positive or None, got {self.drift_sigma!r}")
+        if self.noise_from not in ("auto", "initial", "quantile"):
+            raise fail("noise_from",
+                       f"must be 'auto', 'initial' or 'quantile', got {self.noise_from!r}")
+        if isinstance(self.threshold, str):
+            if self.threshold not in ("auto", "sweep"):
+                raise fail("threshold",
+                           f"must be a number, 'auto' or 'sweep', got {self.threshold!r}")
+        elif not (np.isfinite(self.threshold) and self.threshold > 1.0):
+            raise fail("threshold", "must be above 1 (a multiple of the noise variance), "
+                       f"got {self.threshold!r}")
 
-def _fail(rec: Recording, fld: str, msg: str) -> CalibfitError:
-    return CalibfitError(msg, file=rec.source or None, recording=rec.name, field=f"detector.{fld}")
+    def window_samples(self, rate_hz: float) -> int:
+        """Samples in the moving window (at least 5)."""
+        return max(_MIN_WINDOW_SAMPLES, round(self.window_s * rate_hz))
 
+    def noise_source(self, header: RecordingHeader) -> str:
+        """'given', 'initial' or 'quantile', as ``noise_from='auto'`` resolves for the recording."""
+        if self.noise_sd is not None:
+            return "given"
+        if self.noise_from == "auto":
+            has_init = self.initial_s is not None or "initialization_time_s" in header.attrs
+            return "initial" if has_init else "quantile"
+        return self.noise_from
 
-def _segments(
-    time: NDArray[np.float64], rate: float
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Starts and stops of the gap-free segments (a step above 1.5 nominal steps is a gap)."""
-    gaps = np.flatnonzero(np.diff(time) > 1.5 / rate) + 1
-    starts = np.concatenate([[0], gaps]).astype(np.int64)
-    stops = np.concatenate([gaps, [time.size]]).astype(np.int64)
-    return starts, stops
-
-
-def _window_starts(
-    n: int, w: int, starts: NDArray[np.int64], stops: NDArray[np.int64]
-) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_]]:
-    """The w-window of every sample and which windows lie inside one segment.
-
-    Returns
-    -------
-    a : ndarray of int, shape (N,)
-        First sample of the window of each sample: centred, shifted to stay
-        inside the sample's segment (0 when the segment is shorter than w).
-    valid : ndarray of bool, shape (N,)
-        The sample's segment holds at least w samples.
-    start_ok : ndarray of bool, shape (N − w + 1,)
-        The window starting at each sample lies inside one segment.
-    """
-    seg = np.repeat(np.arange(starts.size), stops - starts)
-    s0, s1 = starts[seg], stops[seg]
-    a = np.arange(n, dtype=np.int64) - w // 2
-    a = np.minimum(np.maximum(a, s0), s1 - w)
-    valid = (s1 - s0) >= w
-    start_ok = seg[: max(n - w + 1, 0)] == seg[w - 1 :]
-    return np.where(valid, a, 0), valid, start_ok
-
-
-def _start_sums(y: NDArray[np.float64], w: int) -> NDArray[np.float64]:
-    """``sum(y[a : a + w])`` for every start a = 0 … N − w, from block-restarted prefix sums.
-
-    Restarting the prefix sum every block keeps it small, so the rounding
-    error of a window sum does not grow with the recording's length (a plain
-    ``cumsum`` of 10⁷ squared counts loses several digits).
-    """
-    n = y.size
-    blk = max(_BLOCK, 1 << int(np.ceil(np.log2(max(w, 2)))))
-    nb = n // blk + 1
-    excl = np.zeros(nb * blk)
-    excl[1 : n + 1] = y
-    excl[::blk] = 0.0  # each block's prefix starts at 0
-    ex2 = excl.reshape(nb, blk)
-    np.cumsum(ex2, axis=1, out=ex2)
-    # excl[i] = sum of y from the start of i's block up to i (exclusive); block totals:
-    total = ex2[:, -1].copy()
-    last = np.arange(nb) * blk + blk - 1
-    last = last[last < n]
-    total[: last.size] += y[last]
-    out = excl[w : n + 1] - excl[: n - w + 1]
-    # windows that end in the next block (w ≤ blk, so at most one boundary)
-    first = np.arange(1, nb) * blk - w  # first start whose window reaches past block k
-    for k, f in enumerate(first):
-        lo, hi = max(f, 0), min(f + w, n - w + 1)
-        if lo < hi:
-            out[lo:hi] += total[k]
-    return out
+    def initial_length(self, header: RecordingHeader) -> float | None:
+        """Seconds of initial stillness: ``initial_s``, else the recording's attribute."""
+        length = self.initial_s if self.initial_s is not None else \
+            header.attrs.get("initialization_time_s")
+        return None if length is None else float(length)
 
 
-def _start_variance(xj: NDArray[np.float64], w: int) -> NDArray[np.float64]:
-    """Population variance of every w-window of one axis, by start sample."""
-    y = xj - xj[0]  # smaller numbers, smaller rounding
-    m = _start_sums(y, w) / w
-    v = _start_sums(y * y, w) / w - m * m
-    return np.maximum(v, 0.0)
+def _threshold(source: RecordingSource, det: DetectorOptions, w: int, noise: NoiseEstimate,
+               score: SweepScore | None) -> tuple[float, tuple[SweepPoint, ...]]:
+    if det.threshold == "sweep":
+        return _sweep(source, det, w, noise, score)
+    if det.threshold == "auto":
+        return max(AUTO_THRESHOLD, chi2_factor(1.0 - 1e-6, 3 * (w - 1))), ()
+    return float(det.threshold), ()
 
 
-def moving_variance(
-    x: ArrayLike, window: int, time: ArrayLike | None = None, rate_hz: float | None = None
-) -> NDArray[np.float64]:
-    """Per-axis variance over a ``window``-sample window around each sample.
+def _sweep(source: RecordingSource, det: DetectorOptions, w: int, noise: NoiseEstimate,
+           score: SweepScore | None) -> tuple[float, tuple[SweepPoint, ...]]:
+    """Detect at each threshold, score the windows (a tumble fit), keep the best χ²/dof."""
+    hdr = source.header
+    if score is None:
+        raise detector_error(hdr, "threshold", "'sweep' scores each threshold with a fit of "
+                             "its windows; pass score=calibfit.fit.sweep.tumble_score")
+    wopts = det.window_options or WindowOptions()
+    points = []
+    for tau in sorted(float(t) for t in det.sweep_thresholds or DEFAULT_SWEEP):
+        pieces = Pieces(source, wopts, min_raw_s=det.min_duration_s)
+        static_pass(source, w, noise, tau, det.drift_sigma, pieces)
+        wins = build_windows(pieces.finish(), hdr, wopts.n_batches, ResolutionSteps(source))
+        chi2_dof, rms = score(wins)
+        points.append(SweepPoint(tau, len(wins), chi2_dof, rms))
+    best = min(points, key=lambda p: (p.chi2_per_dof, -p.threshold))
+    if not np.isfinite(best.chi2_per_dof):
+        warnings.warn(
+            f"{hdr.label}: no threshold of the sweep gave a tumble fit (too few windows); "
+            f"using {AUTO_THRESHOLD:g}", CalibfitWarning, stacklevel=3,
+        )
+        return AUTO_THRESHOLD, tuple(points)
+    return best.threshold, tuple(points)
 
-    The window is centred on the sample and shifted to stay inside the
-    sample's gap-free segment; samples of a segment shorter than the window
-    get NaN.
+
+def _warn_doubtful(header: RecordingHeader, source: str, frac: float, q: float) -> None:
+    if source == "quantile" and frac < 2 * q:
+        warnings.warn(
+            f"{header.label}: only {100 * frac:.0f} % of the samples look static, so the noise "
+            f"estimate (the {q:g} quantile of the moving variance) is doubtful; "
+            "give noise_sd or an initial still period (initial_s)",
+            CalibfitWarning, stacklevel=3,
+        )
+
+
+def _noise(source: RecordingSource, det: DetectorOptions) -> tuple[int, NoiseEstimate | None]:
+    """The moving window's length and the noise (None: no segment holds a window)."""
+    hdr = source.header
+    det.check(hdr)
+    w = det.window_samples(hdr.sample_rate_hz)
+    if hdr.n_samples < w:
+        return w, None
+    src = det.noise_source(hdr)
+    return w, estimate_noise(source, w, src, det.initial_length(hdr), det.noise_quantile,
+                             det.noise_sd)
+
+
+def analyse_source(source: RecordingSource, det: DetectorOptions, *,
+                   keep_statistic: bool = True, score: SweepScore | None = None) -> Detection:
+    """:func:`analyse_static` over a recording's chunks.
 
     Parameters
     ----------
-    x : array_like, shape (N,) or (N, k)
-    window : int
-        Samples per window (≥ 2).
-    time : array_like, shape (N,), optional
-        Sample times; with ``rate_hz``, windows never cross a gap.
-    rate_hz : float, optional
-        Nominal rate (a gap is a step above 1.5 nominal steps).
+    source : RecordingSource
+    det : DetectorOptions
+    keep_statistic : bool
+        Keep ``s`` of every sample in the result (memory ∝ N).
+    score : SweepScore, optional
+        Needed by ``threshold='sweep'``.
 
     Returns
     -------
-    ndarray, same shape as ``x``
-        Population variance (divisor ``window``).
+    Detection
     """
-    arr = np.asarray(x, dtype=float)
-    flat = arr.reshape(arr.shape[0], -1)
-    n = flat.shape[0]
-    w = int(window)
-    if w < 2:
-        raise ValueError(f"window must be at least 2 samples, got {window}")
-    out = np.full(flat.shape, np.nan)
-    if n < w:
-        return out.reshape(arr.shape)
-    if time is not None and rate_hz is not None:
-        starts, stops = _segments(np.asarray(time, dtype=float), float(rate_hz))
-    else:
-        starts, stops = np.array([0]), np.array([n])
-    a, valid, _ = _window_starts(n, w, starts, stops)
-    for j in range(flat.shape[1]):
-        out[:, j] = np.where(valid, _start_variance(flat[:, j], w)[a], np.nan)
-    return out.reshape(arr.shape)
+    hdr = source.header
+    n = hdr.n_samples
+    w, noise = _noise(source, det)
+    if noise is None:
+        if n < w:
+            drain([source])  # its samples are checked all the same
+        return Detection((), float("nan"), np.full(3, np.nan), "none", w, np.full(n, np.inf),
+                         0.0)
+    tau, sweep = _threshold(source, det, w, noise, score)
+    ranges = RangeSink(det.min_duration_s)
+    n_static, _, stat = static_pass(source, w, noise, tau, det.drift_sigma, ranges,
+                                    keep_statistic)
+    frac = n_static / n
+    _warn_doubtful(hdr, noise.source, frac, det.noise_quantile)
+    return Detection(tuple(ranges.ranges), float(tau), np.sqrt(noise.var), noise.source, w,
+                     np.zeros(0) if stat is None else stat, frac, sweep)
 
 
-def _quant_floor(xj: NDArray[np.float64]) -> float:
-    """Variance of quantisation: (smallest step)²/12, so a quiet axis never divides by 0."""
-    d = np.abs(np.diff(xj))
-    d = d[d > 0]
-    return float(d.min()) ** 2 / 12.0 if d.size else 1e-300
+def detected_summaries(source: RecordingSource, options: WindowOptions, *,
+                       score: SweepScore | None = None, buffer_samples: int | None = None
+                       ) -> tuple[list[WindowSummary], int]:
+    """The detected static runs of a recording, trimmed and summarised as windows.
 
+    Parameters
+    ----------
+    source : RecordingSource
+    options : WindowOptions
+        ``options.detector`` are the options of :func:`analyse_static`.
+    score : SweepScore, optional
+        Needed by ``threshold='sweep'``.
+    buffer_samples : int, optional
+        See :class:`calibfit.windows.pieces.Pieces`.
 
-def _chi2_factor(q: float, dof: int) -> float:
-    """q-quantile of χ²(dof)/dof: the expected ratio of that quantile of a variance to σ²."""
-    from calibfit.core import stats as stats
-
-    return float(stats.chi2_ppf(q, dof) / dof)
-
-
-def _parse_noise_sd(rec: Recording, noise_sd: Any) -> NDArray[np.float64]:
-    sd = np.asarray(noise_sd, dtype=float)
-    if sd.ndim == 0:
-        sd = np.full(3, float(sd))
-    if sd.shape != (3,) or not np.all(np.isfinite(sd)) or np.any(sd <= 0):
-        raise _fail(rec, "noise_sd", f"must be one positive number or three, got {noise_sd!r}")
-    return sd
-
-
-def _initial_starts(rec: Recording, initial_s: float, w: int) -> NDArray[np.bool_]:
-    """Window starts whose window lies inside the first ``initial_s`` seconds (first segment)."""
-    _, stops = _segments(rec.time, rec.sample_rate_hz)
-    end = int(np.searchsorted(rec.time, rec.time[0] + initial_s, side="left"))
-    end = min(end, int(stops[0]))
-    return np.arange(rec.n_samples - w + 1) + w <= end
-
-
-def _static_runs(
-    mask: NDArray[np.bool_], seg_starts: NDArray[np.int64]
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Runs of True, broken at every segment start."""
-    m = mask.astype(np.int8)
-    brk = np.zeros(mask.size, dtype=bool)
-    brk[seg_starts] = True
-    prev = np.concatenate([[0], m[:-1]])
-    begin = (m == 1) & ((prev == 0) | brk)
-    nxt = np.concatenate([m[1:], [0]])
-    nbrk = np.concatenate([brk[1:], [True]])
-    end = (m == 1) & ((nxt == 0) | nbrk)
-    return np.flatnonzero(begin), np.flatnonzero(end) + 1
-
-
-def _split_drift(
-    x: NDArray[np.float64], a: int, b: int, w: int, tol: NDArray[np.float64]
-) -> list[tuple[int, int]]:
-    """Cut [a, b) where a block mean departs from the piece's first block mean by > tol."""
-    nb = (b - a) // w
-    if nb < 2:
-        return [(a, b)]
-    means = x[a : a + nb * w].reshape(nb, w, 3).mean(axis=1)
-    pieces = []
-    k0 = 0
-    while k0 < nb:
-        dev = np.abs(means[k0 + 1 :] - means[k0]) > tol
-        bad = np.flatnonzero(dev.any(axis=1))
-        if bad.size == 0:
-            pieces.append((a + k0 * w, b))
-            break
-        k1 = k0 + 1 + int(bad[0])
-        pieces.append((a + k0 * w, a + k1 * w))
-        k0 = k1
-    return pieces
-
-
-def _ranges_at(
-    rec: Recording,
-    stat: NDArray[np.float64],
-    threshold: float,
-    w: int,
-    noise_sd: NDArray[np.float64],
-    min_duration_s: float,
-    drift_sigma: float | None,
-) -> list[tuple[int, int]]:
-    seg_starts, _ = _segments(rec.time, rec.sample_rate_hz)
-    begin, end = _static_runs(stat < threshold, seg_starts)
-    t = rec.time
-    out: list[tuple[int, int]] = []
-    for a, b in zip(begin.tolist(), end.tolist(), strict=True):
-        if t[b - 1] - t[a] < min_duration_s:
-            continue
-        pieces = [(a, b)]
-        if drift_sigma is not None:
-            pieces = _split_drift(rec.raw, a, b, w, drift_sigma * noise_sd)
-        out.extend((p, q) for p, q in pieces if t[q - 1] - t[p] >= min_duration_s)
-    return out
+    Returns
+    -------
+    summaries : list of WindowSummary
+    n_saturated : int
+    """
+    det = DetectorOptions.of(options)
+    hdr = source.header
+    w, noise = _noise(source, det)
+    if noise is None:
+        n_sat = sum(int(saturated_samples(c.raw, hdr).sum()) for c in source.chunks())
+        return [], n_sat
+    tau, _ = _threshold(source, det, w, noise, score)
+    pieces = Pieces(source, options, buffer_samples, min_raw_s=det.min_duration_s)
+    n_static, n_sat, _ = static_pass(source, w, noise, tau, det.drift_sigma, pieces)
+    _warn_doubtful(hdr, noise.source, n_static / hdr.n_samples, det.noise_quantile)
+    return pieces.finish(), n_sat
 
 
 def analyse_static(
@@ -379,6 +347,7 @@ def analyse_static(
     drift_sigma: float | None = 4.0,
     sweep_thresholds: Sequence[float] | None = None,
     window_options: Any = None,
+    score: SweepScore | None = None,
 ) -> Detection:
     """Find the static runs of a recording, and say how.
 
@@ -419,6 +388,9 @@ def analyse_static(
         Thresholds for the sweep (default :data:`DEFAULT_SWEEP`).
     window_options : calibfit.windows.static.WindowOptions, optional
         Trimming used to score the sweep (default ``WindowOptions()``).
+    score : SweepScore, optional
+        Scores the windows of each threshold of the sweep; ``threshold='sweep'``
+        needs it (:func:`calibfit.fit.sweep.tumble_score`).
 
     Returns
     -------
@@ -429,138 +401,14 @@ def analyse_static(
     CalibfitError
         A bad option (the message names the recording and the option).
     """
-    rate = rec.sample_rate_hz
-    if not (np.isfinite(window_s) and window_s > 0):
-        raise _fail(rec, "window_s", f"must be a positive number of seconds, got {window_s!r}")
-    if not (np.isfinite(min_duration_s) and min_duration_s >= 0):
-        raise _fail(rec, "min_duration_s", f"must be ≥ 0 seconds, got {min_duration_s!r}")
-    if not 0 < noise_quantile <= 0.5:
-        raise _fail(rec, "noise_quantile", f"must be in (0, 0.5], got {noise_quantile!r}")
-    if drift_sigma is not None and not drift_sigma > 0:
-        raise _fail(rec, "drift_sigma", f"must be positive or None, got {drift_sigma!r}")
-    if noise_from not in ("auto", "initial", "quantile"):
-        raise _fail(rec, "noise_from",
-                    f"must be 'auto', 'initial' or 'quantile', got {noise_from!r}")
-    if isinstance(threshold, str):
-        if threshold not in ("auto", "sweep"):
-            raise _fail(rec, "threshold", f"must be a number, 'auto' or 'sweep', got {threshold!r}")
-    elif not (np.isfinite(threshold) and threshold > 1.0):
-        raise _fail(rec, "threshold", f"must be above 1 (a multiple of the noise variance), "
-                    f"got {threshold!r}")
-    w = max(_MIN_WINDOW_SAMPLES, round(window_s * rate))
-    n = rec.n_samples
-    starts, stops = _segments(rec.time, rate)
-    if n < w:
-        return Detection((), float("nan"), np.full(3, np.nan), "none", w, np.full(n, np.inf), 0.0)
-    a, valid, start_ok = _window_starts(n, w, starts, stops)
-    if not valid.any():
-        return Detection((), float("nan"), np.full(3, np.nan), "none", w, np.full(n, np.inf), 0.0)
-
-    if noise_sd is not None:
-        source = "given"
-    elif noise_from == "auto":
-        has_init = initial_s is not None or "initialization_time_s" in rec.attrs
-        source = "initial" if has_init else "quantile"
-    else:
-        source = noise_from
-    init = None
-    if source == "initial":
-        length = initial_s if initial_s is not None else rec.attrs.get("initialization_time_s")
-        if length is None or not float(length) > 0:
-            raise _fail(rec, "initial_s", "noise_from='initial' needs initial_s (seconds of "
-                        "initial stillness) or an initialization_time_s attribute")
-        init = _initial_starts(rec, float(length), w) & start_ok
-        if not init.any():
-            raise _fail(rec, "initial_s", f"the initial period ({float(length):g} s) is shorter "
-                        f"than one window ({w / rate:g} s)")
-
-    sd = np.empty(3)
-    stat_start = np.zeros(n - w + 1)
-    if source == "given":
-        sd[:] = _parse_noise_sd(rec, noise_sd)
-    for j in range(3):
-        xj = rec.raw[:, j]
-        v = _start_variance(xj, w)
-        if source == "initial":
-            var = np.median(v[init]) / _chi2_factor(0.5, w - 1)
-        elif source == "quantile":
-            var = np.quantile(v[start_ok], noise_quantile) / _chi2_factor(noise_quantile, w - 1)
-        else:
-            var = sd[j] ** 2
-        var = max(float(var), _quant_floor(xj))
-        sd[j] = np.sqrt(var)
-        v /= 3.0 * var
-        stat_start += v
-    stat = np.where(valid, stat_start[a], np.inf)
-
-    sweep: tuple[SweepPoint, ...] = ()
-    if threshold == "sweep":
-        tau, sweep = _sweep(rec, stat, w, sd, min_duration_s, drift_sigma,
-                            sweep_thresholds or DEFAULT_SWEEP, window_options)
-    elif threshold == "auto":
-        white = _chi2_factor(1.0 - 1e-6, 3 * (w - 1))
-        tau = max(AUTO_THRESHOLD, white)
-    else:
-        tau = float(threshold)
-    frac = float(np.mean(stat < tau))
-    if source == "quantile" and frac < 2 * noise_quantile:
-        warnings.warn(
-            f"{rec.label}: only {100 * frac:.0f} % of the samples look static, so the noise "
-            f"estimate (the {noise_quantile:g} quantile of the moving variance) is doubtful; "
-            "give noise_sd or an initial still period (initial_s)",
-            CalibfitWarning, stacklevel=2,
-        )
-    ranges = _ranges_at(rec, stat, tau, w, sd, min_duration_s, drift_sigma)
-    return Detection(tuple(ranges), float(tau), sd, source, w, stat, frac, sweep)
-
-
-def _sweep(
-    rec: Recording,
-    stat: NDArray[np.float64],
-    w: int,
-    sd: NDArray[np.float64],
-    min_duration_s: float,
-    drift_sigma: float | None,
-    taus: Sequence[float],
-    window_options: Any,
-) -> tuple[float, tuple[SweepPoint, ...]]:
-    """Detect at each threshold, fit the unknown-orientation tumble, keep the best χ²/dof."""
-    from calibfit.core.errors import IdentifiabilityError
-    from calibfit.fit.tumble import TumbleOptions, fit_tumble
-    from calibfit.windows.static import WindowOptions, windows_from_ranges
-
-    wopts = window_options or WindowOptions()
-    topts = TumbleOptions(orientation="unknown", drop_outliers=False, scale_covariance=False)
-    points = []
-    for tau in sorted(float(t) for t in taus):
-        ranges = _ranges_at(rec, stat, tau, w, sd, min_duration_s, drift_sigma)
-        wins = windows_from_ranges(rec, ranges, wopts)
-        score, rms = float("inf"), float("nan")
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                fit = fit_tumble(wins, topts)
-            if fit.dof >= 3 and fit.converged:
-                score = fit.chi2 / fit.dof
-                rms = float(np.sqrt(np.mean(fit.norm_residual_mg**2)))
-        except IdentifiabilityError:
-            pass
-        points.append(SweepPoint(tau, len(wins), score, rms))
-    best = min(points, key=lambda p: (p.chi2_per_dof, -p.threshold))
-    if not np.isfinite(best.chi2_per_dof):
-        warnings.warn(
-            f"{rec.label}: no threshold of the sweep gave a tumble fit (too few windows); "
-            f"using {AUTO_THRESHOLD:g}", CalibfitWarning, stacklevel=3,
-        )
-        return AUTO_THRESHOLD, tuple(points)
-    return best.threshold, tuple(points)
+    det = DetectorOptions(window_s, threshold, min_duration_s, noise_from, initial_s,
+                          noise_quantile, noise_sd, drift_sigma, sweep_thresholds,
+                          window_options)
+    return analyse_source(MemorySource(rec), det, score=score)
 
 
 def detect_static(rec: Recording, **options: Any) -> list[tuple[int, int]]:
     """Static sample ranges of ``rec`` (half-open, before trimming).
-
-    This is what :func:`calibfit.windows.static.find_windows` calls with
-    ``WindowOptions.detector`` as keyword arguments.
 
     Parameters
     ----------
@@ -576,54 +424,3 @@ def detect_static(rec: Recording, **options: Any) -> list[tuple[int, int]]:
     list of (int, int)
     """
     return list(analyse_static(rec, **options).ranges)
-
-
-def labelled_ranges(rec: Recording) -> list[tuple[int, int]]:
-    """The contiguous runs of one pose label, as (start, stop) sample ranges.
-
-    Parameters
-    ----------
-    rec : Recording
-        Must have ``pose``.
-
-    Returns
-    -------
-    list of (int, int)
-    """
-    from calibfit.windows.static import label_runs
-
-    if rec.pose is None:
-        raise _fail(rec, "pose", "has no pose labels to compare with")
-    return [(a, b) for _, a, b in label_runs(rec.pose)]
-
-
-def match_windows(
-    detected: Sequence[tuple[int, int]], labelled: Sequence[tuple[int, int]]
-) -> WindowMatch:
-    """How well detected windows agree with labelled ones.
-
-    Parameters
-    ----------
-    detected, labelled : sequence of (start, stop)
-        Half-open sample ranges; each list without overlaps.
-
-    Returns
-    -------
-    WindowMatch
-    """
-    d = np.asarray(detected, dtype=np.int64).reshape(-1, 2)
-    lab = np.asarray(labelled, dtype=np.int64).reshape(-1, 2)
-    inter = np.maximum(
-        0, np.minimum(d[:, None, 1], lab[None, :, 1]) - np.maximum(d[:, None, 0], lab[None, :, 0])
-    )  # (D, L)
-    len_d = d[:, 1] - d[:, 0]
-    len_l = lab[:, 1] - lab[:, 0]
-    union = len_d[:, None] + len_l[None, :] - inter
-    iou = np.where(union > 0, inter / np.maximum(union, 1), 0.0)
-    best = iou.max(axis=0) if d.shape[0] else np.zeros(lab.shape[0])
-    hits = (inter > 0).sum(axis=0)
-    merged = int(np.sum((inter > 0).sum(axis=1) >= 2))
-    precision = float(inter.sum() / len_d.sum()) if len_d.sum() else 1.0
-    coverage = float(inter.sum() / len_l.sum()) if len_l.sum() else 1.0
-    return WindowMatch(int(d.shape[0]), int(lab.shape[0]), best, hits.astype(np.int64), merged,
-                       precision, coverage)

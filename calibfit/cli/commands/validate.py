@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         AcceptanceLimits,
         check_units,
         format_validation,
+        validate_files,
         validate_recordings,
     )
     from calibfit.core.options import WindowOptions
@@ -79,15 +80,17 @@ def run(args: argparse.Namespace) -> int:
                             field="--nominal")
     cal = read_coefficients(args.coeffs)
     nominal = read_coefficients(args.nominal) if args.nominal else None
-    recs = read_recordings(args.inputs)
+    # the drift check needs the samples in memory; validation alone reads long files in chunks
+    recs = read_recordings(args.inputs) if args.attitude is not None else ()
     opts = WindowOptions(trim_s=args.trim, min_duration_s=args.min_duration,
                          detect=True if args.detect else None)
     limits = AcceptanceLimits(max_norm_mg=args.max_norm_mg,
                               max_reference_mg=args.max_reference_mg,
                               noise_factor=args.noise_factor)
-    result = validate_recordings(cal, recs, window_options=opts, limits=limits,
-                                 coeffs_file=args.coeffs,
-                                 temperature_tolerance_c=args.temperature_tolerance)
+    kw = {"window_options": opts, "limits": limits, "coeffs_file": args.coeffs,
+          "temperature_tolerance_c": args.temperature_tolerance}
+    result = (validate_recordings(cal, recs, **kw) if args.attitude is not None
+              else validate_files(cal, args.inputs, **kw))
     drifts = {}
     if args.attitude is not None:
         for rec in recs:

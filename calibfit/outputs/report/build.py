@@ -150,7 +150,7 @@ def validation_summary(
 
 
 def _sha(path: str | os.PathLike[str]) -> str:
-    from calibfit.app.pipeline import file_sha256
+    from calibfit.io.readers import file_sha256
 
     return file_sha256(path)
 
@@ -184,8 +184,9 @@ def collect(
     -------
     ReportData
     """
-    from calibfit.app.pipeline import collect_windows
+    from calibfit.fit.sweep import tumble_score
     from calibfit.io.readers import read_recordings
+    from calibfit.windows.collect import collect_windows
 
     notes: list[str] = []
     with warnings.catch_warnings(record=True) as caught:
@@ -195,8 +196,8 @@ def collect(
         held = (tuple(read_recordings(list(heldout))) if heldout else ()) + tuple(
             heldout_recordings)  # fmt: skip
         wopts = window_options_of(cal)
-        wins = collect_windows(recs, wopts) if recs else ()
-        hwins = collect_windows(held, wopts) if held else ()
+        wins = collect_windows(recs, wopts, score=tumble_score) if recs else ()
+        hwins = collect_windows(held, wopts, score=tumble_score) if held else ()
         res = window_residuals(cal, wins)
         hres = window_residuals(cal, hwins)
         validation = None

@@ -1,0 +1,271 @@
+"""The residuals of a static window under a calibration, with the spread a perfect one gives.
+
+For a window the mean calibrated specific force ``Ā`` is compared with
+gravity (:func:`window_accel`, :func:`window_residual`); windows are grouped
+into temperature plateaus and recordings (:func:`summarise`). ``Ā`` is the
+model applied to the window's mean raw output at its mean temperature, or,
+when the temperature varies in the window and its samples are at hand, the
+mean over the samples of ``A(V_i, T_i)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibfit.checks.results import (
+    MG,
+    RecordingSummary,
+    TemperatureSummary,
+    WindowResidual,
+    rms,
+)
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.options import AcceptanceLimits
+from calibfit.core.recording import Recording, saturated_samples
+from calibfit.io.chunks import MemorySource, RecordingSource
+from calibfit.windows.static import StaticWindow
+from calibfit.windows.summary import BUFFER_SAMPLES, LONG_BLOCK
+
+__all__ = [
+    "align_to_reference",
+    "group_temperatures",
+    "summarise",
+    "window_accel",
+    "window_residual",
+]
+
+
+def _jacobian_terms(
+    cal: Calibration, raw_mean: NDArray[np.float64], temperature_c: float | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``K`` at the temperature and ``∂A/∂terms`` (3, 48) at ``raw_mean``.
+
+    ``A = M·u`` with ``u = (B_D + B − V)/S``: ``∂A/∂M_ij = e_i·u_j``,
+    ``∂A/∂S_j = −M[:, j]·u_j/S_j``, ``∂A/∂B_j = M[:, j]/S_j``; each term
+    ``C_k`` of a coefficient enters with ``ΔT^k``.
+    """
+    M, S, B = model.unpack(model.coefficients_at(cal.terms, temperature_c))
+    u = (cal.b_d + B - raw_mean) / S
+    jac = np.zeros((3, len(model.COEFF_NAMES)))
+    for k, (i, j) in enumerate(((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))):
+        jac[i, k] = u[j]
+    for j in range(3):
+        jac[:, 6 + j] = -M[:, j] * u[j] / S[j]
+        jac[:, 9 + j] = M[:, j] / S[j]
+    dt = 0.0 if temperature_c is None else temperature_c - model.REFERENCE_TEMPERATURE_C
+    powers = dt ** np.arange(model.N_TERMS)
+    return model.k_from_ms(M, S), (jac[:, :, None] * powers).reshape(3, -1)
+
+
+def _term_covariance(cal: Calibration) -> NDArray[np.float64] | None:
+    if cal.covariance is not None:
+        cov = np.array(cal.covariance)
+    else:
+        cov = np.diag(np.asarray(cal.std).ravel() ** 2)
+    return cov if np.any(cov) else None
+
+
+def _mean_accel(cal: Calibration, source: RecordingSource, w: StaticWindow
+                ) -> NDArray[np.float64]:
+    """Mean over the window's samples of ``A(V_i, T_i)``, saturated ones left out as in the fit.
+
+    A window up to :data:`calibfit.windows.summary.BUFFER_SAMPLES` long is read
+    at once; a longer one in blocks of :data:`calibfit.windows.summary.LONG_BLOCK`
+    from its first sample, whatever the source.
+    """
+    total, count = np.zeros(3), 0
+    step = w.stop - w.start if w.stop - w.start <= BUFFER_SAMPLES else LONG_BLOCK
+    for a in range(w.start, w.stop, step):
+        c = source.read(a, min(a + step, w.stop))
+        raw, temp = c.raw, c.temperature
+        if w.stop - w.start != w.n:
+            keep = ~saturated_samples(raw, source.header)
+            raw, temp = raw[keep], None if temp is None else temp[keep]
+        acc = model.forward(raw, cal.terms, temp, cal.b_d)
+        if step == w.stop - w.start:
+            return acc.mean(axis=0)
+        total += acc.sum(axis=0)
+        count += acc.shape[0]
+    return total / count
+
+
+def window_accel(
+    cal: Calibration, window: StaticWindow, recording: Recording | RecordingSource | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
+    """Mean calibrated specific force of a window and its covariance.
+
+    Parameters
+    ----------
+    cal : Calibration
+    window : StaticWindow
+    recording : Recording or RecordingSource, optional
+        The window's recording. When given and the temperature varies in the
+        window, ``Ā`` is averaged over the samples.
+
+    Returns
+    -------
+    accel : ndarray, shape (3,)
+        ``Ā`` in m/s².
+    cov : ndarray, shape (3, 3)
+        Its covariance: window noise ``K·cov_mean·Kᵀ`` plus the
+        calibration's ``J·Σ·Jᵀ``.
+    per_sample : bool
+        Whether ``Ā`` was averaged over samples.
+    """
+    temp = None if math.isnan(window.temperature_c) else float(window.temperature_c)
+    K, jac = _jacobian_terms(cal, np.asarray(window.mean, dtype=float), temp)
+    source = MemorySource(recording) if isinstance(recording, Recording) else recording
+    per_sample = (source is not None and source.header.has_temperature
+                  and window.temperature_span_c > 0)
+    if per_sample:
+        assert source is not None
+        accel = _mean_accel(cal, source, window)
+    else:
+        accel = model.forward(window.mean, cal.terms, temp, cal.b_d)
+    cov = K @ np.asarray(window.cov_mean) @ K.T
+    tcov = _term_covariance(cal)
+    if tcov is not None:
+        cov = cov + jac @ tcov @ jac.T
+    return np.asarray(accel, dtype=float), cov, bool(per_sample)
+
+
+def window_residual(
+    cal: Calibration, w: StaticWindow, rec: Recording | RecordingSource | None
+) -> WindowResidual:
+    """The residuals of one window (:class:`~calibfit.checks.results.WindowResidual`)."""
+    accel, cov, per_sample = window_accel(cal, w, rec)
+    g = w.g_local
+    norm = float(np.linalg.norm(accel))
+    u = accel / norm
+    exp_norm = math.sqrt(max(float(u @ cov @ u), 0.0)) / MG
+    if w.reference is not None:
+        ref = float(np.linalg.norm(accel - g * np.asarray(w.reference))) / MG
+        exp_ref = math.sqrt(max(float(np.trace(cov)), 0.0)) / MG
+    else:
+        ref = exp_ref = float("nan")
+    temp = w.temperature_c
+    lo_hi = None if math.isnan(temp) else [temp - w.temperature_span_c / 2,
+                                            temp + w.temperature_span_c / 2]
+    return WindowResidual(
+        recording=w.recording, source=w.source, start=w.start, stop=w.stop, label=w.label,
+        n=w.n, temperature_c=temp, temperature_span_c=w.temperature_span_c, accel=accel,
+        norm_mg=(norm - g) / MG, reference_mg=ref, expected_norm_mg=exp_norm,
+        expected_reference_mg=exp_ref, per_sample=per_sample,
+        extrapolated=cal.extrapolated(lo_hi),
+    )
+
+
+def group_temperatures(
+    temperatures: Sequence[float] | NDArray[np.float64], tolerance_c: float = 2.0
+) -> NDArray[np.int64]:
+    """Group temperatures into plateaus: sorted values split where a gap exceeds the tolerance.
+
+    Parameters
+    ----------
+    temperatures : sequence of float
+        NaN (unknown) values form their own group.
+    tolerance_c : float
+        Largest gap between neighbouring temperatures of one plateau, °C.
+
+    Returns
+    -------
+    ndarray of int, shape (len(temperatures),)
+        Group index of each value, groups numbered by increasing temperature
+        (the NaN group last).
+    """
+    t = np.asarray(temperatures, dtype=float)
+    out = np.full(t.shape, -1, dtype=np.int64)
+    finite = np.flatnonzero(np.isfinite(t))
+    group = -1
+    if finite.size:
+        order = finite[np.argsort(t[finite], kind="stable")]
+        gaps = np.diff(t[order]) > tolerance_c
+        ids = np.concatenate([[0], np.cumsum(gaps)])
+        out[order] = ids
+        group = int(ids[-1])
+    out[~np.isfinite(t)] = group + 1
+    return out
+
+
+def summarise(
+    cal: Calibration, rows: Sequence[WindowResidual], limits: AcceptanceLimits,
+    tolerance_c: float,
+) -> tuple[tuple[RecordingSummary, ...], tuple[TemperatureSummary, ...]]:
+    """The rows per recording (against ``limits``) and per temperature plateau."""
+    recs: dict[tuple[str, str], list[WindowResidual]] = {}
+    for r in rows:
+        recs.setdefault((r.source, r.recording), []).append(r)
+    out_r = []
+    for (source, name), rs in recs.items():
+        temps = np.array([r.temperature_c for r in rs])
+        spans = np.array([r.temperature_span_c for r in rs])
+        trange = None
+        if np.all(np.isfinite(temps)):
+            trange = (float(np.min(temps - spans / 2)), float(np.max(temps + spans / 2)))
+        norm = rms([r.norm_mg for r in rs])
+        ref = rms([r.reference_mg for r in rs])
+        e_norm = rms([r.expected_norm_mg for r in rs])
+        e_ref = rms([r.expected_reference_mg for r in rs])
+        lim_n = limits.norm_limit(e_norm)
+        lim_r = limits.reference_limit(e_ref) if math.isfinite(e_ref) else float("nan")
+        passed = norm <= lim_n and (math.isnan(ref) or ref <= lim_r)
+        out_r.append(RecordingSummary(
+            name=name, source=source, poses=len(rs),
+            labels=len({r.label for r in rs if r.label >= 0}), temperature_c=trange,
+            extrapolated=any(r.extrapolated for r in rs), norm_rms_mg=norm,
+            reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
+            norm_limit_mg=lim_n, reference_limit_mg=lim_r, passed=bool(passed),
+        ))
+    groups = group_temperatures([r.temperature_c for r in rows], tolerance_c)
+    out_t = []
+    for gid in np.unique(groups):
+        rs = [r for r, g in zip(rows, groups, strict=True) if g == gid]
+        t = np.array([r.temperature_c for r in rs])
+        known = bool(np.all(np.isfinite(t)))
+        out_t.append(TemperatureSummary(
+            temperature_c=float(np.mean(t)) if known else float("nan"),
+            low_c=float(np.min(t)) if known else float("nan"),
+            high_c=float(np.max(t)) if known else float("nan"),
+            windows=len(rs), norm_rms_mg=rms([r.norm_mg for r in rs]),
+            reference_rms_mg=rms([r.reference_mg for r in rs]),
+            expected_norm_rms_mg=rms([r.expected_norm_mg for r in rs]),
+            extrapolated=any(r.extrapolated for r in rs),
+        ))
+    return tuple(out_r), tuple(out_t)
+
+
+def align_to_reference(
+    rows: Sequence[WindowResidual], windows: Sequence[StaticWindow]
+) -> list[WindowResidual]:
+    """Reference residuals after the best rotation of ``Ā`` onto ``g·r``, per recording.
+
+    A calibration fitted without orientation lives in the ``sensor-x-xy``
+    frame, which differs from a rig's frame by a rotation; comparing the
+    two directly would count that rotation as error. The rotation is the
+    least-squares (Kabsch) solution over the recording's windows with a
+    reference. The expected residual is scaled by ``√(1 − 3/(3·W))`` for the
+    three fitted degrees of freedom.
+    """
+    out = list(rows)
+    groups: dict[tuple[str, str], list[int]] = {}
+    for i, r in enumerate(rows):
+        if r.has_reference:
+            groups.setdefault((r.source, r.recording), []).append(i)
+    for idx in groups.values():
+        a = np.array([rows[i].accel for i in idx])
+        b = np.array([windows[i].g_local * np.asarray(windows[i].reference) for i in idx])
+        u, _, vt = np.linalg.svd(b.T @ a)
+        d = np.sign(np.linalg.det(u @ vt))
+        rot = u @ np.diag([1.0, 1.0, d]) @ vt  # proper rotation, a ↦ b
+        shrink = math.sqrt(max(1.0 - 1.0 / len(idx), 0.0))
+        for k, i in enumerate(idx):
+            ref = float(np.linalg.norm(rot @ a[k] - b[k])) / MG
+            out[i] = replace(rows[i], reference_mg=ref,
+                             expected_reference_mg=rows[i].expected_reference_mg * shrink)
+    return out

@@ -1,0 +1,518 @@
+"""The contract's rules for one recording (section 1), written once, in one order.
+
+A recording is checked in two kinds of steps, interleaved in a fixed order:
+rules on its metadata (attributes, and the type and shape of each sample
+array) and rules on its samples (NaN, time order, pose labels, integer
+range). The sample rules look only at :class:`SampleStats`, a reduction
+that is fed the samples chunk by chunk, so a recording held in memory (one
+chunk) and one read from a file in chunks meet the same rules in the same
+order and fail with the same message: :func:`check_recording` walks the
+rules and raises the first one broken.
+
+:class:`~calibfit.core.recording.Recording` calls it on its arrays; the
+chunked reader (:mod:`calibfit.io.chunks`) calls it on the file's metadata
+first (the sample rules then wait, see :func:`check_metadata`) and again
+after each chunk.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibfit.core.errors import RecordingError
+from calibfit.core.gravity import STANDARD_GRAVITY, normal_gravity
+
+__all__ = [
+    "NAME_PATTERN",
+    "RAW_DTYPES",
+    "UNIT_TOLERANCE",
+    "ArraySpec",
+    "RecordingHeader",
+    "RecordingSpec",
+    "SampleStats",
+    "check_metadata",
+    "check_recording",
+    "resolve_g_local",
+]
+
+#: Allowed recording names (contract section 1).
+NAME_PATTERN = re.compile(r"\A[A-Za-z0-9_.\-]+\Z")  # \Z: no trailing newline
+#: How far a reference row may be from unit length (relative).
+UNIT_TOLERANCE = 1e-3
+#: Storage types of ``raw`` that a file may declare (``raw_dtype``).
+RAW_DTYPES = ("int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64",
+              "float16", "float32", "float64")  # fmt: skip
+
+
+def resolve_g_local(
+    g_local: float | None, latitude_deg: float | None, height_m: float | None
+) -> float:
+    """Local gravity by the contract's rule: attribute, else site, else standard.
+
+    Parameters
+    ----------
+    g_local, latitude_deg, height_m
+        Recording attributes, None when absent.
+
+    Returns
+    -------
+    float
+        m/s².
+    """
+    if g_local is not None:
+        return float(g_local)
+    if latitude_deg is not None:
+        return normal_gravity(float(latitude_deg), float(height_m or 0.0))
+    return STANDARD_GRAVITY
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """What the metadata rules see of a sample array: its type and shape.
+
+    Attributes
+    ----------
+    dtype : numpy.dtype
+    shape : tuple of int
+    """
+
+    dtype: np.dtype[Any]
+    shape: tuple[int, ...]
+
+    @classmethod
+    def of(cls, a: Any) -> ArraySpec:
+        """The spec of an array or of an h5py dataset (anything with dtype and shape)."""
+        return cls(np.dtype(a.dtype), tuple(int(k) for k in a.shape))
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    """A recording as declared, before any check.
+
+    The metadata values are as given (a file's attributes, a constructor's
+    arguments); the sample arrays are described by their :class:`ArraySpec`.
+    ``reference`` is small and read whole.
+    """
+
+    name: object
+    sensor_id: object
+    sample_rate_hz: object
+    raw_units: object
+    time: ArraySpec
+    raw: ArraySpec
+    temperature: ArraySpec | None = None
+    pose: ArraySpec | None = None
+    reference: object = None
+    b_d: object = 0.0
+    g_local: object = STANDARD_GRAVITY
+    scale_sign: object = -1.0
+    attitude: ArraySpec | None = None
+    full_scale: object = None
+    raw_dtype: object = None
+    attrs: Mapping[str, Any] = field(default_factory=dict)
+    source: str = ""
+
+    def integer_raw_dtype(self) -> np.dtype[Any] | None:
+        """The declared ``raw_dtype`` when it is a known integer type (its range is a rule)."""
+        if self.raw_dtype is None or str(self.raw_dtype) not in RAW_DTYPES:
+            return None
+        dt = np.dtype(str(self.raw_dtype))
+        return dt if dt.kind in "iu" else None
+
+
+@dataclass(frozen=True)
+class RecordingHeader:
+    """A recording's checked metadata, without its samples.
+
+    Attributes
+    ----------
+    name, sensor_id, raw_units, source : str
+    sample_rate_hz : float
+    n_samples : int
+    reference : ndarray, shape (P, 3), or None
+    b_d, scale_sign : ndarray, shape (3,)
+    g_local : float
+    full_scale : float or None
+    raw_dtype : str or None
+    attrs : mapping
+    has_temperature, has_pose, has_attitude : bool
+        Which optional sample arrays the recording has.
+    """
+
+    name: str
+    sensor_id: str
+    sample_rate_hz: float
+    raw_units: str
+    n_samples: int
+    reference: NDArray[np.float64] | None
+    b_d: NDArray[np.float64]
+    g_local: float
+    scale_sign: NDArray[np.float64]
+    full_scale: float | None
+    raw_dtype: str | None
+    attrs: Mapping[str, Any]
+    source: str
+    has_temperature: bool
+    has_pose: bool
+    has_attitude: bool
+
+    @property
+    def has_reference(self) -> bool:
+        """True when orientation is known (``pose`` with ``reference``)."""
+        return self.reference is not None
+
+    @property
+    def label(self) -> str:
+        """``file: recording 'name'``, for messages."""
+        rec = f"recording '{self.name}'"
+        return f"{self.source}: {rec}" if self.source else rec
+
+
+class SampleStats:
+    """What the sample rules need, reduced over a recording's chunks in order.
+
+    Counts of non-finite values, the first time that does not increase
+    (across chunk boundaries too), the extremes of pose labels and of raw
+    values: everything is exact, so one chunk or many give the same numbers.
+
+    Parameters
+    ----------
+    spec : RecordingSpec
+        For the declared integer type of ``raw`` (whose range is checked).
+    """
+
+    def __init__(self, spec: RecordingSpec) -> None:
+        self.int_dtype = spec.integer_raw_dtype()
+        self.n = 0
+        self.time_nonfinite = 0
+        self.time_back: tuple[int, float, float] | None = None  # (i, time[i], time[i + 1])
+        self._last_t: float | None = None
+        self.raw_nonfinite = 0
+        self.raw_not_integer = False
+        self.raw_min: np.float64 | None = None
+        self.raw_max: np.float64 | None = None
+        self.temperature_nonfinite = False
+        self.temperature_cold = False
+        self.pose_not_integer = False
+        self.pose_below = False
+        self.pose_max = -1
+        self.attitude_nonfinite = False
+
+    def add(self, time: NDArray[Any] | None = None, raw: NDArray[Any] | None = None,
+            temperature: NDArray[Any] | None = None, pose: NDArray[Any] | None = None,
+            attitude: NDArray[Any] | None = None) -> None:
+        """Reduce the next chunk (arrays as stored; arrays that break a type rule are skipped)."""
+        with np.errstate(all="ignore"):
+            if time is not None and time.dtype.kind in "biuf" and time.ndim == 1:
+                self._time(time.astype(np.float64, copy=False))
+            if raw is not None and raw.dtype.kind in "biuf":
+                self._raw(raw)
+            if temperature is not None and temperature.dtype.kind in "biuf":
+                t = temperature.astype(np.float64, copy=False)
+                self.temperature_nonfinite |= not bool(np.all(np.isfinite(t)))
+                self.temperature_cold |= bool(np.any(t < -273.15))
+            if pose is not None and pose.dtype.kind in "iuf":
+                self._pose(pose)
+            if attitude is not None and attitude.dtype.kind in "biuf":
+                self.attitude_nonfinite |= not bool(np.all(np.isfinite(attitude)))
+
+    def _time(self, t: NDArray[np.float64]) -> None:
+        self.time_nonfinite += int(np.sum(~np.isfinite(t)))
+        if self.time_back is None and t.size:
+            if self._last_t is not None and t[0] - self._last_t <= 0:  # np.diff's arithmetic
+                self.time_back = (self.n - 1, self._last_t, float(t[0]))
+            else:
+                bad = np.diff(t) <= 0
+                if bad.any():
+                    k = int(np.argmax(bad))
+                    self.time_back = (self.n + k, float(t[k]), float(t[k + 1]))
+        if t.size:
+            self._last_t = float(t[-1])
+        self.n += int(t.size)
+
+    def _raw(self, raw: NDArray[Any]) -> None:
+        if raw.dtype.kind == "f":
+            self.raw_nonfinite += int(np.sum(~np.isfinite(raw)))
+        dt = self.int_dtype
+        if dt is None or raw.size == 0:
+            return
+        if raw.dtype.kind in "iu" and np.can_cast(raw.dtype, dt, "safe"):
+            return  # integers of the declared type or a narrower one: in range by construction
+        r = raw.astype(np.float64, copy=False)
+        if raw.dtype.kind not in "iu":
+            self.raw_not_integer |= bool(np.any(r != np.round(r)))
+        lo, hi = r.min(), r.max()
+        self.raw_min = lo if self.raw_min is None else min(self.raw_min, lo)
+        self.raw_max = hi if self.raw_max is None else max(self.raw_max, hi)
+
+    def _pose(self, p: NDArray[Any]) -> None:
+        if p.dtype.kind == "f" and (not np.all(np.isfinite(p)) or np.any(p != np.round(p))):
+            self.pose_not_integer = True
+            return
+        labels = p.astype(np.int64)
+        self.pose_below |= bool(np.any(labels < -1))
+        if labels.size:
+            self.pose_max = max(self.pose_max, int(labels.max()))
+
+    def raw_out_of_range(self) -> bool:
+        """Raw values that are not integers of the declared integer type."""
+        dt = self.int_dtype
+        if dt is None:
+            return False
+        info = np.iinfo(dt)
+        return self.raw_not_integer or (
+            self.raw_min is not None and bool(self.raw_min < info.min or self.raw_max > info.max))
+
+
+# ----------------------------------------------------------------------------- the walk
+def _float_array(value: Any, fail: Callable[[str, str], RecordingError],
+                 fld: str) -> NDArray[np.float64]:
+    arr = np.asarray(value)
+    _numeric(ArraySpec.of(arr), fail, fld)
+    return np.array(arr, dtype=np.float64)
+
+
+def _numeric(spec: ArraySpec, fail: Callable[[str, str], RecordingError], fld: str) -> None:
+    if spec.dtype.kind not in "biuf":
+        raise fail(fld, f"must be numeric, found dtype {spec.dtype}")
+    if spec.dtype.kind == "b":
+        raise fail(fld, "must be numeric, found booleans")
+
+
+def _scalar(value: Any, fail: Callable[[str, str], RecordingError], fld: str) -> float:
+    """``value`` as one float (NaN and inf pass through for the caller to judge)."""
+    if isinstance(value, str | bytes):
+        raise fail(fld, f"must be a number, got {value!r}")
+    arr = _float_array(value, fail, fld)
+    if arr.size != 1:
+        raise fail(fld, f"must be one number, got shape {list(arr.shape)}")
+    return float(arr.reshape(()))
+
+
+def _ro(a: NDArray[Any]) -> NDArray[Any]:
+    a.setflags(write=False)
+    return a
+
+
+class _Walk:
+    """One pass over the rules in their order; ``stats`` None passes over the sample rules."""
+
+    def __init__(self, spec: RecordingSpec, stats: SampleStats | None) -> None:
+        self.spec, self.stats = spec, stats
+        self.skipped = False  # a sample rule was passed over (stats None)
+        self.n = 0
+        self.ref: NDArray[np.float64] | None = None
+        self.out: dict[str, Any] = {}
+
+    def fail(self, fld: str, msg: str) -> RecordingError:
+        return RecordingError(msg, file=self.spec.source or None, recording=str(self.spec.name),
+                              field=fld)
+
+    def samples(self) -> SampleStats | None:
+        if self.stats is None:
+            self.skipped = True
+        return self.stats
+
+    def run(self) -> RecordingHeader:
+        for step in (self._identity, self._time, self._raw, self._temperature, self._reference,
+                     self._pose, self._offsets, self._attitude, self._limits):
+            step()
+        s = self.spec
+        return RecordingHeader(
+            name=str(s.name), sensor_id=str(s.sensor_id), raw_units=str(s.raw_units),
+            n_samples=self.n, reference=self.ref, source=s.source,
+            attrs=MappingProxyType(dict(s.attrs)), has_temperature=s.temperature is not None,
+            has_pose=s.pose is not None, has_attitude=s.attitude is not None, **self.out)
+
+    def _identity(self) -> None:
+        s = self.spec
+        if not isinstance(s.name, str) or not NAME_PATTERN.match(s.name):
+            raise RecordingError("must be letters, digits, '_', '-' or '.'",
+                                 file=s.source or None, recording=ascii(s.name)[1:-1]
+                                 if isinstance(s.name, str) else repr(s.name), field="name")
+        for key in ("sensor_id", "raw_units"):
+            if not isinstance(getattr(s, key), str) or not getattr(s, key):
+                raise self.fail(key, "must be a non-empty string")
+        rate = _scalar(s.sample_rate_hz, self.fail, "sample_rate_hz")
+        if not np.isfinite(rate) or rate <= 0:
+            raise self.fail("sample_rate_hz", f"must be a positive number, got {s.sample_rate_hz}")
+        self.out["sample_rate_hz"] = rate
+
+    def _time(self) -> None:
+        spec = self.spec.time
+        _numeric(spec, self.fail, "time")
+        if len(spec.shape) != 1:
+            raise self.fail("time", f"must have shape [N], got {list(spec.shape)}")
+        self.n = spec.shape[0]
+        if self.n == 0:
+            raise self.fail("time", "is empty: the recording has no samples")
+        st = self.samples()
+        if st is not None and st.time_nonfinite:
+            raise self.fail("time", f"has {st.time_nonfinite} NaN or infinite value(s)")
+        if st is not None and st.time_back is not None:
+            i, a, b = st.time_back
+            raise self.fail("time", f"is not strictly increasing (sample {i + 1}: {b!r} after "
+                            f"{a!r})")
+
+    def _raw(self) -> None:
+        spec, n = self.spec.raw, self.n
+        _numeric(spec, self.fail, "raw")
+        if spec.shape != (n, 3):
+            raise self.fail("raw", f"must have shape [{n}, 3], got {list(spec.shape)}")
+        st = self.samples()
+        if st is not None and st.raw_nonfinite:
+            raise self.fail("raw", f"has {st.raw_nonfinite} NaN or infinite value(s)")
+
+    def _temperature(self) -> None:
+        spec, n = self.spec.temperature, self.n
+        if spec is None:
+            return
+        _numeric(spec, self.fail, "temperature")
+        if spec.shape not in ((), (n,)):
+            raise self.fail("temperature", f"must have shape [{n}], got {list(spec.shape)}")
+        st = self.samples()
+        if st is not None and st.temperature_nonfinite:
+            raise self.fail("temperature", "has NaN or infinite values")
+        if st is not None and st.temperature_cold:
+            raise self.fail("temperature", "is below absolute zero: is it in °C?")
+
+    def _reference(self) -> None:
+        if self.spec.reference is None:
+            return
+        ref = _float_array(self.spec.reference, self.fail, "reference")
+        if ref.ndim != 2 or ref.shape[1] != 3 or ref.shape[0] == 0:
+            raise self.fail("reference", f"must have shape [P, 3], got {list(ref.shape)}")
+        if not np.all(np.isfinite(ref)):
+            raise self.fail("reference", "has NaN or infinite values")
+        norms = np.linalg.norm(ref, axis=1)
+        bad = np.flatnonzero(np.abs(norms - 1.0) > UNIT_TOLERANCE)
+        if bad.size:
+            raise self.fail("reference", f"row {int(bad[0])} has length {norms[bad[0]]:.6g}, "
+                            "not a unit vector (reference is in units of g)")
+        self.ref = _ro(ref)
+
+    def _pose(self) -> None:
+        spec, n, ref = self.spec.pose, self.n, self.ref
+        if spec is None:
+            if ref is not None:
+                raise self.fail("reference",
+                                "needs a pose dataset to say which samples belong to which row")
+            return
+        if spec.shape != (n,):
+            raise self.fail("pose", f"must have shape [{n}], got {list(spec.shape)}")
+        if spec.dtype.kind not in "iuf":
+            raise self.fail("pose", f"must hold integer labels, found dtype {spec.dtype}")
+        st = self.samples()
+        if st is None:
+            return
+        if st.pose_not_integer:
+            raise self.fail("pose", "must hold integer labels")
+        if st.pose_below:
+            raise self.fail("pose", "labels must be ≥ 0, or −1 while moving")
+        if ref is not None and st.pose_max >= ref.shape[0]:
+            raise self.fail("pose", f"label {st.pose_max} has no reference row (reference has "
+                            f"{ref.shape[0]} rows)")
+
+    def _offsets(self) -> None:
+        bd = _float_array(self.spec.b_d, self.fail, "B_D")
+        if bd.ndim == 0:
+            bd = np.full(3, float(bd))
+        if bd.shape != (3,) or not np.all(np.isfinite(bd)):
+            raise self.fail("B_D", "must be a finite number or 3 finite numbers")
+        g = _scalar(self.spec.g_local, self.fail, "g_local")
+        if not np.isfinite(g) or not 9.7 < g < 9.9:
+            raise self.fail("g_local", f"must be local gravity in m/s² (9.7 … 9.9), got {g}")
+        sign = _float_array(self.spec.scale_sign, self.fail, "scale_sign")
+        if sign.ndim == 0:
+            sign = np.full(3, float(sign))
+        if sign.shape != (3,) or not np.all(np.isin(sign, (-1.0, 1.0))):
+            raise self.fail("scale_sign", "must be ±1, one value or three")
+        self.out.update(b_d=_ro(bd), g_local=g, scale_sign=_ro(sign))
+
+    def _attitude(self) -> None:
+        spec, n = self.spec.attitude, self.n
+        if spec is None:
+            return
+        _numeric(spec, self.fail, "attitude")
+        st = self.samples()
+        if spec.shape != (n, 3, 3) or (st is not None and st.attitude_nonfinite):
+            raise self.fail("attitude", f"must be finite with shape [{n}, 3, 3]")
+
+    def _limits(self) -> None:
+        s = self.spec
+        fs = None
+        if s.full_scale is not None:
+            fs = _scalar(s.full_scale, self.fail, "full_scale")
+            if not np.isfinite(fs) or fs <= 0:
+                raise self.fail("full_scale", f"must be a positive number, got {s.full_scale!r}")
+        raw_dtype = None
+        if s.raw_dtype is not None:
+            if str(s.raw_dtype) not in RAW_DTYPES:
+                raise self.fail("raw_dtype", f"must be one of {', '.join(RAW_DTYPES)}, "
+                                f"got {s.raw_dtype!r}")
+            raw_dtype = str(s.raw_dtype)
+            dt = np.dtype(raw_dtype)
+            st = self.samples() if dt.kind in "iu" else None
+            if st is not None and st.raw_out_of_range():
+                info = np.iinfo(dt)
+                raise self.fail("raw", f"has values that are not {dt} integers "
+                                f"({info.min} … {info.max})")
+        self.out.update(full_scale=fs, raw_dtype=raw_dtype)
+
+
+def check_recording(spec: RecordingSpec, stats: SampleStats) -> RecordingHeader:
+    """Every rule, in order, over the metadata and the reduced samples.
+
+    Parameters
+    ----------
+    spec : RecordingSpec
+    stats : SampleStats
+        Fed every sample of the recording (or those read so far: a problem
+        found then is a problem of the whole recording, but its message,
+        which may count, is only final once every chunk has been fed).
+
+    Returns
+    -------
+    RecordingHeader
+
+    Raises
+    ------
+    RecordingError
+        The first rule broken, naming the file, the recording and the field.
+    """
+    with np.errstate(all="ignore"):
+        return _Walk(spec, stats).run()
+
+
+def check_metadata(spec: RecordingSpec) -> tuple[RecordingHeader | None, RecordingError | None,
+                                                 bool]:
+    """The rules that need no samples, in order, before any sample is read.
+
+    Parameters
+    ----------
+    spec : RecordingSpec
+
+    Returns
+    -------
+    header : RecordingHeader or None
+        When no metadata rule is broken.
+    error : RecordingError or None
+        The first metadata rule broken.
+    samples_first : bool
+        A sample rule comes before that broken rule: the samples must be
+        reduced (:class:`SampleStats`) and :func:`check_recording` asked,
+        since one of them may be the first problem.
+    """
+    walk = _Walk(spec, None)
+    try:
+        with np.errstate(all="ignore"):
+            return walk.run(), None, False
+    except RecordingError as exc:
+        return None, exc, walk.skipped

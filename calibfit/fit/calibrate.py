@@ -1,0 +1,137 @@
+"""From static windows to a :class:`~calibfit.core.calibration.Calibration`: thermal or constant.
+
+:func:`fit_windows` is the fit step of the pipeline: the thermal fit
+(:mod:`calibfit.fit.thermal`) when the windows span enough temperatures,
+else one tumble fit (:mod:`calibfit.fit.tumble`) with constant terms. The
+pipeline, the held-out options and the cross-validation all call it.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from calibfit.core import model
+from calibfit.core.calibration import Calibration
+from calibfit.core.rules import RecordingHeader
+from calibfit.fit import thermal
+from calibfit.fit.tumble import TumbleFit, fit_tumble
+from calibfit.windows.static import StaticWindow
+
+__all__ = ["calibration_from_tumble", "fit_windows"]
+
+
+def _temperature_range(windows: Sequence[StaticWindow]) -> tuple[float, float] | None:
+    t = np.array([w.temperature_c for w in windows])
+    if not np.all(np.isfinite(t)):
+        return None
+    span = np.array([w.temperature_span_c for w in windows])
+    return float(np.min(t - span / 2)), float(np.max(t + span / 2))
+
+
+def calibration_from_tumble(
+    fit: TumbleFit, sensor: RecordingHeader, *, fit_info: dict[str, Any],
+    provenance: dict[str, Any]
+) -> Calibration:
+    """A constant-coefficient :class:`Calibration` (C1 = C2 = C3 = 0) from one tumble fit.
+
+    Parameters
+    ----------
+    fit : TumbleFit
+    sensor : RecordingHeader
+        Any recording of the sensor (for sensor_id, raw_units, B_D).
+    fit_info, provenance : dict
+        Diagnostics and provenance to store.
+
+    Returns
+    -------
+    Calibration
+    """
+    n = len(model.COEFF_NAMES)
+    terms = np.zeros((n, model.N_TERMS))
+    terms[:, 0] = fit.values
+    std = np.zeros_like(terms)
+    std[:, 0] = fit.std
+    cov = np.zeros((n * model.N_TERMS, n * model.N_TERMS))
+    idx = np.arange(n) * model.N_TERMS
+    cov[np.ix_(idx, idx)] = fit.covariance
+    return Calibration(
+        sensor_id=sensor.sensor_id,
+        raw_units=sensor.raw_units,
+        frame=fit.frame,  # type: ignore[arg-type]
+        b_d=sensor.b_d,
+        terms=terms,
+        std=std,
+        uncertainty_method="laplace",
+        covariance=cov,
+        valid_temperature_c=_temperature_range(fit.windows),
+        fit=fit_info,
+        provenance=provenance,
+    )
+
+
+def fit_windows(
+    windows: Sequence[StaticWindow],
+    sensor: RecordingHeader,
+    options: Any,  # calibfit.app.pipeline.FitOptions (core.options once it moves there)
+    *,
+    provenance: dict[str, Any] | None = None,
+    n_recordings: int = 1,
+) -> Calibration:
+    """Fit a calibration to static windows already found.
+
+    Thermal terms when the windows span enough temperatures (see
+    :mod:`calibfit.fit.thermal`), constant terms otherwise.
+
+    Parameters
+    ----------
+    windows : sequence of StaticWindow
+    sensor : RecordingHeader
+        Any recording of the sensor (sensor_id, raw_units, B_D); a
+        :class:`~calibfit.core.recording.Recording` will do.
+    options : calibfit.app.pipeline.FitOptions
+        Uses ``thermal``, ``tumble``, ``mcmc``, ``seed``, ``progress``.
+    provenance : dict, optional
+    n_recordings : int
+        Recorded in the diagnostics.
+
+    Returns
+    -------
+    Calibration
+    """
+    prov = dict(provenance or {})
+    if thermal.wants_thermal(windows, options.thermal):
+        return thermal.calibration_from_windows(windows, sensor, options,  # type: ignore[arg-type]
+                                                provenance=prov)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit = fit_tumble(windows, options.tumble)
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    info = {
+        "estimate": "tumble",
+        "n_recordings": n_recordings,
+        "n_temperatures": 1,
+        **fit.diagnostics(),
+        "windows": [_window_row(i, w, fit) for i, w in enumerate(fit.windows)],
+        "warnings": [str(w.message) for w in caught],
+    }
+    return calibration_from_tumble(fit, sensor, fit_info=info, provenance=prov)
+
+
+def _window_row(i: int, w: StaticWindow, fit: TumbleFit) -> dict[str, Any]:
+    return {
+        "recording": w.recording,
+        "start": w.start,
+        "stop": w.stop,
+        "label": w.label,
+        "n": w.n,
+        "temperature_c": None if np.isnan(w.temperature_c) else w.temperature_c,
+        "norm_residual_mg": float(fit.norm_residual_mg[i]),
+        "reference_residual_mg": (
+            None if fit.reference_residual_mg is None else float(fit.reference_residual_mg[i])
+        ),
+    }
