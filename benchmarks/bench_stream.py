@@ -8,7 +8,7 @@ generated once and cached in ``/tmp``. Three processes are timed, each under
 (a) ``read``  a tiny ``python -c`` script that reads every dataset of the
               file once with h5py (the floor any reader pays: decompression);
 (b) ``fit``   ``calibfit fit FILE --no-mcmc -o c.json`` (streams on its own
-              above ``calibfit.app.stream.STREAM_THRESHOLD`` samples);
+              above ``calibfit.io.readers.STREAM_THRESHOLD`` samples);
 (c) ``apply`` ``calibfit apply c.json FILE -o out.h5``.
 
 Accuracy is of the fitted model against the true one on a grid: the 26

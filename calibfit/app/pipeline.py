@@ -20,6 +20,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from calibfit import __version__
+from calibfit.checks.holdout import attach_holdout, split_windows
+from calibfit.checks.validate import check_units
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, ExtrapolationWarning
@@ -28,6 +31,7 @@ from calibfit.fit.calibrate import calibration_from_tumble
 from calibfit.fit.calibrate import fit_windows as _fit_windows
 from calibfit.fit.sweep import tumble_score
 from calibfit.fit.tumble import TumbleOptions
+from calibfit.io.atomic import atomic_path
 from calibfit.io.chunks import MemorySource, RecordingSource, drain, with_progress
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import file_sha256, open_sources, should_stream
@@ -225,8 +229,6 @@ def fit_found_windows(
     -------
     Calibration
     """
-    from calibfit import __version__
-
     opts = options or FitOptions()
     rec0 = _sensor_of(sensors)
     for w in early:
@@ -240,8 +242,6 @@ def fit_found_windows(
     fit_ws: tuple[StaticWindow, ...] = tuple(windows)
     held: tuple[StaticWindow, ...] = ()
     if opts.holdout is not None:
-        from calibfit.checks.holdout import split_windows
-
         fit_ws, held = split_windows(fit_ws, opts.holdout)
     prov = {
         "calibfit_version": __version__,
@@ -255,8 +255,6 @@ def fit_found_windows(
         notes = [str(w.message) for w in early] + list(cal.fit.get("warnings", []))
         cal = replace(cal, fit={**cal.fit, "warnings": notes})
     if held:
-        from calibfit.checks.holdout import attach_holdout
-
         cal = attach_holdout(cal, held, opts.holdout, recordings=recordings,  # type: ignore[arg-type]
                              n_fit=len(fit_ws))
     return cal
@@ -363,9 +361,6 @@ def apply_file(
         Samples per chunk when streaming (default :data:`APPLY_CHUNK_SAMPLES`).
     """
     import h5py  # slow to import (calibfit --help)
-
-    from calibfit.checks.validate import check_units
-    from calibfit.io.atomic import atomic_path
 
     cal = read_coefficients(coeffs)
     stream = should_stream([input_path], streaming)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from calibfit.core.gravity import STANDARD_GRAVITY
+from calibfit.core.gravity import STANDARD_GRAVITY, normal_gravity
 from calibfit.core.rules import (
     NAME_PATTERN,
     RAW_DTYPES,
@@ -26,7 +26,6 @@ from calibfit.core.rules import (
     RecordingSpec,
     SampleStats,
     check_recording,
-    resolve_g_local,
 )
 
 __all__ = [
@@ -42,6 +41,28 @@ __all__ = [
 
 
 _SAMPLE_ARRAYS = ("time", "raw", "temperature", "pose", "attitude")
+
+
+def resolve_g_local(
+    g_local: float | None, latitude_deg: float | None, height_m: float | None
+) -> float:
+    """Local gravity by the contract's rule: attribute, else site, else standard.
+
+    Parameters
+    ----------
+    g_local, latitude_deg, height_m
+        Recording attributes, None when absent.
+
+    Returns
+    -------
+    float
+        m/s².
+    """
+    if g_local is not None:
+        return float(g_local)
+    if latitude_deg is not None:
+        return normal_gravity(float(latitude_deg), float(height_m or 0.0))
+    return STANDARD_GRAVITY
 
 
 def _ro(a: NDArray[Any]) -> NDArray[Any]:

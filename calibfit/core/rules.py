@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
-from calibfit.core.gravity import STANDARD_GRAVITY, normal_gravity
+from calibfit.core.gravity import STANDARD_GRAVITY
 
 __all__ = [
     "NAME_PATTERN",
@@ -39,7 +39,6 @@ __all__ = [
     "SampleStats",
     "check_metadata",
     "check_recording",
-    "resolve_g_local",
 ]
 
 #: Allowed recording names (contract section 1).
@@ -49,28 +48,6 @@ UNIT_TOLERANCE = 1e-3
 #: Storage types of ``raw`` that a file may declare (``raw_dtype``).
 RAW_DTYPES = ("int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64",
               "float16", "float32", "float64")  # fmt: skip
-
-
-def resolve_g_local(
-    g_local: float | None, latitude_deg: float | None, height_m: float | None
-) -> float:
-    """Local gravity by the contract's rule: attribute, else site, else standard.
-
-    Parameters
-    ----------
-    g_local, latitude_deg, height_m
-        Recording attributes, None when absent.
-
-    Returns
-    -------
-    float
-        m/s².
-    """
-    if g_local is not None:
-        return float(g_local)
-    if latitude_deg is not None:
-        return normal_gravity(float(latitude_deg), float(height_m or 0.0))
-    return STANDARD_GRAVITY
 
 
 @dataclass(frozen=True)
@@ -309,7 +286,11 @@ class _Walk:
         self.skipped = False  # a sample rule was passed over (stats None)
         self.n = 0
         self.ref: NDArray[np.float64] | None = None
-        self.out: dict[str, Any] = {}
+        self.rate = 0.0
+        self.b_d = self.sign = np.zeros(3)
+        self.g_local = STANDARD_GRAVITY
+        self.full_scale: float | None = None
+        self.raw_dtype: str | None = None
 
     def fail(self, fld: str, msg: str) -> RecordingError:
         return RecordingError(msg, file=self.spec.source or None, recording=str(self.spec.name),
@@ -326,10 +307,12 @@ class _Walk:
             step()
         s = self.spec
         return RecordingHeader(
-            name=str(s.name), sensor_id=str(s.sensor_id), raw_units=str(s.raw_units),
-            n_samples=self.n, reference=self.ref, source=s.source,
-            attrs=MappingProxyType(dict(s.attrs)), has_temperature=s.temperature is not None,
-            has_pose=s.pose is not None, has_attitude=s.attitude is not None, **self.out)
+            name=str(s.name), sensor_id=str(s.sensor_id), sample_rate_hz=self.rate,
+            raw_units=str(s.raw_units), n_samples=self.n, reference=self.ref, b_d=self.b_d,
+            g_local=self.g_local, scale_sign=self.sign, full_scale=self.full_scale,
+            raw_dtype=self.raw_dtype, attrs=MappingProxyType(dict(s.attrs)), source=s.source,
+            has_temperature=s.temperature is not None, has_pose=s.pose is not None,
+            has_attitude=s.attitude is not None)
 
     def _identity(self) -> None:
         s = self.spec
@@ -343,7 +326,7 @@ class _Walk:
         rate = _scalar(s.sample_rate_hz, self.fail, "sample_rate_hz")
         if not np.isfinite(rate) or rate <= 0:
             raise self.fail("sample_rate_hz", f"must be a positive number, got {s.sample_rate_hz}")
-        self.out["sample_rate_hz"] = rate
+        self.rate = rate
 
     def _time(self) -> None:
         spec = self.spec.time
@@ -434,7 +417,7 @@ class _Walk:
             sign = np.full(3, float(sign))
         if sign.shape != (3,) or not np.all(np.isin(sign, (-1.0, 1.0))):
             raise self.fail("scale_sign", "must be ±1, one value or three")
-        self.out.update(b_d=_ro(bd), g_local=g, scale_sign=_ro(sign))
+        self.b_d, self.g_local, self.sign = _ro(bd), g, _ro(sign)
 
     def _attitude(self) -> None:
         spec, n = self.spec.attitude, self.n
@@ -447,24 +430,22 @@ class _Walk:
 
     def _limits(self) -> None:
         s = self.spec
-        fs = None
         if s.full_scale is not None:
             fs = _scalar(s.full_scale, self.fail, "full_scale")
             if not np.isfinite(fs) or fs <= 0:
                 raise self.fail("full_scale", f"must be a positive number, got {s.full_scale!r}")
-        raw_dtype = None
+            self.full_scale = fs
         if s.raw_dtype is not None:
             if str(s.raw_dtype) not in RAW_DTYPES:
                 raise self.fail("raw_dtype", f"must be one of {', '.join(RAW_DTYPES)}, "
                                 f"got {s.raw_dtype!r}")
-            raw_dtype = str(s.raw_dtype)
-            dt = np.dtype(raw_dtype)
+            dt = np.dtype(str(s.raw_dtype))
             st = self.samples() if dt.kind in "iu" else None
             if st is not None and st.raw_out_of_range():
                 info = np.iinfo(dt)
                 raise self.fail("raw", f"has values that are not {dt} integers "
                                 f"({info.min} … {info.max})")
-        self.out.update(full_scale=fs, raw_dtype=raw_dtype)
+            self.raw_dtype = str(s.raw_dtype)
 
 
 def check_recording(spec: RecordingSpec, stats: SampleStats) -> RecordingHeader:

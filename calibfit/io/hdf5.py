@@ -8,18 +8,24 @@ the recording and the field.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
-from calibfit.core.recording import Recording
-from calibfit.core.rules import NAME_PATTERN, RAW_DTYPES, ArraySpec, RecordingSpec, resolve_g_local
+from calibfit.core.recording import Recording, resolve_g_local
+from calibfit.core.rules import NAME_PATTERN, RAW_DTYPES, ArraySpec, RecordingSpec
 from calibfit.io.atomic import atomic_path
+
+if TYPE_CHECKING:  # pragma: no cover
+    import h5py
+
+#: ``fail(field, message)``: the error to raise, naming the file and the recording.
+Fail = Callable[[str, str], RecordingError]
 
 __all__ = [
     "SAMPLE_DATASETS",
@@ -49,7 +55,8 @@ def _attr_str(value: Any) -> str | None:
     return value if isinstance(value, str) else None
 
 
-def _attr_float(value: Any, fail: Any, key: str, allow_vector: bool = False) -> Any:
+def _attr_float(value: Any, fail: Fail, key: str,
+                allow_vector: bool = False) -> float | NDArray[np.float64]:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -69,9 +76,9 @@ def _attr_float(value: Any, fail: Any, key: str, allow_vector: bool = False) -> 
     return f
 
 
-def _checked_dataset(group: Any, key: str, fail: Any, kinds: str) -> Any:
+def _checked_dataset(group: h5py.Group, key: str, fail: Fail, kinds: str) -> h5py.Dataset:
     """``group[key]`` if it is a dataset of one of the dtype ``kinds``; else ``fail``."""
-    import h5py
+    import h5py  # slow to import: only when a file is read (calibfit --help)
 
     obj = group[key]
     if not isinstance(obj, h5py.Dataset):
@@ -84,7 +91,7 @@ def _checked_dataset(group: Any, key: str, fail: Any, kinds: str) -> Any:
     return obj
 
 
-def read_dataset(ds: Any, fail: Any, key: str, start: int | None = None,
+def read_dataset(ds: h5py.Dataset, fail: Fail, key: str, start: int | None = None,
                  stop: int | None = None) -> NDArray[Any]:
     """``ds[start:stop]`` (all of it by default; a scalar dataset whole), or ``fail``.
 
@@ -127,21 +134,46 @@ class GroupMeta:
         Those of :data:`SAMPLE_DATASETS` present, type-checked.
     temperature_c : float or None
         The constant ``temperature_c`` attribute (used without a temperature dataset).
-    fields : mapping
-        The :class:`~calibfit.core.recording.Recording` arguments other than the
-        sample arrays (sensor_id, sample_rate_hz, raw_units, reference, B_D, g_local,
-        scale_sign, full_scale, raw_dtype, attrs, source).
+    sensor_id, raw_units : str
+    sample_rate_hz : float
+    reference : ndarray or None
+        Read whole (it is small).
+    b_d, scale_sign : float or ndarray of 3
+    g_local : float
+        From the attribute, else the site, else standard gravity.
+    full_scale : float or None
+    raw_dtype : str or None
+        The stored type of ``raw`` when it is one of the types a file may declare.
+    attrs : mapping
+        The other attributes (strings decoded, arrays as lists).
     """
 
     path: Path
     name: str
-    datasets: Mapping[str, Any]
+    datasets: Mapping[str, h5py.Dataset]
     temperature_c: float | None
-    fields: Mapping[str, Any]
+    sensor_id: str
+    sample_rate_hz: float
+    raw_units: str
+    reference: NDArray[Any] | None
+    b_d: float | NDArray[np.float64]
+    scale_sign: float | NDArray[np.float64]
+    g_local: float
+    full_scale: float | None
+    raw_dtype: str | None
+    attrs: Mapping[str, Any]
 
     def fail(self, fld: str, msg: str) -> RecordingError:
         """An error naming the file, this recording and ``fld``."""
         return RecordingError(msg, file=self.path, recording=self.name, field=fld)
+
+    def _metadata(self) -> dict[str, Any]:
+        """The :class:`Recording` (and :class:`RecordingSpec`) arguments other than samples."""
+        return {"name": self.name, "sensor_id": self.sensor_id,
+                "sample_rate_hz": self.sample_rate_hz, "raw_units": self.raw_units,
+                "reference": self.reference, "b_d": self.b_d, "g_local": self.g_local,
+                "scale_sign": self.scale_sign, "full_scale": self.full_scale,
+                "raw_dtype": self.raw_dtype, "attrs": self.attrs, "source": str(self.path)}
 
     def spec(self) -> RecordingSpec:
         """What the contract's rules check (:mod:`calibfit.core.rules`), from the datasets."""
@@ -153,19 +185,19 @@ class GroupMeta:
         temp = spec_of("temperature")
         if temp is None and self.temperature_c is not None:
             temp = ArraySpec(np.dtype(np.float64), ())
-        return RecordingSpec(name=self.name, time=ArraySpec.of(ds["time"]),
-                             raw=ArraySpec.of(ds["raw"]), temperature=temp, pose=spec_of("pose"),
-                             attitude=spec_of("attitude"), **self.fields)
+        return RecordingSpec(time=ArraySpec.of(ds["time"]), raw=ArraySpec.of(ds["raw"]),
+                             temperature=temp, pose=spec_of("pose"),
+                             attitude=spec_of("attitude"), **self._metadata())
 
     def recording(self) -> Recording:
         """Every sample read at once: the in-memory :class:`Recording`."""
         arrays = {k: read_dataset(d, self.fail, k) for k, d in self.datasets.items()}
         if "temperature" not in arrays and self.temperature_c is not None:
             arrays["temperature"] = np.asarray(self.temperature_c)
-        return Recording(name=self.name, **arrays, **self.fields)
+        return Recording(**arrays, **self._metadata())
 
 
-def read_group_meta(path: Path, name: str, group: Any) -> GroupMeta:
+def read_group_meta(path: Path, name: str, group: h5py.Group) -> GroupMeta:
     """The HDF5 reader's checks of a group's attributes and dataset types (no samples read).
 
     Parameters
@@ -202,34 +234,19 @@ def read_group_meta(path: Path, name: str, group: Any) -> GroupMeta:
         raise fail("sensor_id", "must be a string")
     if raw_units is None:
         raise fail("raw_units", "must be a string")
-    rate = _attr_float(attrs["sample_rate_hz"], fail, "sample_rate_hz")
-    datasets, temp_c, reference = {}, None, None
+    rate = float(_attr_float(attrs["sample_rate_hz"], fail, "sample_rate_hz"))
+    datasets: dict[str, h5py.Dataset] = {}
+    temp_c, reference = None, None
     for key in ("time", "raw", "temperature", "pose", "reference", "attitude"):
         if key == "temperature" and key not in group and "temperature_c" in attrs:
-            temp_c = _attr_float(attrs["temperature_c"], fail, "temperature_c")
+            temp_c = float(_attr_float(attrs["temperature_c"], fail, "temperature_c"))
         if key not in group:
             continue
         if key == "reference":
             reference = read_dataset(_checked_dataset(group, key, fail, "fiu"), fail, key)
         else:
             datasets[key] = _checked_dataset(group, key, fail, SAMPLE_DATASETS[key])
-    return GroupMeta(path, name, datasets, temp_c, {
-        "sensor_id": sensor_id, "sample_rate_hz": rate, "raw_units": raw_units,
-        "reference": reference, "source": str(path), **_optional_fields(attrs, fail, datasets)})
-
-
-def _optional_fields(attrs: Mapping[str, Any], fail: Any, datasets: Mapping[str, Any]
-                     ) -> dict[str, Any]:
-    """B_D, scale_sign, g_local (from the site), full_scale, raw_dtype and the other attributes."""
-    b_d = _attr_float(attrs.get("B_D", 0.0), fail, "B_D", allow_vector=True)
-    sign = _attr_float(attrs.get("scale_sign", -1.0), fail, "scale_sign", allow_vector=True)
-    opt = {}
-    for key in ("g_local", "latitude_deg", "height_m", "full_scale"):
-        if key in attrs:
-            opt[key] = _attr_float(attrs[key], fail, key)
-    if "latitude_deg" in opt and not -90 <= opt["latitude_deg"] <= 90:
-        raise fail("latitude_deg", f"must lie in [-90, 90], got {opt['latitude_deg']}")
-    g_local = resolve_g_local(opt.get("g_local"), opt.get("latitude_deg"), opt.get("height_m"))
+    b_d, sign, g_local, full_scale = _offsets(attrs, fail)
     raw = datasets["raw"]
     if raw.dtype.kind == "b":
         raise fail("raw", "must be numeric, found booleans")
@@ -238,12 +255,27 @@ def _optional_fields(attrs: Mapping[str, Any], fail: Any, datasets: Mapping[str,
         for k, v in attrs.items()
         if k not in (*_REQUIRED_ATTRS, "B_D", "scale_sign", "temperature_c")
     }
-    return {"b_d": b_d, "scale_sign": sign, "g_local": g_local,
-            "full_scale": opt.get("full_scale"), "attrs": extra,
-            "raw_dtype": raw.dtype.name if raw.dtype.name in RAW_DTYPES else None}
+    return GroupMeta(path, name, datasets, temp_c, sensor_id, rate, raw_units, reference, b_d,
+                     sign, g_local, full_scale,
+                     raw.dtype.name if raw.dtype.name in RAW_DTYPES else None, extra)
 
 
-def open_file(path: Path, **kwargs: Any) -> Any:
+def _offsets(attrs: Mapping[str, Any], fail: Fail) -> tuple[
+        float | NDArray[np.float64], float | NDArray[np.float64], float, float | None]:
+    """B_D, scale_sign, local gravity (attribute, else the site) and full_scale."""
+    b_d = _attr_float(attrs.get("B_D", 0.0), fail, "B_D", allow_vector=True)
+    sign = _attr_float(attrs.get("scale_sign", -1.0), fail, "scale_sign", allow_vector=True)
+    opt: dict[str, float] = {}
+    for key in ("g_local", "latitude_deg", "height_m", "full_scale"):
+        if key in attrs:
+            opt[key] = float(_attr_float(attrs[key], fail, key))
+    if "latitude_deg" in opt and not -90 <= opt["latitude_deg"] <= 90:
+        raise fail("latitude_deg", f"must lie in [-90, 90], got {opt['latitude_deg']}")
+    g_local = resolve_g_local(opt.get("g_local"), opt.get("latitude_deg"), opt.get("height_m"))
+    return b_d, sign, g_local, opt.get("full_scale")
+
+
+def open_file(path: Path, **kwargs: int) -> h5py.File:
     """``h5py.File(path, 'r')``, or a RecordingError saying why the file cannot be read.
 
     Parameters
@@ -256,7 +288,7 @@ def open_file(path: Path, **kwargs: Any) -> Any:
     -------
     h5py.File
     """
-    import h5py
+    import h5py  # slow to import: only when a file is read (calibfit --help)
 
     if not path.exists():
         raise RecordingError("no such file", file=path)
@@ -277,7 +309,7 @@ def open_file(path: Path, **kwargs: Any) -> Any:
         raise RecordingError(msg, file=path) from None
 
 
-def recording_names(fh: Any, path: Path) -> list[str]:
+def recording_names(fh: h5py.File, path: Path) -> list[str]:
     """The names under ``/recordings`` of an open file, or a RecordingError.
 
     Parameters
@@ -291,7 +323,7 @@ def recording_names(fh: Any, path: Path) -> list[str]:
     list of str
         In the file's (alphabetical) order.
     """
-    import h5py
+    import h5py  # slow to import: only when a file is read (calibfit --help)
 
     recs = fh.get("recordings")
     if recs is None or not isinstance(recs, h5py.Group):
@@ -302,9 +334,9 @@ def recording_names(fh: Any, path: Path) -> list[str]:
     return names
 
 
-def group_of(fh: Any, path: Path, name: str) -> Any:
+def group_of(fh: h5py.File, path: Path, name: str) -> h5py.Group:
     """``/recordings/<name>`` of an open file, which must be a group."""
-    import h5py
+    import h5py  # slow to import: only when a file is read (calibfit --help)
 
     group = fh["recordings"][name]
     if not isinstance(group, h5py.Group):
@@ -394,7 +426,7 @@ def write_hdf5(
     compression
         h5py compression filter of the large datasets.
     """
-    import h5py
+    import h5py  # slow to import: only when a file is written (calibfit --help)
 
     datasets = datasets or {}
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as fh:

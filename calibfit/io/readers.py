@@ -17,6 +17,8 @@ from pathlib import Path
 from calibfit.core.errors import RecordingError
 from calibfit.core.recording import Recording
 from calibfit.io.chunks import Hdf5Source, MemorySource, RecordingSource
+from calibfit.io.csv import read_csv
+from calibfit.io.hdf5 import iter_hdf5, open_file, recording_names
 
 __all__ = [
     "CSV_SUFFIXES",
@@ -78,7 +80,7 @@ def should_stream(inputs: Sequence[str | os.PathLike[str]], streaming: bool | No
     """
     if streaming is not None:
         return bool(streaming)
-    import h5py
+    import h5py  # slow to import: only when a file is looked at (calibfit --help)
 
     for p in inputs:
         if not is_hdf5(Path(p)):
@@ -97,13 +99,9 @@ def should_stream(inputs: Sequence[str | os.PathLike[str]], streaming: bool | No
 def _hdf5_sources(path: Path, streaming: bool, chunk_samples: int | None
                   ) -> Iterator[RecordingSource]:
     if not streaming:
-        from calibfit.io.hdf5 import iter_hdf5
-
         for rec in iter_hdf5(path):
             yield MemorySource(rec)
         return
-    from calibfit.io.hdf5 import open_file, recording_names
-
     with open_file(path) as fh:
         names = recording_names(fh, path)
     for name in names:
@@ -144,8 +142,6 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
     for p in paths:
         path = Path(p)
         if _is_csv(path):
-            from calibfit.io.csv import read_csv
-
             sources: Iterable[RecordingSource] = [MemorySource(r) for r in read_csv(path)]
         else:
             sources = _hdf5_sources(path, streaming, chunk_samples)

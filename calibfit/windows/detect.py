@@ -346,7 +346,7 @@ def analyse_static(
     noise_sd: float | Sequence[float] | None = None,
     drift_sigma: float | None = 4.0,
     sweep_thresholds: Sequence[float] | None = None,
-    window_options: Any = None,
+    window_options: WindowOptions | None = None,
     score: SweepScore | None = None,
 ) -> Detection:
     """Find the static runs of a recording, and say how.

@@ -100,8 +100,11 @@ class _FirstPass:
             self._initial(own.time, own.raw, ctx.c1)
         if self.hist is not None:
             for j, v in enumerate(own_starts_variance(ctx, self.w, self.hdr, self.origin)):
-                bits = (v.view(np.uint64) >> np.uint64(_BITS)).astype(np.int64)
-                self.hist[j] += np.bincount(bits, minlength=self.hist.shape[1])
+                if v.size:
+                    bits = (v.view(np.uint64) >> np.uint64(_BITS)).astype(np.int64)
+                    lo = int(bits.min())
+                    counts = np.bincount(bits - lo)
+                    self.hist[j, lo:lo + counts.size] += counts
 
     def _initial(self, t: NDArray[np.float64], x: NDArray[np.float64], c1: int) -> None:
         """Gather samples from the start until the initial period (or its segment) has ended."""
