@@ -165,6 +165,36 @@ class MemorySource:
                      None if r.pose is None else r.pose[start:stop])
 
 
+class _Datasets:
+    """How to read one group's sample datasets by ranges, as stored."""
+
+    def __init__(self, meta: GroupMeta) -> None:
+        self.path, self.name = meta.path, meta.name
+        self.keys = tuple(meta.datasets)
+        self.temperature_c = meta.temperature_c
+        lengths = [int(d.chunks[0]) for d in meta.datasets.values() if d.chunks]
+        lcm = 1 if not lengths else math.lcm(*lengths)
+        #: The file's HDF5 chunk length along the samples (lcm over the datasets), or 1.
+        self.file_chunk = lcm if lcm <= 1 << 22 else max(lengths)
+
+    def fail(self, fld: str, msg: str) -> RecordingError:
+        return RecordingError(msg, file=self.path, recording=self.name, field=fld)
+
+    def arrays(self, fh: h5py.File, a: int, b: int) -> dict[str, NDArray[Any]]:
+        """Every sample dataset's samples ``a … b − 1``, as stored."""
+        g = fh["recordings"][self.name]
+        out = {k: read_dataset(g[k], self.fail, k, a, b) for k in self.keys}
+        if "temperature" not in out and self.temperature_c is not None:
+            out["temperature"] = np.asarray(self.temperature_c)
+        return out
+
+    def reduce(self, fh: h5py.File, stats: SampleStats, start: int, stop: int,
+               step: int) -> None:
+        """Feed samples ``start … stop − 1`` to ``stats``, ``step`` at a time (nothing else)."""
+        for a in range(start, stop, step):
+            stats.add(**self.arrays(fh, a, min(a + step, stop)))
+
+
 class Hdf5Source:
     """One recording of a contract HDF5 file, read chunk by chunk.
 
@@ -172,23 +202,19 @@ class Hdf5Source:
 
     Parameters
     ----------
-    meta : GroupMeta
-        Of the open file at the time :meth:`open` ran (the file is reopened to read).
+    datasets : _Datasets
+        How to read the group's samples (the file is opened for each pass).
     spec : RecordingSpec
     header : RecordingHeader
-    chunk_samples : int
-        The file's HDF5 chunk length along the samples (lcm over the datasets), or 1.
     default_chunk : int
         Samples per chunk when :meth:`chunks` is not told.
     """
 
-    def __init__(self, meta: GroupMeta, spec: RecordingSpec, header: RecordingHeader,
-                 chunk_samples: int, default_chunk: int = DEFAULT_CHUNK_SAMPLES) -> None:
-        self.path, self.name = meta.path, meta.name
-        self.keys = tuple(meta.datasets)
-        self.temperature_c = meta.temperature_c
-        self.spec, self._header = spec, header
-        self.file_chunk, self.default_chunk = chunk_samples, default_chunk
+    def __init__(self, datasets: _Datasets, spec: RecordingSpec, header: RecordingHeader,
+                 default_chunk: int = DEFAULT_CHUNK_SAMPLES) -> None:
+        self._data, self.spec, self._header = datasets, spec, header
+        self.path, self.name = datasets.path, datasets.name
+        self.file_chunk, self.default_chunk = datasets.file_chunk, default_chunk
 
     @classmethod
     def open(cls, path: Path, name: str, *, default_chunk: int | None = None) -> Hdf5Source:
@@ -213,19 +239,17 @@ class Hdf5Source:
         with open_file(path, **_CACHE) as fh:
             meta = read_group_meta(path, name, group_of(fh, path, name))
             spec = meta.spec()
+            data = _Datasets(meta)
             header, error, samples_first = check_metadata(spec)
-            lengths = [int(d.chunks[0]) for d in meta.datasets.values() if d.chunks]
-            file_chunk = 1 if not lengths else math.lcm(*lengths)
-            file_chunk = file_chunk if file_chunk <= 1 << 22 else max(lengths)
-            src = cls(meta, spec, header, file_chunk,  # type: ignore[arg-type]
-                      default_chunk or DEFAULT_CHUNK_SAMPLES)
             if error is not None:
                 if samples_first:  # a sample rule comes first: it may be the one broken
                     stats = SampleStats(spec)
-                    src._reduce(fh, stats, 0)
+                    data.reduce(fh, stats, 0, spec.time.shape[0],
+                                max(data.file_chunk, DEFAULT_CHUNK_SAMPLES))
                     check_recording(spec, stats)
                 raise error
-        return src
+        assert header is not None
+        return cls(data, spec, header, default_chunk or DEFAULT_CHUNK_SAMPLES)
 
     @property
     def header(self) -> RecordingHeader:
@@ -243,27 +267,6 @@ class Hdf5Source:
         if want < 1:
             raise ValueError(f"chunk_samples must be positive, got {chunk_samples}")
         return max(self.file_chunk, (want // self.file_chunk) * self.file_chunk)
-
-    def _arrays(self, g: h5py.Group, a: int, b: int) -> dict[str, NDArray[Any]]:
-        """Every sample dataset's samples ``a … b − 1``, as stored."""
-        def fail(fld: str, msg: str) -> RecordingError:
-            return RecordingError(msg, file=self.path, recording=self.name, field=fld)
-
-        out = {k: read_dataset(g[k], fail, k, a, b) for k in self.keys}
-        if "temperature" not in out and self.temperature_c is not None:
-            out["temperature"] = np.asarray(self.temperature_c)
-        return out
-
-    def _reduce(self, fh: h5py.File, stats: SampleStats, start: int,
-                chunk_samples: int | None = None) -> None:
-        """Feed samples ``start …`` to ``stats`` (nothing else)."""
-        g = fh["recordings"][self.name]
-        n, step = self._header_n(), self.step(chunk_samples)
-        for a in range(start, n, step):
-            stats.add(**self._arrays(g, a, min(a + step, n)))
-
-    def _header_n(self) -> int:
-        return self.spec.time.shape[0]
 
     def chunks(self, chunk_samples: int | None = None) -> Iterator[Chunk]:
         """Every sample once, in order, each chunk checked before it is handed on.
@@ -285,15 +288,14 @@ class Hdf5Source:
         n, step = self._header.n_samples, self.step(chunk_samples)
         stats = SampleStats(self.spec)
         with open_file(self.path, **_CACHE) as fh:
-            g = fh["recordings"][self.name]
             for a in range(0, n, step):
                 b = min(a + step, n)
-                arrays = self._arrays(g, a, b)
+                arrays = self._data.arrays(fh, a, b)
                 stats.add(**arrays)
                 try:
                     check_recording(self.spec, stats)
                 except RecordingError:
-                    self._reduce(fh, stats, b, chunk_samples)  # the whole recording's counts
+                    self._data.reduce(fh, stats, b, n, step)  # the whole recording's counts
                     check_recording(self.spec, stats)
                     raise
                 yield _chunk(a, b, arrays)
@@ -301,7 +303,7 @@ class Hdf5Source:
     def read(self, start: int, stop: int) -> Chunk:
         """Samples ``start … stop − 1`` again (already checked by a full pass)."""
         with open_file(self.path, **_CACHE) as fh:
-            return _chunk(start, stop, self._arrays(fh["recordings"][self.name], start, stop))
+            return _chunk(start, stop, self._data.arrays(fh, start, stop))
 
 
 def _chunk(a: int, b: int, arrays: dict[str, NDArray[Any]]) -> Chunk:
