@@ -17,6 +17,7 @@ from conftest import six_face_recording, write_recording_file
 from calibfit.core.errors import RecordingError
 from calibfit.core.gravity import normal_gravity
 from calibfit.core.recording import Recording, saturated_mask
+from calibfit.io.chunks import Hdf5Source
 from calibfit.io.hdf5 import read_hdf5, write_hdf5
 from calibfit.io.readers import read_recordings
 
@@ -191,3 +192,71 @@ def test_in_memory_recording_refuses_with_recording_error(field: str, value: obj
     with pytest.raises(RecordingError, match=words) as info:
         Recording(**kw)
     assert info.value.field == ("name" if field == "name" else field)
+
+
+# ------------------------------------------------------ one order of the rules, any chunking
+def _faulty(path: Path, **changes: object) -> Path:
+    """A six-face file with defects, every per-sample dataset in chunks of 200 samples."""
+    rec = six_face_recording(n_per_pose=400)
+    data = {"time": rec.time, "raw": rec.raw, "temperature": rec.temperature,
+            "pose": rec.pose, "reference": rec.reference}
+    attrs = {"sensor_id": rec.sensor_id, "sample_rate_hz": rec.sample_rate_hz,
+             "raw_units": rec.raw_units}
+    for k, v in changes.items():
+        if k.startswith("attr_"):
+            attrs[k[5:]] = v
+        elif v is None:
+            del data[k]
+        else:
+            data[k] = v
+    with h5py.File(path, "w") as fh:
+        g = fh.create_group("recordings/r")
+        g.attrs.update(attrs)
+        for k, v in data.items():
+            long = np.ndim(v) and np.shape(v)[0] > 200 and k != "reference"
+            g.create_dataset(k, data=v, chunks=(200, *np.shape(v)[1:]) if long else None)
+    return path
+
+
+def _with(base: np.ndarray, *edits: tuple[object, float]) -> np.ndarray:
+    out = np.array(base, dtype=float)
+    for index, value in edits:
+        out[index] = value
+    return out
+
+
+_REC = six_face_recording(n_per_pose=400)
+#: Two or three defects each, in different chunks: the message is the first rule broken.
+_FAULTS = {
+    "time-back-then-raw-nan": {"time": _with(_REC.time, (1000, _REC.time[999])),
+                               "raw": _with(_REC.raw, ((500, 0), np.nan))},
+    "time-nan-counted": {"time": _with(_REC.time, (5, np.nan), (2000, np.inf))},
+    "raw-nan-counted": {"raw": _with(_REC.raw, ((1500, 0), np.nan), ((2200, 2), np.inf))},
+    "raw-then-temperature": {"raw": _with(_REC.raw, ((2300, 1), np.nan)),
+                             "temperature": _with(_REC.temperature, (10, np.nan))},
+    "temperature-then-label": {"temperature": _with(_REC.temperature, (1700, -300.0)),
+                               "pose": _with(_REC.pose, (100, 9)).astype(int)},
+    "label-max-over-chunks": {"pose": _with(_REC.pose, (100, 7), (2100, 9)).astype(int)},
+    "gravity-after-late-nan": {"raw": _with(_REC.raw, ((2400, 0), np.nan)),
+                               "attr_g_local": 12.0},
+    "gravity-before-nothing": {"attr_g_local": 12.0, "attr_B_D": 1.0},
+    "offset-after-label": {"pose": _with(_REC.pose, (2100, 9)).astype(int),
+                           "attr_B_D": np.nan},
+    "reference-unit-after-temperature": {"temperature": _with(_REC.temperature, (2000, np.nan)),
+                                         "reference": 2 * np.asarray(_REC.reference)},
+    "shape-after-time": {"time": _with(_REC.time, (1200, 0.0)), "raw": _REC.raw[:-1]},
+    "no-pose-after-raw": {"raw": _with(_REC.raw, ((2000, 1), np.inf)), "pose": None},
+}
+
+
+@pytest.mark.parametrize("fault", sorted(_FAULTS))
+def test_whole_and_chunked_reads_report_the_same_first_problem(tmp_path: Path,
+                                                              fault: str) -> None:
+    """The rules are walked in one order over a reduction of the samples, whatever the chunks."""
+    path = _faulty(tmp_path / "bad.h5", **_FAULTS[fault])
+    with pytest.raises(RecordingError) as whole:
+        read_hdf5(path)
+    with pytest.raises(RecordingError) as chunked:
+        for _ in Hdf5Source.open(path, "r").chunks(1):  # 200-sample chunks
+            pass
+    assert str(chunked.value) == str(whole.value)

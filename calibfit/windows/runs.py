@@ -111,14 +111,17 @@ class RangeSink:
         self.t1 = 0.0
 
     def open(self, label: int, start: int) -> None:
+        """A run starts at sample ``start``."""
         self.start, self.t0 = start, None
 
     def feed(self, part: Chunk, saturated: NDArray[np.bool_]) -> None:
+        """The run's next samples: only their times matter here."""
         if self.t0 is None:
             self.t0 = float(part.time[0])
         self.t1 = float(part.time[-1])
 
     def close(self, stop: int) -> None:
+        """The run ends before ``stop``: kept when it lasted long enough."""
         if self.t0 is not None and self.t1 - self.t0 >= self.min:
             self.ranges.append((self.start, stop))
         self.t0 = None
