@@ -523,8 +523,8 @@ def test_file_size_limit_under_the_streamed_apply_is_exit_4_not_a_crash(base: Pa
     script = ("import resource, signal, sys\n"
               "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
               "resource.setrlimit(resource.RLIMIT_FSIZE, (3000, resource.RLIM_INFINITY))\n"
-              "from calibfit.app import stream\nfrom calibfit.core.errors import CalibfitError\n"
-              "try:\n    stream.apply_file(*sys.argv[1:4], chunk_samples=500)\n"
+              "from calibfit.app import pipeline\nfrom calibfit.core.errors import CalibfitError\n"
+              "try:\n    pipeline.apply_file(*sys.argv[1:4], streaming=True, chunk_samples=500)\n"
               "except CalibfitError as exc:\n    print(exc.exit_status, exc)\n")
     res = subprocess.run([sys.executable, "-c", script, str(base / "rig.json"),
                           str(base / "held.h5"), str(tmp_path / "a.h5")], capture_output=True,

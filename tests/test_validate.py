@@ -31,7 +31,6 @@ from calibfit.checks.holdout import (
     split_windows,
 )
 from calibfit.checks.validate import (
-    MG,
     AcceptanceLimits,
     format_validation,
     group_temperatures,
@@ -41,6 +40,7 @@ from calibfit.cli.commands.fit import add_holdout_arguments, holdout_from_args
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, ExtrapolationWarning
+from calibfit.core.gravity import MG
 from calibfit.core.recording import Recording
 from calibfit.io.coefficients import write_coefficients
 

@@ -8,21 +8,43 @@ the recording and the field.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
-from calibfit.core.recording import NAME_PATTERN, RAW_DTYPES, Recording, resolve_g_local
+from calibfit.core.recording import Recording, resolve_g_local
+from calibfit.core.rules import NAME_PATTERN, RAW_DTYPES, ArraySpec, RecordingSpec
 from calibfit.io.atomic import atomic_hdf5
 
-__all__ = ["read_hdf5", "write_hdf5"]
+if TYPE_CHECKING:  # pragma: no cover
+    import h5py
+
+#: ``fail(field, message)``: the error to raise, naming the file and the recording.
+Fail = Callable[[str, str], RecordingError]
+
+__all__ = [
+    "SAMPLE_DATASETS",
+    "GroupMeta",
+    "group_of",
+    "iter_hdf5",
+    "open_file",
+    "read_dataset",
+    "read_group_meta",
+    "read_hdf5",
+    "recording_names",
+    "write_hdf5",
+]
 
 _REQUIRED_ATTRS = ("sensor_id", "sample_rate_hz", "raw_units")
 _REQUIRED_DATA = ("time", "raw")
-_KNOWN_DATA = ("time", "raw", "temperature", "pose", "reference", "attitude")
+#: The per-sample datasets the contract's rules concern, with the dtype kinds each may have.
+SAMPLE_DATASETS = {"time": "fiu", "raw": "fiub", "temperature": "fiu", "pose": "iuf",
+                   "attitude": "f"}
 
 
 def _attr_str(value: Any) -> str | None:
@@ -33,7 +55,8 @@ def _attr_str(value: Any) -> str | None:
     return value if isinstance(value, str) else None
 
 
-def _attr_float(value: Any, fail: Any, key: str, allow_vector: bool = False) -> Any:
+def _attr_float(value: Any, fail: Fail, key: str,
+                allow_vector: bool = False) -> float | NDArray[np.float64]:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -53,9 +76,9 @@ def _attr_float(value: Any, fail: Any, key: str, allow_vector: bool = False) -> 
     return f
 
 
-def _checked_dataset(group: Any, key: str, fail: Any, kinds: str) -> Any:
+def _checked_dataset(group: h5py.Group, key: str, fail: Fail, kinds: str) -> h5py.Dataset:
     """``group[key]`` if it is a dataset of one of the dtype ``kinds``; else ``fail``."""
-    import h5py
+    import h5py  # slow to import: only when a file is read (calibfit --help)
 
     obj = group[key]
     if not isinstance(obj, h5py.Dataset):
@@ -68,10 +91,27 @@ def _checked_dataset(group: Any, key: str, fail: Any, kinds: str) -> Any:
     return obj
 
 
-def _dataset(group: Any, key: str, fail: Any, kinds: str) -> np.ndarray:
-    obj = _checked_dataset(group, key, fail, kinds)
+def read_dataset(ds: h5py.Dataset, fail: Fail, key: str, start: int | None = None,
+                 stop: int | None = None) -> NDArray[Any]:
+    """``ds[start:stop]`` (all of it by default; a scalar dataset whole), or ``fail``.
+
+    Parameters
+    ----------
+    ds : h5py.Dataset
+    fail : callable
+        ``fail(field, message)`` returns the error to raise.
+    key : str
+        The dataset's name, for the message.
+    start, stop : int, optional
+
+    Returns
+    -------
+    ndarray
+    """
     try:
-        return np.asarray(obj[()])
+        if ds.shape == () or (start is None and stop is None):
+            return np.asarray(ds[()])
+        return np.asarray(ds[start:stop])
     except (OSError, ValueError, TypeError) as exc:
         msg = str(exc).split("(")[0].strip() or exc.__class__.__name__
         raise fail(key, f"cannot be read ({msg})") from None
@@ -82,7 +122,99 @@ def _printable(name: str) -> str:
     return ascii(name)[1:-1]
 
 
-def _read_group(path: Path, name: str, group: Any) -> Recording:
+@dataclass(frozen=True)
+class GroupMeta:
+    """A recording group after the HDF5 reader's own checks, before any sample is read.
+
+    Attributes
+    ----------
+    path : Path
+    name : str
+    datasets : mapping of str to h5py.Dataset
+        Those of :data:`SAMPLE_DATASETS` present, type-checked.
+    temperature_c : float or None
+        The constant ``temperature_c`` attribute (used without a temperature dataset).
+    sensor_id, raw_units : str
+    sample_rate_hz : float
+    reference : ndarray or None
+        Read whole (it is small).
+    b_d, scale_sign : float or ndarray of 3
+    g_local : float
+        From the attribute, else the site, else standard gravity.
+    full_scale : float or None
+    raw_dtype : str or None
+        The stored type of ``raw`` when it is one of the types a file may declare.
+    attrs : mapping
+        The other attributes (strings decoded, arrays as lists).
+    """
+
+    path: Path
+    name: str
+    datasets: Mapping[str, h5py.Dataset]
+    temperature_c: float | None
+    sensor_id: str
+    sample_rate_hz: float
+    raw_units: str
+    reference: NDArray[Any] | None
+    b_d: float | NDArray[np.float64]
+    scale_sign: float | NDArray[np.float64]
+    g_local: float
+    full_scale: float | None
+    raw_dtype: str | None
+    attrs: Mapping[str, Any]
+
+    def fail(self, fld: str, msg: str) -> RecordingError:
+        """An error naming the file, this recording and ``fld``."""
+        return RecordingError(msg, file=self.path, recording=self.name, field=fld)
+
+    def _metadata(self) -> dict[str, Any]:
+        """The :class:`Recording` (and :class:`RecordingSpec`) arguments other than samples."""
+        return {"name": self.name, "sensor_id": self.sensor_id,
+                "sample_rate_hz": self.sample_rate_hz, "raw_units": self.raw_units,
+                "reference": self.reference, "b_d": self.b_d, "g_local": self.g_local,
+                "scale_sign": self.scale_sign, "full_scale": self.full_scale,
+                "raw_dtype": self.raw_dtype, "attrs": self.attrs, "source": str(self.path)}
+
+    def spec(self) -> RecordingSpec:
+        """What the contract's rules check (:mod:`calibfit.core.rules`), from the datasets."""
+        ds = self.datasets
+
+        def spec_of(key: str) -> ArraySpec | None:
+            return ArraySpec.of(ds[key]) if key in ds else None
+
+        temp = spec_of("temperature")
+        if temp is None and self.temperature_c is not None:
+            temp = ArraySpec(np.dtype(np.float64), ())
+        return RecordingSpec(time=ArraySpec.of(ds["time"]), raw=ArraySpec.of(ds["raw"]),
+                             temperature=temp, pose=spec_of("pose"),
+                             attitude=spec_of("attitude"), **self._metadata())
+
+    def recording(self) -> Recording:
+        """Every sample read at once: the in-memory :class:`Recording`."""
+        arrays = {k: read_dataset(d, self.fail, k) for k, d in self.datasets.items()}
+        if "temperature" not in arrays and self.temperature_c is not None:
+            arrays["temperature"] = np.asarray(self.temperature_c)
+        return Recording(**arrays, **self._metadata())
+
+
+def read_group_meta(path: Path, name: str, group: h5py.Group) -> GroupMeta:
+    """The HDF5 reader's checks of a group's attributes and dataset types (no samples read).
+
+    Parameters
+    ----------
+    path : Path
+    name : str
+    group : h5py.Group
+
+    Returns
+    -------
+    GroupMeta
+
+    Raises
+    ------
+    RecordingError
+        A missing or malformed attribute or dataset.
+    """
     def fail(fld: str, msg: str) -> RecordingError:
         return RecordingError(msg, file=path, recording=name, field=fld)
 
@@ -102,53 +234,150 @@ def _read_group(path: Path, name: str, group: Any) -> Recording:
         raise fail("sensor_id", "must be a string")
     if raw_units is None:
         raise fail("raw_units", "must be a string")
-    rate = _attr_float(attrs["sample_rate_hz"], fail, "sample_rate_hz")
-
-    time = _dataset(group, "time", fail, "fiu")
-    raw = _dataset(group, "raw", fail, "fiub")
-    temperature = _dataset(group, "temperature", fail, "fiu") if "temperature" in group else None
-    if temperature is None and "temperature_c" in attrs:
-        temperature = np.asarray(_attr_float(attrs["temperature_c"], fail, "temperature_c"))
-    pose = _dataset(group, "pose", fail, "iuf") if "pose" in group else None
-    reference = _dataset(group, "reference", fail, "fiu") if "reference" in group else None
-    attitude = _dataset(group, "attitude", fail, "f") if "attitude" in group else None
-
-    b_d = _attr_float(attrs.get("B_D", 0.0), fail, "B_D", allow_vector=True)
-    sign = _attr_float(attrs.get("scale_sign", -1.0), fail, "scale_sign", allow_vector=True)
-    opt = {}
-    for key in ("g_local", "latitude_deg", "height_m", "full_scale"):
-        if key in attrs:
-            opt[key] = _attr_float(attrs[key], fail, key)
-    if "latitude_deg" in opt and not -90 <= opt["latitude_deg"] <= 90:
-        raise fail("latitude_deg", f"must lie in [-90, 90], got {opt['latitude_deg']}")
-    g_local = resolve_g_local(opt.get("g_local"), opt.get("latitude_deg"), opt.get("height_m"))
+    rate = float(_attr_float(attrs["sample_rate_hz"], fail, "sample_rate_hz"))
+    datasets: dict[str, h5py.Dataset] = {}
+    temp_c, reference = None, None
+    for key in ("time", "raw", "temperature", "pose", "reference", "attitude"):
+        if key == "temperature" and key not in group and "temperature_c" in attrs:
+            temp_c = float(_attr_float(attrs["temperature_c"], fail, "temperature_c"))
+        if key not in group:
+            continue
+        if key == "reference":
+            reference = read_dataset(_checked_dataset(group, key, fail, "fiu"), fail, key)
+        else:
+            datasets[key] = _checked_dataset(group, key, fail, SAMPLE_DATASETS[key])
+    b_d, sign, g_local, full_scale = _offsets(attrs, fail)
+    raw = datasets["raw"]
     if raw.dtype.kind == "b":
         raise fail("raw", "must be numeric, found booleans")
-    raw_dtype = raw.dtype.name if raw.dtype.name in RAW_DTYPES else None
     extra = {
         k: (_attr_str(v) if _attr_str(v) is not None else np.asarray(v).tolist())
         for k, v in attrs.items()
         if k not in (*_REQUIRED_ATTRS, "B_D", "scale_sign", "temperature_c")
     }
-    return Recording(
-        name=name,
-        sensor_id=sensor_id,
-        sample_rate_hz=rate,
-        raw_units=raw_units,
-        time=time,
-        raw=raw,
-        temperature=temperature,
-        pose=pose,
-        reference=reference,
-        b_d=b_d,
-        g_local=g_local,
-        scale_sign=sign,
-        source=str(path),
-        attitude=attitude,
-        full_scale=opt.get("full_scale"),
-        attrs=extra,
-        raw_dtype=raw_dtype,
-    )
+    return GroupMeta(path, name, datasets, temp_c, sensor_id, rate, raw_units, reference, b_d,
+                     sign, g_local, full_scale,
+                     raw.dtype.name if raw.dtype.name in RAW_DTYPES else None, extra)
+
+
+def _offsets(attrs: Mapping[str, Any], fail: Fail) -> tuple[
+        float | NDArray[np.float64], float | NDArray[np.float64], float, float | None]:
+    """B_D, scale_sign, local gravity (attribute, else the site) and full_scale."""
+    b_d = _attr_float(attrs.get("B_D", 0.0), fail, "B_D", allow_vector=True)
+    sign = _attr_float(attrs.get("scale_sign", -1.0), fail, "scale_sign", allow_vector=True)
+    opt: dict[str, float] = {}
+    for key in ("g_local", "latitude_deg", "height_m", "full_scale"):
+        if key in attrs:
+            opt[key] = float(_attr_float(attrs[key], fail, key))
+    if "latitude_deg" in opt and not -90 <= opt["latitude_deg"] <= 90:
+        raise fail("latitude_deg", f"must lie in [-90, 90], got {opt['latitude_deg']}")
+    g_local = resolve_g_local(opt.get("g_local"), opt.get("latitude_deg"), opt.get("height_m"))
+    return b_d, sign, g_local, opt.get("full_scale")
+
+
+def open_file(path: Path, **kwargs: int) -> h5py.File:
+    """``h5py.File(path, 'r')``, or a RecordingError saying why the file cannot be read.
+
+    Parameters
+    ----------
+    path : Path
+    **kwargs
+        Passed to :class:`h5py.File` (cache sizes).
+
+    Returns
+    -------
+    h5py.File
+    """
+    import h5py  # slow to import: only when a file is read (calibfit --help)
+
+    if not path.exists():
+        raise RecordingError("no such file", file=path)
+    if path.is_dir():
+        raise RecordingError("is a folder, not a recording file", file=path)
+    try:
+        return h5py.File(path, "r", **kwargs)
+    except (OSError, ValueError) as exc:
+        text = str(exc)
+        if path.is_file() and path.stat().st_size == 0:
+            msg = "is empty (0 bytes), not a readable HDF5 file"
+        elif "truncated" in text:
+            msg = "is truncated: not a readable HDF5 file (an interrupted copy or write?)"
+        elif "signature" in text:
+            msg = "is not a readable HDF5 file (no HDF5 signature; a CSV file needs a .csv suffix)"
+        else:
+            msg = f"is not a readable HDF5 file ({text.split('(')[0].strip() or 'OSError'})"
+        raise RecordingError(msg, file=path) from None
+
+
+def recording_names(fh: h5py.File, path: Path) -> list[str]:
+    """The names under ``/recordings`` of an open file, or a RecordingError.
+
+    Parameters
+    ----------
+    fh : h5py.File
+    path : Path
+        For the messages.
+
+    Returns
+    -------
+    list of str
+        In the file's (alphabetical) order.
+    """
+    import h5py  # slow to import: only when a file is read (calibfit --help)
+
+    recs = fh.get("recordings")
+    if recs is None or not isinstance(recs, h5py.Group):
+        raise RecordingError("has no /recordings group", file=path)
+    names = list(recs.keys())
+    if not names:
+        raise RecordingError("has no recordings in /recordings", file=path)
+    return names
+
+
+def group_of(fh: h5py.File, path: Path, name: str) -> h5py.Group:
+    """``/recordings/<name>`` of an open file, which must be a group."""
+    import h5py  # slow to import: only when a file is read (calibfit --help)
+
+    group = fh["recordings"][name]
+    if not isinstance(group, h5py.Group):
+        raise RecordingError("must be a group", file=path, recording=_printable(name))
+    return group
+
+
+def iter_hdf5(path: str | os.PathLike[str]) -> Iterator[Recording]:
+    """The recordings of a contract HDF5 file, read whole one at a time, read-only.
+
+    Parameters
+    ----------
+    path
+
+    Yields
+    ------
+    Recording
+        In the file's (alphabetical) order.
+
+    Raises
+    ------
+    RecordingError
+        The file is missing, not HDF5, has no recordings, or a recording
+        breaks a rule of the contract.
+    """
+    p = Path(path)
+    with open_file(p) as fh:
+        try:
+            names = recording_names(fh, p)
+        except (OSError, KeyError, RuntimeError) as exc:
+            raise _damaged(p, exc) from None
+        for name in names:
+            try:
+                rec = read_group_meta(p, name, group_of(fh, p, name)).recording()
+            except (OSError, KeyError, RuntimeError) as exc:  # truncated or corrupt internals
+                raise _damaged(p, exc) from None
+            yield rec
+
+
+def _damaged(path: Path, exc: Exception) -> RecordingError:
+    return RecordingError(f"is damaged or truncated ({exc.__class__.__name__})", file=path)
 
 
 def read_hdf5(path: str | os.PathLike[str]) -> tuple[Recording, ...]:
@@ -170,45 +399,7 @@ def read_hdf5(path: str | os.PathLike[str]) -> tuple[Recording, ...]:
         The file is missing, not HDF5, has no recordings, or a recording
         breaks a rule of the contract.
     """
-    import h5py
-
-    p = Path(path)
-    if not p.exists():
-        raise RecordingError("no such file", file=p)
-    if p.is_dir():
-        raise RecordingError("is a folder, not a recording file", file=p)
-    try:
-        fh = h5py.File(p, "r")
-    except (OSError, ValueError) as exc:
-        text = str(exc)
-        if p.is_file() and p.stat().st_size == 0:
-            msg = "is empty (0 bytes), not a readable HDF5 file"
-        elif "truncated" in text:
-            msg = "is truncated: not a readable HDF5 file (an interrupted copy or write?)"
-        elif "signature" in text:
-            msg = "is not a readable HDF5 file (no HDF5 signature; a CSV file needs a .csv suffix)"
-        else:
-            msg = f"is not a readable HDF5 file ({text.split('(')[0].strip() or 'OSError'})"
-        raise RecordingError(msg, file=p) from None
-    with fh:
-        try:
-            recs = fh.get("recordings")
-            if recs is None or not isinstance(recs, h5py.Group):
-                raise RecordingError("has no /recordings group", file=p)
-            names = list(recs.keys())
-            if not names:
-                raise RecordingError("has no recordings in /recordings", file=p)
-            out = []
-            for name in names:
-                group = recs[name]
-                if not isinstance(group, h5py.Group):
-                    raise RecordingError("must be a group", file=p, recording=_printable(name))
-                out.append(_read_group(p, name, group))
-        except (OSError, KeyError, RuntimeError) as exc:  # truncated or corrupt internals
-            raise RecordingError(
-                f"is damaged or truncated ({exc.__class__.__name__})", file=p
-            ) from None
-    return tuple(out)
+    return tuple(iter_hdf5(path))
 
 
 def write_hdf5(

@@ -182,7 +182,7 @@ def _check_synth(name: str, table: object, path: object) -> None:
 def _check_detector(table: Mapping[str, object], path: object) -> None:
     """``[windows.detector]``: the arguments of :func:`calibfit.windows.detect.analyse_static`."""
     known = [p for p in inspect.signature(analyse_static).parameters
-             if p not in ("rec", "window_options")]
+             if p not in ("rec", "window_options", "score")]
     for key in table:
         if key not in known:
             raise RecipeError(f"unknown detector option (known: {', '.join(known)})",

@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from calibfit.checks.validate import (  # reason: fast --help
         check_units,
         format_validation,
+        validate_files,
         validate_recordings,
     )
     from calibfit.cli.options import options_from_args  # reason: fast --help
@@ -67,11 +68,13 @@ def run(args: argparse.Namespace) -> int:
                             field="--nominal")
     cal = read_coefficients(args.coeffs)
     nominal = read_coefficients(args.nominal) if args.nominal else None
-    recs = read_recordings(args.inputs)
+    # the drift check needs the samples in memory; validation alone reads long files in chunks
+    recs = read_recordings(args.inputs) if args.attitude is not None else ()
     opts = options_from_args(ValidateOptions, args)
-    result = validate_recordings(cal, recs, window_options=opts.windows, limits=opts.limits,
-                                 coeffs_file=args.coeffs,
-                                 temperature_tolerance_c=opts.temperature_tolerance_c)
+    kw = {"window_options": opts.windows, "limits": opts.limits, "coeffs_file": args.coeffs,
+          "temperature_tolerance_c": opts.temperature_tolerance_c}
+    result = (validate_recordings(cal, recs, **kw) if args.attitude is not None
+              else validate_files(cal, args.inputs, **kw))
     drifts = {}
     if args.attitude is not None:
         for rec in recs:
