@@ -25,8 +25,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import data_synth as ds
-from calibfit.core import model
 from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
+from calibfit.core import model
 
 np.set_printoptions(precision=4, suppress=True)"""
 
@@ -220,8 +220,8 @@ integrate twice with the trapezoidal rule. The drift of velocity and position, b
 and after calibration, is the check a navigation engineer believes."""),
     new_code_cell(SETUP + """
 from calibfit.checks import navigation
-from calibfit.core.calibration import Calibration
-from calibfit.checks.validate import format_validation, validate_recordings"""),
+from calibfit.checks.validate import format_validation, validate_recordings
+from calibfit.core.calibration import Calibration"""),
     new_code_cell("""\
 unit = 5
 fit_rec = ds.make_scenario("rig26", seed=1, unit_seed=unit).recordings

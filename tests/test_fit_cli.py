@@ -12,7 +12,6 @@ coefficients); seeds are fixed.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 from pathlib import Path
 
@@ -30,7 +29,6 @@ from calibfit.io.readers import read_recordings
 data_synth = pytest.importorskip("data_synth")
 
 K_SIGMA = 4.5  # see the module docstring
-HAVE_DETECT = importlib.util.find_spec("calibfit.windows.detect") is not None
 
 
 def scenario_file(tmp_path: Path, name: str, seed: int, **overrides):
@@ -116,7 +114,6 @@ def test_fit_recovers_truth(cli, tmp_path: Path, name: str, seed: int) -> None:
     assert doc["uncertainty"]["method"] == "laplace"
 
 
-@pytest.mark.skipif(not HAVE_DETECT, reason="static detection not available")
 def test_fit_hand_unlabelled_with_detection(cli, tmp_path: Path) -> None:
     sc, path = scenario_file(tmp_path, "hand18-unlabelled", 7)
     out = tmp_path / "c.json"
@@ -129,7 +126,6 @@ def test_fit_hand_unlabelled_with_detection(cli, tmp_path: Path) -> None:
     assert_recovered(cal, sc)
 
 
-@pytest.mark.skipif(not HAVE_DETECT, reason="static detection not available")
 def test_detect_flag_ignores_labels(cli, tmp_path: Path) -> None:
     sc, path = scenario_file(tmp_path, "hand18", 8)
     out = tmp_path / "c.json"

@@ -27,7 +27,6 @@ import warnings
 from collections.abc import Iterator
 
 import numpy as np
-import pytest
 from conftest import result_or_calibfit_error
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
@@ -258,7 +257,7 @@ def test_fit_recordings_on_random_designs(terms, u, sd, known, b_d, quantize, se
 
 
 # ----------------------------------------------------------------- thermal
-thermal = pytest.importorskip("calibfit.fit.thermal")
+from calibfit.fit import thermal  # noqa: E402
 
 
 @FUZZ

@@ -15,7 +15,6 @@ been written and before the rename.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -201,8 +200,6 @@ def test_interrupt_mid_write_leaves_nothing(verb: str, existing: bool, rig_base:
         assert_unchanged(p, snap)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("calibfit.cli.commands.batch") is None,
-                    reason="no batch verb in this build")
 @pytest.mark.xfail(strict=False, reason="intermittent: on Ctrl-C, distributed sometimes logs a "
                    "traceback (comm/tcp.py read) on stderr while the cluster closes; see the "
                    "reliability report")

@@ -26,7 +26,6 @@ must come and why.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -93,8 +92,6 @@ def test_imucal_session_as_exact_faces(cli, real_data_dir: Path, tmp_path: Path)
           f"|S|/K_a − 1 = {np.round(np.abs(S) / k_a - 1, 5)}")
 
 
-@pytest.mark.skipif(importlib.util.find_spec("calibfit.windows.detect") is None,
-                    reason="calibfit.windows.detect (static detection) not available")  # fmt: skip
 def test_mpu6050_session_detected_unknown_orientation(cli, real_data_dir: Path,
                                                       tmp_path: Path) -> None:  # fmt: skip
     src = real_data_dir / MPU / "calibration_session.csv"

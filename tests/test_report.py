@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import base64
-import importlib.util
 import json
 import math
 import re
@@ -337,12 +336,6 @@ def test_cli_text_html_pdf_and_errors(fitted: dict[str, Path], cli, tmp_path: Pa
 
 
 # ----------------------------------------------------------------------------- real chain
-_CHAIN = (importlib.util.find_spec("data_synth.scenarios") is not None
-          and importlib.util.find_spec("calibfit.cli.commands.fit") is not None
-          and importlib.util.find_spec("calibfit.cli.commands.synth") is not None)  # fmt: skip
-
-
-@pytest.mark.skipif(not _CHAIN, reason="data_synth or the fit/synth verbs are not available")
 def test_synth_fit_report_chain(cli, tmp_path: Path) -> None:
     """calibfit synth → fit (MCMC, samples file) → report with posterior, corner and checks."""
     t, held, c, r = (tmp_path / n for n in ("t.h5", "held.h5", "c.json", "r.html"))
@@ -360,8 +353,7 @@ def test_synth_fit_report_chain(cli, tmp_path: Path) -> None:
     _check_table_against_json(page, c)
     assert 'id="posterior"' in page and "corner plot of" in page
     assert "stage-1 residuals from the cubic" in page
-    assert ("Overall verdict" in page) == (importlib.util.find_spec("calibfit.checks.validate")
-                                           is not None)  # fmt: skip
+    assert "Overall verdict" in page
     for w in cal.fit.get("warnings", []):
         assert _html_escape(w) in page
     # the MCMC credible intervals of the file are the table's intervals

@@ -405,7 +405,6 @@ def test_cross_validation_needs_two_plateaus() -> None:
 
 
 def test_cross_validation_thermal_interior_plateaus() -> None:
-    pytest.importorskip("calibfit.fit.thermal")
     truth = exact_cal(good_calibration())
     terms = np.array(truth.terms)
     _, S, _ = model.unpack(model.coefficients_at(truth.terms, 25.0))

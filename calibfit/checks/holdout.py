@@ -23,13 +23,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
+from calibfit.checks.validate import group_temperatures, validate_windows
 from calibfit.core.errors import CalibfitError
-from calibfit.core.options import HoldoutSpec
+from calibfit.core.options import FitOptions, HoldoutSpec
+from calibfit.fit.calibrate import fit_windows
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.checks.validate import AcceptanceLimits, ValidationResult
     from calibfit.core.calibration import Calibration
-    from calibfit.core.options import FitOptions
     from calibfit.core.recording import Recording
     from calibfit.windows.static import StaticWindow
 
@@ -131,8 +134,6 @@ def attach_holdout(
         ``validate --json`` writes it); its warnings are appended to
         ``fit['warnings']``.
     """
-    from calibfit.checks.validate import validate_windows
-
     if not held:
         return cal
     result = validate_windows(cal, held, recordings=recordings, limits=limits,
@@ -214,16 +215,12 @@ class CrossValidation:
     @property
     def norm_rms_mg(self) -> float:
         """RMS of the norm residual over every predicted window of every fold."""
-        import numpy as np
-
         r = [w.norm_mg for f in self.folds if f.validation for w in f.validation.windows]
         return float(np.sqrt(np.mean(np.square(r)))) if r else float("nan")
 
     @property
     def reference_rms_mg(self) -> float:
         """RMS of the reference residual likewise (NaN without reference)."""
-        import numpy as np
-
         r = [w.reference_mg for f in self.folds if f.validation for w in f.validation.windows
              if w.has_reference]
         return float(np.sqrt(np.mean(np.square(r)))) if r else float("nan")
@@ -275,12 +272,6 @@ def cross_validate_temperatures(
     CalibfitError
         Windows without temperature, or fewer than two plateaus.
     """
-    import numpy as np
-
-    from calibfit.checks.validate import group_temperatures, validate_windows
-    from calibfit.core.options import FitOptions
-    from calibfit.fit.calibrate import fit_windows
-
     opts = options or FitOptions()
     temps = np.array([w.temperature_c for w in windows])
     if temps.size == 0 or not np.all(np.isfinite(temps)):

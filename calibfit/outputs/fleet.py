@@ -13,6 +13,7 @@ hostile ``sensor_id``), every value of the page through
 
 from __future__ import annotations
 
+import base64
 import csv
 import io
 import json
@@ -21,6 +22,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, Literal
 
+import numpy as np
+
+from calibfit import __version__
+from calibfit.core import model
+from calibfit.io.atomic import atomic_write_text
+from calibfit.io.coefficients import jsonable
 from calibfit.io.safe_text import csv_cell
 from calibfit.outputs._html import Html, escape
 
@@ -130,8 +137,6 @@ def robust_z(values: Sequence[float]) -> tuple[Any, float, float]:
         NaN everywhere when MAD is 0 (no spread to judge by).
     median, mad : float
     """
-    import numpy as np
-
     x = np.asarray(values, dtype=float)
     med = float(np.median(x))
     mad = float(np.median(np.abs(x - med)))
@@ -150,8 +155,6 @@ def _populations(results: Sequence[UnitResult]) -> dict[tuple[str, str], list[Un
 
 def fleet_terms(units: Sequence[UnitResult]) -> list[tuple[str, int]]:
     """The (coefficient, k) terms of the fleet table: every C0, and Ck of thermal fleets."""
-    from calibfit.core import model
-
     thermal = any(u.summary.get("thermal") for u in units)
     return [(n, k) for n in model.COEFF_NAMES for k in range(model.N_TERMS if thermal else 1)]
 
@@ -244,7 +247,6 @@ def _csv_text(rows: list[dict[str, Any]]) -> str:
 
 
 def _json_doc(fleet: FleetResult, meta: Mapping[str, Any]) -> dict[str, Any]:
-    from calibfit import __version__
 
     units = []
     for u in fleet.units:
@@ -278,9 +280,6 @@ def write_fleet(fleet: FleetResult, meta: Mapping[str, Any] | None = None) -> tu
     -------
     tuple of Path
     """
-    from calibfit.io.atomic import atomic_write_text
-    from calibfit.io.coefficients import jsonable
-
     rows = fleet_rows(fleet)
     paths = tuple(fleet.outdir / n for n in FLEET_NAMES)
     atomic_write_text(paths[0], _csv_text(rows))
@@ -314,10 +313,9 @@ def _term_unit(name: str, k: int, raw_units: str) -> str:
 def _distribution_png(pop: Sequence[UnitResult], terms: Sequence[tuple[str, int]],
                       flagged: Mapping[str, list], title: str) -> str:  # fmt: skip
     """A grid of histograms with a strip of every unit below; outliers in red. Base64 PNG."""
-    import base64
+    from matplotlib.figure import Figure  # matplotlib (~0.3 s) loads only when a figure is drawn
 
-    import numpy as np
-    from matplotlib.figure import Figure
+    # matplotlib (~0.3 s) loads only when a figure is drawn
     from matplotlib.ticker import MaxNLocator
 
     ncol = 4
@@ -424,8 +422,6 @@ def render_fleet_html(fleet: FleetResult, rows: Sequence[Mapping[str, Any]]) -> 
     -------
     str
     """
-    from calibfit import __version__
-
     c = {s: fleet.count(s) for s in ("ok", "skipped", "failed")}
     parts = [Html("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
                   "<title>calibfit fleet: {n} units</title><style>{css}</style>"

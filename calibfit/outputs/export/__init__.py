@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Final
 
 from calibfit.core.errors import CalibfitError
 from calibfit.core.options import ExportOptions, leaves
+from calibfit.io.atomic import atomic_write_text
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.outputs.export._common import ExportResult
@@ -101,7 +102,7 @@ def render_checked(cal, fmt: str, opts: ExportOptions | None = None):
     notes : list of str
     loss : Loss or None
     """
-    from calibfit.outputs.export import _common, _loss
+    from calibfit.outputs.export import _common, _loss  # numpy: keeps calibfit --help fast
 
     mod = format_module(fmt)
     opts = opts or ExportOptions()
@@ -148,7 +149,7 @@ def export_reads(
         return (("--samples", Path(opts.samples)),)
     if fmt != "hdf5":
         return ()
-    from calibfit.outputs.export.hdf5_file import samples_source
+    from calibfit.outputs.export.hdf5_file import samples_source  # keeps calibfit --help fast
 
     src = samples_source(cal, opts, Path(coeffs_path).parent if coeffs_path else None)
     return () if src is None else (("the samples file COEFFS.json names", src),)
@@ -188,7 +189,6 @@ def export_calibration(
         Unknown format, an option the format does not use, or a calibration the
         format cannot express (for example missing ``--nominal-scale``).
     """
-    from calibfit.io.atomic import atomic_write_text
     from calibfit.outputs.export._common import (  # reason: as in __getattr__
         ExportResult,
         ExportWarning,

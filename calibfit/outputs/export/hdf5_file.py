@@ -46,6 +46,7 @@ from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError
 from calibfit.io.atomic import atomic_hdf5
 from calibfit.io.coefficients import calibration_to_dict
+from calibfit.io.samples import load_posterior
 from calibfit.outputs.export._common import ExportOptions
 
 NAME = "hdf5"
@@ -78,7 +79,7 @@ def samples_source(cal: Calibration, opts: ExportOptions, coeffs_dir: Path | Non
 
 def read_samples(path: Path) -> tuple[np.ndarray, list[str], str, tuple[int, ...]]:
     """Samples (n, m), their names, the dataset used and its shape."""
-    import h5py
+    import h5py  # h5py (~0.2 s) loads only when an HDF5 file is used
 
     try:
         fh = h5py.File(path, "r")
@@ -107,8 +108,6 @@ def read_samples(path: Path) -> tuple[np.ndarray, list[str], str, tuple[int, ...
                 raise CalibfitError("has NaN or infinite samples", file=path, field=key)
             return data, names, key, tuple(obj.shape)
     # the thermal fit's layout: one chain per coefficient, /posterior/<NAME>/samples
-    from calibfit.io.samples import load_posterior
-
     post = load_posterior(path)
     if post is not None and post.flat:
         # stage 2 samples each coefficient independently, so row i of every
@@ -134,7 +133,7 @@ def write(
     coeffs_path: str | os.PathLike[str] | None = None,
 ) -> list[str]:
     """Write the HDF5 export atomically; return notes."""
-    import h5py
+    import h5py  # h5py (~0.2 s) loads only when an HDF5 file is used
 
     notes: list[str] = []
     src = samples_source(cal, opts, Path(coeffs_path).parent if coeffs_path else None)
@@ -181,7 +180,7 @@ def write(
 
 def read(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read an HDF5 export back (for tests and users): a dict of its content."""
-    import h5py
+    import h5py  # h5py (~0.2 s) loads only when an HDF5 file is used
 
     with h5py.File(path, "r") as fh:
         if fh.attrs.get("format") != FORMAT:

@@ -20,8 +20,10 @@ from pathlib import Path
 
 from calibfit.core.calibration import Calibration
 from calibfit.core.recording import Recording
+from calibfit.io.atomic import atomic_write_text
 from calibfit.outputs.report.build import ReportData, collect
 from calibfit.outputs.report.html import coefficient_table_html, render_html
+from calibfit.outputs.report.pdf import write_pdf
 from calibfit.outputs.report.text import fit_report
 
 __all__ = [
@@ -73,14 +75,11 @@ def write_report(
     ReportData
         What the report shows.
     """
-    from calibfit.io.atomic import atomic_write_text
-
     d = collect(cal, coeffs_path=coeffs_path, data=data, heldout=heldout,
                 recordings=recordings, heldout_recordings=heldout_recordings)  # fmt: skip
     as_pdf = Path(path).suffix.lower() == ".pdf" if pdf is None else pdf
     corner = tuple(corner)
     if as_pdf:
-        from calibfit.outputs.report.pdf import write_pdf
 
         write_pdf(d, path, min_correl=min_correl, corner=corner)
     else:

@@ -14,11 +14,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from calibfit.checks.holdout import cross_validate_temperatures
+from calibfit.checks.validate import validate_windows
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError
+from calibfit.core.options import FitOptions
 from calibfit.core.recording import Recording
+from calibfit.fit.sweep import tumble_score
+from calibfit.io.readers import file_sha256, read_recordings
 from calibfit.io.samples import Posterior, load_posterior, samples_path
 from calibfit.outputs.report.tables import WindowResidual, stage1_points, window_residuals
+from calibfit.windows.collect import collect_windows
+from calibfit.windows.static import StaticWindow, WindowOptions
 
 __all__ = ["ReportData", "collect", "validation_summary", "window_options_of"]
 
@@ -89,8 +96,6 @@ def window_options_of(cal: Calibration) -> Any:
     -------
     WindowOptions
     """
-    from calibfit.windows.static import WindowOptions
-
     opts = cal.provenance.get("options")
     stored = opts.get("windows") if isinstance(opts, Mapping) else None
     if not isinstance(stored, Mapping):
@@ -105,25 +110,10 @@ def window_options_of(cal: Calibration) -> Any:
         return WindowOptions()
 
 
-def _as_dict(obj: Any) -> Mapping[str, Any] | None:
-    for meth in ("to_dict", "as_dict", "to_json_dict", "summary"):
-        f = getattr(obj, meth, None)
-        if callable(f):
-            try:
-                out = f()
-            except TypeError:
-                continue
-            if isinstance(out, Mapping):
-                return out
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.asdict(obj)
-    return obj if isinstance(obj, Mapping) else None
-
-
 def validation_summary(
-    cal: Calibration, windows: Sequence[Any], recordings: Sequence[Recording] = ()
-) -> tuple[Mapping | None, str]:
-    """Run :func:`calibfit.checks.validate.validate_windows` when this build has it.
+    cal: Calibration, windows: Sequence[StaticWindow], recordings: Sequence[Recording] = ()
+) -> Mapping[str, Any]:
+    """The held-out check of windows, as the ``validate --json`` object.
 
     Parameters
     ----------
@@ -135,25 +125,10 @@ def validation_summary(
 
     Returns
     -------
-    (dict or None, str)
-        The result as a dict, and a note ('' when it ran).
+    dict
+        :meth:`calibfit.checks.results.ValidationResult.to_dict`.
     """
-    try:
-        from calibfit.checks.validate import validate_windows
-    except ImportError:
-        return None, ("calibfit.checks.validate is not part of this build: held-out residuals are "
-                      "shown, but no pass/fail verdict")  # fmt: skip
-    result = validate_windows(cal, windows, recordings=recordings)
-    d = _as_dict(result)
-    if d is None:
-        return None, f"validation result of type {type(result).__name__} could not be shown"
-    return d, ""
-
-
-def _sha(path: str | os.PathLike[str]) -> str:
-    from calibfit.io.readers import file_sha256
-
-    return file_sha256(path)
+    return validate_windows(cal, windows, recordings=recordings).to_dict()
 
 
 def collect(
@@ -185,10 +160,6 @@ def collect(
     -------
     ReportData
     """
-    from calibfit.fit.sweep import tumble_score
-    from calibfit.io.readers import read_recordings
-    from calibfit.windows.collect import collect_windows
-
     notes: list[str] = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -203,9 +174,7 @@ def collect(
         hres = window_residuals(cal, hwins)
         validation = None
         if hwins:
-            validation, note = validation_summary(cal, hwins, held)
-            if note:
-                notes.append(note)
+            validation = validation_summary(cal, hwins, held)
         elif held:
             notes.append("the held-out recordings have no static window: nothing to validate")
         cv = _cross_validation(cal, wins, recs, wopts, notes) if cross_validate else None
@@ -228,11 +197,11 @@ def collect(
     if cal.is_thermal and not stage1:
         notes.append("the fit stored no per-temperature (stage-1) values: the thermal plots show "
                      "the fitted cubics only")  # fmt: skip
-    inputs = tuple((str(p), _sha(p)) for p in [*data, *heldout])
+    inputs = tuple((str(p), file_sha256(p)) for p in [*data, *heldout])
     return ReportData(
         cal=cal,
         coeffs_path="" if coeffs_path is None else str(coeffs_path),
-        coeffs_sha256="" if coeffs_path is None else _sha(coeffs_path),
+        coeffs_sha256="" if coeffs_path is None else file_sha256(coeffs_path),
         recordings=recs,
         windows=tuple(wins),
         residuals=res,
@@ -255,9 +224,6 @@ def _cross_validation(
     wopts: Any,
     notes: list[str],
 ) -> Mapping[str, Any] | None:
-    from calibfit.checks.holdout import cross_validate_temperatures
-    from calibfit.core.errors import CalibfitError
-    from calibfit.core.options import FitOptions
 
     if not wins:
         notes.append("cross-validation needs --data with static windows")

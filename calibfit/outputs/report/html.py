@@ -21,8 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from calibfit import __version__
 from calibfit.core.calibration import Calibration
 from calibfit.outputs._html import Html
+from calibfit.outputs.report import plots
 from calibfit.outputs.report._format import fmt_num, fmt_pair, fmt_pct, stat_lines
 from calibfit.outputs.report.build import ReportData
 from calibfit.outputs.report.html_tables import (
@@ -34,6 +36,7 @@ from calibfit.outputs.report.html_tables import (
     residual_table,
     validation_html,
 )
+from calibfit.outputs.report.plots import figure_png_base64
 from calibfit.outputs.report.tables import (
     FREE,
     GAUGE,
@@ -203,7 +206,6 @@ def _summary_cards(d: ReportData) -> Html:
 
 
 def _figure(fig: Any, caption: Html | str, alt: str) -> Html:
-    from calibfit.outputs.report.plots import figure_png_base64
 
     data = figure_png_base64(fig)
     return Html('<figure><img alt="{}" src="data:image/png;base64,{}">'
@@ -224,7 +226,6 @@ def _warnings_html(d: ReportData) -> Html:
 
 
 def _data_html(d: ReportData) -> Html:
-    from calibfit.outputs.report import plots
 
     body = _figure(plots.timeline_figure(d.recordings, d.windows),
                    Html("Raw output of each recording against time; shaded: the static "
@@ -242,7 +243,6 @@ def _data_html(d: ReportData) -> Html:
 
 
 def _thermal_html(d: ReportData) -> Html:
-    from calibfit.outputs.report import plots
 
     cal = d.cal
     flat = d.posterior.flat if d.posterior is not None else None
@@ -265,13 +265,12 @@ def _thermal_html(d: ReportData) -> Html:
 
 
 def _posterior_html(d: ReportData, corner: Iterable[str]) -> Html:
-    from calibfit.outputs.report import plots
 
     cal = d.cal
     body = mcmc_html(d)
     if d.posterior is None:
         return body
-    names = list(corner) or _default_corner(cal, d.posterior.flat)
+    names = list(corner) or default_corner(cal, d.posterior.flat)
     for n in names:
         if n in d.posterior.flat:
             units = [r.unit for r in coefficient_rows(cal) if r.name == n]
@@ -287,7 +286,6 @@ def _posterior_html(d: ReportData, corner: Iterable[str]) -> Html:
 
 
 def _heldout_html(d: ReportData) -> Html:
-    from calibfit.outputs.report import plots
 
     body = Html("")
     if d.validation is not None:
@@ -361,8 +359,6 @@ def render_html(d: ReportData, *, min_correl: float = 0.5, corner: Iterable[str]
     str
         A complete HTML document, without any external resource.
     """
-    from calibfit import __version__
-
     cal = d.cal
     when = generated or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     sec = _sections(d, min_correl, tuple(corner))
@@ -383,7 +379,7 @@ def render_html(d: ReportData, *, min_correl: float = 0.5, corner: Iterable[str]
     return str(page)
 
 
-def _default_corner(cal: Calibration, flat: Mapping[str, Any]) -> list[str]:
+def default_corner(cal: Calibration, flat: Mapping[str, Any]) -> list[str]:
     """The (at most two) coefficients whose terms are most strongly correlated."""
     scores = []
     for n, draws in flat.items():

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from calibfit.core import model
+from calibfit.io.samples import mcmc_diagnostics
 from calibfit.outputs._html import Html
 from calibfit.outputs.report._format import fmt_num
 from calibfit.outputs.report.build import ReportData
@@ -213,8 +214,6 @@ def _floats(x: Any) -> list[float]:
 
 def mcmc_html(d: ReportData) -> Html:
     """The MCMC diagnostics of the coefficient file's ``fit`` (any field may be hostile)."""
-    from calibfit.io.samples import mcmc_diagnostics
-
     diag = mcmc_diagnostics(d.cal.fit)
     per = {n: diag[n] for n in model.COEFF_NAMES if isinstance(diag.get(n), Mapping)}
     parts = []

@@ -5,7 +5,12 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable
 
+from calibfit.io.atomic import atomic_path
+from calibfit.outputs.report import plots
 from calibfit.outputs.report.build import ReportData
+from calibfit.outputs.report.html import default_corner
+from calibfit.outputs.report.tables import coefficient_rows
+from calibfit.outputs.report.text import fit_report
 
 __all__ = ["write_pdf"]
 
@@ -28,13 +33,8 @@ def write_pdf(
     corner : iterable of str
         Coefficients to draw corner plots of (when samples exist).
     """
+    # matplotlib (~0.3 s) loads only when a figure is drawn
     from matplotlib.backends.backend_pdf import PdfPages
-
-    from calibfit.io.atomic import atomic_path
-    from calibfit.outputs.report import plots
-    from calibfit.outputs.report.html import _default_corner
-    from calibfit.outputs.report.tables import coefficient_rows
-    from calibfit.outputs.report.text import fit_report
 
     text = fit_report(d.cal, min_correl=min_correl)
     if d.notes:
@@ -49,7 +49,7 @@ def write_pdf(
     if d.cal.is_thermal or d.stage1:
         figs.append(plots.thermal_figure(d.cal, d.stage1, flat))
     if flat:
-        for n in list(corner) or _default_corner(d.cal, flat):
+        for n in list(corner) or default_corner(d.cal, flat):
             if n in flat:
                 units = [r.unit for r in coefficient_rows(d.cal) if r.name == n]
                 figs.append(plots.corner_figure(flat[n], n, units))

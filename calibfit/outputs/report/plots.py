@@ -75,15 +75,16 @@ MAX_POINTS = 4000
 
 @contextlib.contextmanager
 def _style() -> Iterator[None]:
-    import matplotlib
+    import matplotlib  # matplotlib (~0.3 s) loads only when a figure is drawn
 
     with matplotlib.rc_context(_STYLE):
         yield
 
 
 def _figure(width: float, height: float) -> Figure:
+    # matplotlib (~0.3 s) loads only when a figure is drawn
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # matplotlib (~0.3 s) loads only when a figure is drawn
 
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
@@ -438,7 +439,10 @@ def text_page(text: str) -> Figure:
     Figure
     """
     with _style():
+        # matplotlib (~0.3 s) loads only when a figure is drawn
         from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        # matplotlib (~0.3 s) loads only when a figure is drawn
         from matplotlib.figure import Figure
 
         fig = Figure(figsize=(8.27, 11.69))
