@@ -16,11 +16,8 @@ column (field) and the line.
 
 from __future__ import annotations
 
-import json
 import os
 import re
-from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
@@ -29,6 +26,21 @@ from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
 from calibfit.core.recording import NAME_PATTERN, Recording, resolve_g_local
+from calibfit.io.csv_text import (
+    FLOAT_KEYS,
+    STRING_KEYS,
+    VECTOR_KEYS,
+    CsvText,
+    column,
+    delimiter_of,
+    is_number,
+    load_text,
+    parse_number,
+    parse_reference,
+    parse_vector,
+    stem_name,
+    table,
+)
 
 __all__ = [
     "DIALECTS",
@@ -51,101 +63,12 @@ FACE_REFERENCE.setflags(write=False)
 #: Sample rate of imucal's annotated example session (the file does not say it).
 IMUCAL_SAMPLE_RATE_HZ: Final = 204.8
 
-_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
-_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
-_INT = re.compile(r"^[+-]?\d+$")
-_FLOAT_KEYS = ("sample_rate_hz", "g_local", "latitude_deg", "height_m", "temperature_c",
-               "full_scale")  # fmt: skip
-_VECTOR_KEYS = ("B_D", "scale_sign")
-_STRING_KEYS = ("sensor_id", "raw_units", "name", "raw_dtype", "reference")
-_KNOWN_KEYS = {k.lower(): k for k in (*_FLOAT_KEYS, *_VECTOR_KEYS, *_STRING_KEYS)}
-#: Accepted column names (lower case) of each field.
-_ALIASES: Final = {
-    "time": ("time", "time_s", "t"),
-    "raw_x": ("raw_x", "acc_x", "accel_x", "ax"),
-    "raw_y": ("raw_y", "acc_y", "accel_y", "ay"),
-    "raw_z": ("raw_z", "acc_z", "accel_z", "az"),
-    "temperature": ("temperature", "temperature_c", "temp"),
-    "pose": ("pose",),
-    "recording": ("recording",),
-    "part": ("part",),
-    "samples": ("samples",),
-}
-#: Gyroscope columns: recognised and ignored (calibfit calibrates accelerometers).
-_IGNORED: Final = ("gyr_x", "gyr_y", "gyr_z", "gyro_x", "gyro_y", "gyro_z", "gx", "gy", "gz")
-#: Fields each dialect accepts.
-_DIALECT_FIELDS: Final = {
-    "calibfit": ("time", "raw_x", "raw_y", "raw_z", "temperature", "pose", "recording"),
-    "imucal": ("part", "samples", "raw_x", "raw_y", "raw_z", "temperature"),
-    "mpu6050": ("raw_x", "raw_y", "raw_z", "temperature"),
-}
 _MPU_KEYS: Final = {
     "fs": "sample_rate_hz",
     "logging type": "logging_type",
     "initialization time": "initialization_time_s",
     "waiting time": "waiting_time_s",
 }
-
-
-@dataclass(frozen=True)
-class _Text:
-    """A CSV file split into metadata, preamble, header and rows."""
-
-    path: Path
-    meta: dict[str, tuple[str, int]]  # key -> (value, line number)
-    lines: list[tuple[int, str]]  # (line number, text) from the first non-metadata line
-
-
-def _stem_name(path: Path) -> str:
-    name = re.sub(r"[^A-Za-z0-9_.\-]", "_", path.stem)
-    return name or "recording"
-
-
-def _load(path: Path) -> _Text:
-    if not path.exists():
-        raise RecordingError("no such file", file=path)
-    if path.is_dir():
-        raise RecordingError("is a folder, not a recording file", file=path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise RecordingError(f"cannot be read ({exc.strerror or exc})", file=path) from None
-    if data.startswith(_HDF5_MAGIC):
-        raise RecordingError("is an HDF5 file, not CSV text; give it an .h5 suffix", file=path)
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise RecordingError(
-            f"is not UTF-8 text (byte {exc.start}); is it a CSV file?", file=path
-        ) from None
-    if "\x00" in text:
-        raise RecordingError("holds NUL bytes: not a CSV text file", file=path)
-    meta: dict[str, tuple[str, int]] = {}
-    lines: list[tuple[int, str]] = []
-    in_meta = True
-    for no, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if in_meta and (not line or line.startswith("#")):
-            body = line[1:].strip()
-            if ":" in body:
-                key, value = (s.strip() for s in body.split(":", 1))
-                if not _KEY.match(key):
-                    raise RecordingError(
-                        f"line {no}: metadata key {key!r} must be letters, digits, '_', '-', '.'",
-                        file=path,
-                    )
-                canon = _KNOWN_KEYS.get(key.lower(), key)
-                if canon in meta:
-                    raise RecordingError(
-                        f"line {no}: metadata key given twice (first on line {meta[canon][1]})",
-                        file=path, field=canon,
-                    )
-                meta[canon] = (value, no)
-            continue
-        in_meta = False
-        if line:
-            lines.append((no, line))
-    return _Text(path, meta, lines)
 
 
 def detect_dialect(path: str | os.PathLike[str]) -> str:
@@ -161,14 +84,10 @@ def detect_dialect(path: str | os.PathLike[str]) -> str:
     str
         ``'calibfit'``, ``'imucal'`` or ``'mpu6050'``.
     """
-    return _detect(_load(Path(path)), _delimiter(Path(path)))
+    return _detect(load_text(Path(path)), delimiter_of(Path(path)))
 
 
-def _delimiter(path: Path) -> str:
-    return "\t" if path.suffix.lower() == ".tsv" else ","
-
-
-def _detect(t: _Text, delim: str) -> str:
+def _detect(t: CsvText, delim: str) -> str:
     if not t.lines:
         return "calibfit"
     first = [f.strip().lower() for f in t.lines[0][1].split(delim)]
@@ -177,133 +96,6 @@ def _detect(t: _Text, delim: str) -> str:
     if "part" in first and "samples" in first:
         return "imucal"
     return "calibfit"
-
-
-def _vector(value: str, fail: Any, key: str) -> float | NDArray[np.float64]:
-    text = value.strip()
-    try:
-        obj = json.loads(text) if text.startswith("[") else [float(x) for x in
-                                                             re.split(r"[\s,]+", text) if x]
-    except (ValueError, json.JSONDecodeError):
-        raise fail(key, f"must be a number or 3 numbers, got {value!r}") from None
-    if (
-        not isinstance(obj, list)
-        or len(obj) not in (1, 3)
-        or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in obj)
-    ):
-        raise fail(key, f"must be a number or 3 numbers, got {value!r}")
-    arr = np.asarray(obj, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise fail(key, f"must be finite, got {value!r}")
-    return float(arr[0]) if arr.size == 1 else arr
-
-
-def _number(value: str, fail: Any, key: str) -> float:
-    try:
-        f = float(value)
-    except ValueError:
-        raise fail(key, f"must be a number, got {value!r}") from None
-    if not np.isfinite(f):
-        raise fail(key, f"must be finite, got {value!r}")
-    return f
-
-
-def _reference(value: str, fail: Any) -> NDArray[np.float64]:
-    try:
-        obj = json.loads(value)
-    except json.JSONDecodeError:
-        obj = None
-    try:
-        arr = np.asarray(obj, dtype=float)
-    except (TypeError, ValueError):
-        arr = np.empty(0)
-    if arr.ndim != 2 or arr.shape[1:] != (3,) or arr.shape[0] == 0:
-        raise fail("reference", "must be a JSON list of [x, y, z] rows, e.g. [[0, 0, -1], ...]")
-    return arr
-
-
-def _column(
-    vals: Sequence[str], nos: Sequence[int], fail: Any, fld: str, integer: bool = False
-) -> NDArray[Any]:
-    """Parse one column; the first bad cell is reported with its line number."""
-    if integer:
-        for v, no in zip(vals, nos, strict=True):
-            if not _INT.match(v):
-                raise fail(fld, f"line {no}: {v!r} is not an integer label")
-        return np.array([int(v) for v in vals], dtype=np.int64)
-    try:
-        arr = np.array(vals, dtype=np.float64)
-    except ValueError:
-        arr = None
-    if arr is None:
-        for v, no in zip(vals, nos, strict=True):
-            try:
-                float(v)
-            except ValueError:
-                what = "an empty cell" if not v else f"{v!r} is not a number"
-                raise fail(fld, f"line {no}: {what}") from None
-    bad = np.flatnonzero(~np.isfinite(arr))
-    if bad.size:
-        raise fail(fld, f"line {nos[bad[0]]}: {vals[bad[0]]!r} is not a finite number")
-    return arr
-
-
-def _table(
-    t: _Text, lines: list[tuple[int, str]], delim: str, dialect: str, name: str
-) -> tuple[dict[str, list[str]], list[int]]:
-    """Header and rows: field name -> cells, and the line numbers of the rows."""
-
-    def fail(fld: str | None, msg: str) -> RecordingError:
-        return RecordingError(msg, file=t.path, recording=name, field=fld)
-
-    if not lines:
-        raise fail(None, "has no header row and no samples (empty recording)")
-    hno, htext = lines[0]
-    header = [h.strip().lower() for h in htext.split(delim)]
-    if all(_is_number(h) for h in header):
-        raise fail(None, f"line {hno}: a header row is required (e.g. time,raw_x,raw_y,raw_z), "
-                   f"found numbers")
-    allowed = _DIALECT_FIELDS[dialect]
-    where: dict[str, int] = {}
-    for i, h in enumerate(header):
-        if h in _IGNORED:
-            continue
-        fld = next((f for f in allowed if h in _ALIASES[f]), None)
-        if fld is None:
-            names = ", ".join(a for f in allowed for a in _ALIASES[f])
-            raise fail(h or "(empty)", f"line {hno}: unknown column in a {dialect} CSV "
-                       f"(known: {names}; gyroscope columns are ignored)")
-        if fld in where:
-            raise fail(fld, f"line {hno}: given twice (columns {where[fld] + 1} and {i + 1})")
-        where[fld] = i
-    rows = lines[1:]
-    cells: dict[str, list[str]] = {f: [] for f in where}
-    nos: list[int] = []
-    width = len(header)
-    for no, text in rows:
-        if text.startswith("#"):
-            raise fail(None, f"line {no}: '#' lines are allowed only above the header")
-        parts = text.split(delim)
-        if len(parts) != width:
-            raise fail(None, f"line {no}: has {len(parts)} fields, the header has {width}")
-        for f, i in where.items():
-            cells[f].append(parts[i].strip())
-        nos.append(no)
-    for f in ("raw_x", "raw_y", "raw_z"):
-        if f not in where:
-            raise fail(f, f"line {hno}: required column is missing (also accepted: "
-                       f"{', '.join(_ALIASES[f])})")
-    if not nos:
-        raise fail(None, "has a header but no samples (empty recording)")
-    return cells, nos
-
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
 
 
 def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Recording, ...]:
@@ -335,8 +127,8 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
     if dialect not in DIALECTS:
         raise RecordingError(f"unknown CSV dialect {dialect!r} (known: {', '.join(DIALECTS)})",
                              file=p)
-    t = _load(p)
-    delim = _delimiter(p)
+    t = load_text(p)
+    delim = delimiter_of(p)
     found = _detect(t, delim)
     if dialect == "auto":
         dialect = found
@@ -347,25 +139,25 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
     attrs: dict[str, Any] = {"csv_dialect": dialect}
     if dialect == "mpu6050":
         lines = _mpu_preamble(p, lines, delim, meta, attrs)
-    default_name = meta["name"][0] if "name" in meta else _stem_name(p)
+    default_name = meta["name"][0] if "name" in meta else stem_name(p)
 
     def fail_meta(key: str, msg: str) -> RecordingError:
         return RecordingError(f"line {meta[key][1]}: {msg}" if key in meta else msg,
                               file=p, field=key)
 
-    cells, nos = _table(t, lines, delim, dialect, default_name)
+    cells, nos = table(t, lines, delim, dialect, default_name)
     values: dict[str, Any] = {}
     for key, (value, _no) in meta.items():
-        if key in _FLOAT_KEYS:
-            values[key] = _number(value, fail_meta, key)
-        elif key in _VECTOR_KEYS:
-            values[key] = _vector(value, fail_meta, key)
+        if key in FLOAT_KEYS:
+            values[key] = parse_number(value, fail_meta, key)
+        elif key in VECTOR_KEYS:
+            values[key] = parse_vector(value, fail_meta, key)
         elif key == "reference":
             if dialect == "imucal" and value.strip().lower() == "faces":
                 values[key] = FACE_REFERENCE
             else:
-                values[key] = _reference(value, fail_meta)
-        elif key in _STRING_KEYS:
+                values[key] = parse_reference(value, fail_meta)
+        elif key in STRING_KEYS:
             if not value:
                 raise fail_meta(key, "is empty")
             values[key] = value
@@ -411,13 +203,14 @@ def _mpu_preamble(
     while k < len(lines):
         no, text = lines[k]
         parts = [s.strip() for s in text.split(delim)]
-        if len(parts) != 2 or not _is_number(parts[1]) or _is_number(parts[0]):
+        if len(parts) != 2 or not is_number(parts[1]) or is_number(parts[0]):
             break
         key = _MPU_KEYS.get(parts[0].lower(), re.sub(r"\W+", "_", parts[0].lower()).strip("_"))
-        value = _number(parts[1], lambda f, m, no=no: RecordingError(f"line {no}: {m}", file=p,
-                                                                      field=f), key)
+        value = parse_number(
+            parts[1], lambda f, m, no=no: RecordingError(f"line {no}: {m}", file=p, field=f), key
+        )
         if key == "sample_rate_hz":
-            if key in meta and _is_number(meta[key][0]) and float(meta[key][0]) != value:
+            if key in meta and is_number(meta[key][0]) and float(meta[key][0]) != value:
                 raise RecordingError(f"line {no}: Fs conflicts with line {meta[key][1]}",
                                      file=p, field=key)
             meta[key] = (parts[1], no)
@@ -443,7 +236,7 @@ def _build(
     nos = [nos_all[i] for i in idx]
 
     def col(fld: str, integer: bool = False) -> NDArray[Any]:
-        return _column([cells[fld][i] for i in idx], nos, fail, fld, integer)
+        return column([cells[fld][i] for i in idx], nos, fail, fld, integer)
 
     raw = np.column_stack([col("raw_x"), col("raw_y"), col("raw_z")])
     temperature = col("temperature") if "temperature" in cells else values.get("temperature_c")
@@ -491,7 +284,7 @@ def _build(
             rec_attrs[key] = values[key]
     return Recording(
         name=name,
-        sensor_id=values.get("sensor_id", _stem_name(p)),
+        sensor_id=values.get("sensor_id", stem_name(p)),
         sample_rate_hz=rate,
         raw_units=values.get("raw_units", "counts"),
         time=time,

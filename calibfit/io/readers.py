@@ -48,7 +48,6 @@ def is_hdf5(path: Path) -> bool:
         return False
 
 
-_is_hdf5 = is_hdf5  # the name calibfit.app.batch imports
 
 
 def _is_csv(path: Path) -> bool:

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Final
 
 from calibfit.core.errors import CalibfitError, RecordingError
-from calibfit.io.csv import _stem_name
-from calibfit.io.readers import CSV_SUFFIXES, HDF5_SUFFIXES, _is_hdf5
+from calibfit.io.csv_text import stem_name
+from calibfit.io.readers import CSV_SUFFIXES, HDF5_SUFFIXES, is_hdf5
 from calibfit.outputs.fleet import FLEET_NAMES
 
 __all__ = ["UnitSpec", "hashed", "safe_folder", "scan_inputs"]
@@ -104,7 +104,7 @@ def _csv_sensor_id(path: Path) -> str:
         raise RecordingError("is not UTF-8 text; is it a CSV file?", file=path) from None
     except OSError as exc:
         raise RecordingError(f"cannot be read ({exc.strerror or exc})", file=path) from None
-    return _stem_name(path)  # the reader's own default, kept in step
+    return stem_name(path)  # the reader's own default, kept in step
 
 
 def _hdf5_sensor_ids(path: Path) -> list[tuple[str, str]]:
@@ -208,7 +208,7 @@ def scan_inputs(
     bad: list[UnitSpec] = []
     for f in files:
         try:
-            if f.suffix.lower() in CSV_SUFFIXES and not _is_hdf5(f):
+            if f.suffix.lower() in CSV_SUFFIXES and not is_hdf5(f):
                 pairs = [(f.stem, _csv_sensor_id(f))]
             else:
                 pairs = _hdf5_sensor_ids(f)
