@@ -23,6 +23,7 @@ from calibfit.core.rules import (
     UNIT_TOLERANCE,
     ArraySpec,
     RecordingHeader,
+    RecordingIdentity,
     RecordingSpec,
     SampleStats,
     check_recording,
@@ -71,7 +72,7 @@ def _ro(a: NDArray[Any]) -> NDArray[Any]:
 
 
 @dataclass(frozen=True)
-class Recording:
+class Recording(RecordingIdentity):
     """One recording: raw samples with their time, temperature and poses.
 
     Parameters
@@ -195,17 +196,6 @@ class Recording:
     def saturated(self) -> NDArray[np.bool_]:
         """Per-sample mask, True where any axis is saturated (:func:`saturated_mask`)."""
         return saturated_mask(self)
-
-    @property
-    def has_reference(self) -> bool:
-        """True when orientation is known (``pose`` with ``reference``)."""
-        return self.reference is not None
-
-    @property
-    def label(self) -> str:
-        """``file: recording 'name'``, for messages."""
-        rec = f"recording '{self.name}'"
-        return f"{self.source}: {rec}" if self.source else rec
 
 
 def saturated_samples(raw: NDArray[np.float64], header: RecordingHeader, *,

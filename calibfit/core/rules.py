@@ -36,6 +36,7 @@ __all__ = [
     "UNIT_TOLERANCE",
     "ArraySpec",
     "RecordingHeader",
+    "RecordingIdentity",
     "RecordingSpec",
     "SampleStats",
     "check_metadata",
@@ -105,8 +106,30 @@ class RecordingSpec:
         return dt if dt.kind in "iu" else None
 
 
+class RecordingIdentity:
+    """What a recording and its header both say of themselves: the name in messages.
+
+    Needs ``name``, ``source`` and ``reference`` attributes.
+    """
+
+    name: str
+    source: str
+    reference: NDArray[np.float64] | None
+
+    @property
+    def has_reference(self) -> bool:
+        """True when orientation is known (``pose`` with ``reference``)."""
+        return self.reference is not None
+
+    @property
+    def label(self) -> str:
+        """``file: recording 'name'``, for messages."""
+        rec = f"recording '{self.name}'"
+        return f"{self.source}: {rec}" if self.source else rec
+
+
 @dataclass(frozen=True)
-class RecordingHeader:
+class RecordingHeader(RecordingIdentity):
     """A recording's checked metadata, without its samples.
 
     Attributes
@@ -141,16 +164,6 @@ class RecordingHeader:
     has_pose: bool
     has_attitude: bool
 
-    @property
-    def has_reference(self) -> bool:
-        """True when orientation is known (``pose`` with ``reference``)."""
-        return self.reference is not None
-
-    @property
-    def label(self) -> str:
-        """``file: recording 'name'``, for messages."""
-        rec = f"recording '{self.name}'"
-        return f"{self.source}: {rec}" if self.source else rec
 
 
 # ----------------------------------------------------------------------------- the walk
