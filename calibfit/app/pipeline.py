@@ -25,7 +25,7 @@ from calibfit.checks.holdout import attach_holdout, split_windows
 from calibfit.checks.validate import check_units
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
-from calibfit.core.errors import CalibfitError, ExtrapolationWarning
+from calibfit.core.errors import CalibfitError, ExtrapolationWarning, recorded_warnings, reissue
 from calibfit.core.options import FitOptions, as_record
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.calibrate import calibration_from_tumble
@@ -142,8 +142,7 @@ def _fit_sources(sources: Iterable[RecordingSource], opts: FitOptions,
     used: list[RecordingSource] = []
     windows: list[StaticWindow] = []
     it = iter(sources)
-    with warnings.catch_warnings(record=True) as early:  # saturation, detection: record them
-        warnings.simplefilter("always")
+    with recorded_warnings(passed_on=False) as early:  # saturation, detection: passed on below
         for src in it:
             problem = _sensor_problem(used[0].header, src.header) if used else None
             if problem is not None:
@@ -198,8 +197,7 @@ def fit_found_windows(
     """
     opts = options or FitOptions()
     rec0 = _sensor_of(sensors)
-    for w in early:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    reissue(early)
     if not windows:
         raise CalibfitError(
             "no static windows found (is the sensor ever held still? see --min-duration)",

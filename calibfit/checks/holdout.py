@@ -18,7 +18,6 @@ its top level stays light (numpy and the fits are imported where used).
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
@@ -26,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from calibfit.checks.validate import group_temperatures, validate_windows
-from calibfit.core.errors import CalibfitError
+from calibfit.core.errors import CalibfitError, recorded_warnings
 from calibfit.core.options import FitOptions, HoldoutSpec
 from calibfit.fit.calibrate import fit_windows
 
@@ -289,8 +288,7 @@ def cross_validate_temperatures(
         held = [w for w, g in zip(windows, groups, strict=True) if g == gid]
         rest = [w for w, g in zip(windows, groups, strict=True) if g != gid]
         t_mean = float(np.mean([w.temperature_c for w in held]))
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with recorded_warnings(passed_on=False) as caught:
             try:
                 cal = fit_windows(rest, sensor, opts, provenance={"cross_validation": t_mean})
                 val = validate_windows(cal, held, recordings=recordings, limits=limits,

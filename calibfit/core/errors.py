@@ -9,6 +9,9 @@ a fault of the machine). Problems that do not stop a fit are :class:`CalibfitWar
 
 from __future__ import annotations
 
+import contextlib
+import warnings
+from collections.abc import Iterable, Iterator
 from typing import ClassVar
 
 __all__ = [
@@ -20,6 +23,8 @@ __all__ = [
     "IdentifiabilityError",
     "OutputWriteError",
     "RecordingError",
+    "recorded_warnings",
+    "reissue",
     "where",
 ]
 
@@ -109,3 +114,31 @@ class ExtrapolationWarning(CalibfitWarning):
 
 class FitQualityWarning(CalibfitWarning):
     """Residuals above the noise, outliers dropped, chains poorly converged."""
+
+
+@contextlib.contextmanager
+def recorded_warnings(*, passed_on: bool = True) -> Iterator[list[warnings.WarningMessage]]:
+    """Record every warning raised in the block (each one, even repeats).
+
+    The fits keep what they met in the coefficient file's ``fit.warnings``
+    and still let the user see it: with ``passed_on`` the recorded warnings
+    are issued again, as they were raised, when the block ends without an
+    exception. Without it they stay recorded only (a batch unit, a report's
+    notes, a cross-validation fold).
+
+    Yields
+    ------
+    list of warnings.WarningMessage
+        Filled while the block runs.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield caught
+    if passed_on:
+        reissue(caught)
+
+
+def reissue(caught: Iterable[warnings.WarningMessage]) -> None:
+    """Issue recorded warnings again, each with its own category and origin."""
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)

@@ -8,7 +8,6 @@ pipeline, the held-out options and the cross-validation all call it.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -16,6 +15,7 @@ import numpy as np
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
+from calibfit.core.errors import recorded_warnings
 from calibfit.core.options import FitOptions
 from calibfit.core.rules import RecordingHeader
 from calibfit.fit import thermal
@@ -107,11 +107,8 @@ def fit_windows(
     if thermal.wants_thermal(windows, options.thermal):
         return thermal.calibration_from_windows(windows, sensor, options,  # type: ignore[arg-type]
                                                 provenance=prov)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with recorded_warnings() as caught:
         fit = fit_tumble(windows, options.tumble)
-    for w in caught:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     info = {
         "estimate": "tumble",
         "n_recordings": n_recordings,

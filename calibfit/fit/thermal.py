@@ -38,7 +38,12 @@ import numpy as np
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
-from calibfit.core.errors import CalibfitError, FitQualityWarning, IdentifiabilityError
+from calibfit.core.errors import (
+    CalibfitError,
+    FitQualityWarning,
+    IdentifiabilityError,
+    recorded_warnings,
+)
 from calibfit.core.options import FitOptions, ThermalOptions, TumbleOptions
 from calibfit.core.recording import Recording
 from calibfit.core.sensor import ACCELEROMETER, Sensor
@@ -150,13 +155,10 @@ def _joint(stage1: tuple[TumbleFit, ...], terms: np.ndarray, orders: Sequence[in
            tumble: TumbleOptions, notes: list[str]) -> JointFit:
     """The joint fit of every term on every window used, started at the two-stage terms."""
     used = tuple(w for f in stage1 for w in f.windows)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with recorded_warnings():
         joint_fit = fit_joint(used, terms, orders, known=stage1[0].frame == "reference",
                               chi2_p_warn=tumble.chi2_p_warn,
                               scale_covariance=tumble.scale_covariance)
-    for w in caught:
-        warnings.warn(w.message, w.category, stacklevel=3)
     notes.extend(joint_fit.warnings)
     return joint_fit
 
@@ -270,12 +272,9 @@ def calibration_from_windows(
     topts = opts.thermal
     rng = np.random.default_rng(opts.seed)
     fit_of = fit_bias_only if topts.bias_only else fit_thermal
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with recorded_warnings() as caught:
         fit = fit_of(windows, topts, tumble=opts.tumble, mcmc=opts.mcmc, rng=rng,
                      progress=opts.progress)
-    for w in caught:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     info = fit.diagnostics(
         mode="bias-only" if topts.bias_only else "full",
         n_recordings=len({(w.source, w.recording) for w in windows}),

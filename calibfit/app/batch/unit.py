@@ -14,7 +14,6 @@ import dataclasses
 import hashlib
 import json
 import time
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Final
@@ -25,7 +24,7 @@ from calibfit.app.batch.scan import UnitSpec
 from calibfit.app.pipeline import file_sha256, fit_recordings
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
-from calibfit.core.errors import CalibfitError
+from calibfit.core.errors import CalibfitError, recorded_warnings
 from calibfit.core.options import FitOptions, as_record
 from calibfit.core.recording import Recording
 from calibfit.io.coefficients import jsonable, read_coefficients, write_coefficients
@@ -153,8 +152,7 @@ def _sha_or_empty(path: str) -> str:
 def _write_report(cal: Calibration, coeffs: Path, recordings: Sequence[Recording]) -> str:
     """Write ``report.html`` beside ``coeffs``; say how it went (never raises but Ctrl-C)."""
     try:
-        with warnings.catch_warnings(record=True):
-            warnings.simplefilter("always")
+        with recorded_warnings(passed_on=False):  # the report's notes say it all
             write_report(cal, coeffs.parent / REPORT_NAME, coeffs_path=coeffs,
                          recordings=recordings)
     except KeyboardInterrupt:
@@ -216,8 +214,7 @@ def fit_unit(
     inputs: tuple[tuple[str, str], ...] = ()
     try:
         folder.mkdir(parents=True, exist_ok=True)  # the fit may write the samples file
-        with warnings.catch_warnings(record=True):  # they are recorded in fit.warnings
-            warnings.simplefilter("always")
+        with recorded_warnings(passed_on=False):  # they are recorded in fit.warnings
             recs = read_recordings(spec.inputs)
             inputs = tuple((p, file_sha256(p)) for p in spec.inputs)
             mine = tuple(r for r in recs if r.sensor_id == spec.sensor_id)

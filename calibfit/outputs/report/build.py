@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Any
 from calibfit.checks.holdout import cross_validate_temperatures
 from calibfit.checks.validate import validate_windows
 from calibfit.core.calibration import Calibration
-from calibfit.core.errors import CalibfitError
+from calibfit.core.errors import CalibfitError, recorded_warnings
 from calibfit.core.options import FitOptions
 from calibfit.core.recording import Recording
 from calibfit.fit.sweep import tumble_score
@@ -161,8 +160,7 @@ def collect(
     ReportData
     """
     notes: list[str] = []
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with recorded_warnings(passed_on=False) as caught:
         recs = tuple(read_recordings(list(data))) + tuple(recordings) if data else tuple(
             recordings)  # fmt: skip
         held = (tuple(read_recordings(list(heldout))) if heldout else ()) + tuple(
