@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+from numpy.typing import NDArray
 
 from calibfit.core import model
 from calibfit.core.calibration import FRAMES, Calibration
@@ -236,6 +237,34 @@ def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
     """
     if not isinstance(doc, Mapping):
         raise CoefficientFileError("is not a JSON object", file=file)
+    frame = _checked_header(doc, file)
+    bd_arr = _checked_b_d(doc, file)
+    valid = _checked_valid_range(doc, file)
+    terms = _checked_terms(doc, frame, valid, file)
+    method, std, cov = _checked_uncertainty(doc, frame, file)
+    fit = doc.get("fit", {})
+    prov = doc.get("provenance", {})
+    if not isinstance(fit, Mapping):
+        raise _fail(file, "fit", "must be an object")
+    if not isinstance(prov, Mapping):
+        raise _fail(file, "provenance", "must be an object")
+    return Calibration(
+        sensor_id=doc["sensor_id"],
+        raw_units=doc["raw_units"],
+        frame=frame,
+        b_d=bd_arr,
+        terms=terms,
+        std=std,
+        uncertainty_method=method,
+        covariance=cov,
+        valid_temperature_c=valid,
+        fit=fit,
+        provenance=prov,
+    )
+
+
+def _checked_header(doc: Mapping[str, Any], file: object) -> str:
+    """Format, version, sensor kind, ids and frame; return the frame."""
     fmt = doc.get("format")
     if fmt != FORMAT:
         raise _fail(file, "format", f"is {fmt!r}, expected {FORMAT!r}")
@@ -268,6 +297,10 @@ def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
         raise _fail(
             file, "reference_temperature_c", f"must be 25.0 (ΔT = T − 25 °C), got {ref_t!r}"
         )
+    return str(frame)
+
+
+def _checked_b_d(doc: Mapping[str, Any], file: object) -> NDArray[np.float64]:
     bd = doc.get("B_D", 0.0)
     try:
         bd_arr = np.asarray(bd, dtype=float)
@@ -275,30 +308,50 @@ def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
         raise _fail(file, "B_D", "must be a number or a list of 3 numbers") from None
     if bd_arr.shape not in ((), (3,)) or not np.all(np.isfinite(bd_arr)):
         raise _fail(file, "B_D", "must be a finite number or a list of 3 finite numbers")
+    return bd_arr
+
+
+def _checked_valid_range(doc: Mapping[str, Any], file: object) -> tuple[float, float] | None:
     valid = doc.get("valid_temperature_c")
-    if valid is not None:
-        if (
-            not isinstance(valid, list)
-            or len(valid) != 2
-            or not all(
-                isinstance(x, int | float) and not isinstance(x, bool) and _finite(x)
-                for x in valid
-            )
-            or valid[0] > valid[1]
-        ):
-            raise _fail(file, "valid_temperature_c", "must be [low, high] in °C")
-        valid = (float(valid[0]), float(valid[1]))
+    if valid is None:
+        return None
+    if (
+        not isinstance(valid, list)
+        or len(valid) != 2
+        or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) and _finite(x)
+            for x in valid
+        )
+        or valid[0] > valid[1]
+    ):
+        raise _fail(file, "valid_temperature_c", "must be [low, high] in °C")
+    return float(valid[0]), float(valid[1])
+
+
+def _gauge_zero(arr: NDArray[np.float64], frame: str, file: object, where: str) -> None:
+    """In frame ``sensor-x-xy`` the gauge-fixed terms must be exactly 0."""
+    if frame != "sensor-x-xy":
+        return
+    for name in model.GAUGE_FIXED:
+        if np.any(arr[model.COEFF_NAMES.index(name)] != 0):
+            raise _fail(file, f"{where}.{name}", "must be exactly 0 in frame 'sensor-x-xy'")
+
+
+def _checked_terms(doc: Mapping[str, Any], frame: str, valid: tuple[float, float] | None,
+                   file: object) -> NDArray[np.float64]:
     terms = _terms(doc.get("coefficients"), file, "coefficients")
     if np.any(terms[6:9, 0] == 0):
         bad = [n for n, s in zip(("S_X", "S_Y", "S_Z"), terms[6:9, 0], strict=True) if s == 0]
         raise _fail(file, f"coefficients.{bad[0]}", "scale factor C0 is zero")
-    if frame == "sensor-x-xy":
-        for name in model.GAUGE_FIXED:
-            if np.any(terms[model.COEFF_NAMES.index(name)] != 0):
-                raise _fail(
-                    file, f"coefficients.{name}", "must be exactly 0 in frame 'sensor-x-xy'"
-                )
+    _gauge_zero(terms, frame, file, "coefficients")
     check_invertible(terms, valid, file=file)
+    return terms
+
+
+def _checked_uncertainty(
+    doc: Mapping[str, Any], frame: str, file: object
+) -> tuple[str, NDArray[np.float64], NDArray[np.float64] | None]:
+    """(method, std, covariance or None) of the ``uncertainty`` object."""
     unc = doc.get("uncertainty")
     if not isinstance(unc, Mapping):
         raise _fail(file, "uncertainty", "is missing or not an object")
@@ -309,49 +362,28 @@ def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
     if np.any(std < 0):
         bad = model.COEFF_NAMES[int(np.argmax(np.any(std < 0, axis=1)))]
         raise _fail(file, f"uncertainty.std.{bad}", "has a negative standard deviation")
-    if frame == "sensor-x-xy":
-        for name in model.GAUGE_FIXED:
-            if np.any(std[model.COEFF_NAMES.index(name)] != 0):
-                raise _fail(
-                    file, f"uncertainty.std.{name}", "must be exactly 0 in frame 'sensor-x-xy'"
-                )
-    cov = None
-    if unc.get("covariance") is not None:
-        cov_doc = unc["covariance"]
-        k = len(model.TERM_NAMES)
-        if not isinstance(cov_doc, Mapping) or cov_doc.get("names") != list(model.TERM_NAMES):
-            raise _fail(file, "uncertainty.covariance.names", "must list the 48 NAME.k terms")
-        try:
-            cov = np.asarray(cov_doc.get("matrix"), dtype=float)
-        except (TypeError, ValueError, OverflowError):
-            raise _fail(file, "uncertainty.covariance.matrix", "must be a 48×48 matrix") from None
-        if cov.shape != (k, k) or not np.all(np.isfinite(cov)):
-            raise _fail(file, "uncertainty.covariance.matrix", "must be a finite 48×48 matrix")
-        scale = float(np.max(np.abs(cov), initial=0.0))
-        if np.any(np.abs(cov - cov.T) > 1e-9 * scale) or np.any(np.diag(cov) < 0):
-            raise _fail(
-                file, "uncertainty.covariance.matrix",
-                "must be symmetric with a non-negative diagonal",
-            )
-    fit = doc.get("fit", {})
-    prov = doc.get("provenance", {})
-    if not isinstance(fit, Mapping):
-        raise _fail(file, "fit", "must be an object")
-    if not isinstance(prov, Mapping):
-        raise _fail(file, "provenance", "must be an object")
-    return Calibration(
-        sensor_id=doc["sensor_id"],
-        raw_units=doc["raw_units"],
-        frame=frame,
-        b_d=bd_arr,
-        terms=terms,
-        std=std,
-        uncertainty_method=method,
-        covariance=cov,
-        valid_temperature_c=valid,
-        fit=fit,
-        provenance=prov,
-    )
+    _gauge_zero(std, frame, file, "uncertainty.std")
+    cov_doc = unc.get("covariance")
+    return method, std, None if cov_doc is None else _checked_covariance(cov_doc, file)
+
+
+def _checked_covariance(cov_doc: object, file: object) -> NDArray[np.float64]:
+    k = len(model.TERM_NAMES)
+    if not isinstance(cov_doc, Mapping) or cov_doc.get("names") != list(model.TERM_NAMES):
+        raise _fail(file, "uncertainty.covariance.names", "must list the 48 NAME.k terms")
+    try:
+        cov = np.asarray(cov_doc.get("matrix"), dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise _fail(file, "uncertainty.covariance.matrix", "must be a 48×48 matrix") from None
+    if cov.shape != (k, k) or not np.all(np.isfinite(cov)):
+        raise _fail(file, "uncertainty.covariance.matrix", "must be a finite 48×48 matrix")
+    scale = float(np.max(np.abs(cov), initial=0.0))
+    if np.any(np.abs(cov - cov.T) > 1e-9 * scale) or np.any(np.diag(cov) < 0):
+        raise _fail(
+            file, "uncertainty.covariance.matrix",
+            "must be symmetric with a non-negative diagonal",
+        )
+    return cov
 
 
 def read_coefficients(path: str | os.PathLike[str]) -> Calibration:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import re
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,6 +77,57 @@ def _f(x: float) -> str:
     return (s if any(ch in s for ch in ".en") else s + ".0") + "f"
 
 
+#: The header's functions: the model in double and single precision (no allocation).
+_C_FUNCTIONS: Final = """\
+/* 1 when temperature_c lies outside the fitted range (beyond the tolerance). */
+static inline int calibfit_is_extrapolated(double temperature_c)
+{
+    return CALIBFIT_HAS_T_RANGE &&
+           (temperature_c < CALIBFIT_T_MIN_C - CALIBFIT_T_TOLERANCE_C ||
+            temperature_c > CALIBFIT_T_MAX_C + CALIBFIT_T_TOLERANCE_C);
+}
+
+/* raw output -> specific force in m/s^2 at temperature_c (double precision). */
+static inline void calibfit_correct(const double raw[3], double temperature_c, double accel[3])
+{
+    const double dt = temperature_c - CALIBFIT_T_REF_C;
+    double k[12];
+    double u[3];
+    int i;
+    for (i = 0; i < 12; ++i) {
+        k[i] = calibfit_terms[i][0] + dt * (calibfit_terms[i][1] +
+               dt * (calibfit_terms[i][2] + dt * calibfit_terms[i][3]));
+    }
+    for (i = 0; i < 3; ++i) {
+        u[i] = (calibfit_b_d[i] + k[9 + i] - raw[i]) / k[6 + i];
+    }
+    accel[0] = u[0] + k[0] * u[1] + k[1] * u[2];
+    accel[1] = k[2] * u[0] + u[1] + k[3] * u[2];
+    accel[2] = k[4] * u[0] + k[5] * u[1] + u[2];
+}
+
+/* the same in single precision, for small MCUs. */
+static inline void calibfit_correct_f(const float raw[3], float temperature_c, float accel[3])
+{
+    const float dt = temperature_c - (float)CALIBFIT_T_REF_C;
+    float k[12];
+    float u[3];
+    int i;
+    for (i = 0; i < 12; ++i) {
+        k[i] = calibfit_terms_f[i][0] + dt * (calibfit_terms_f[i][1] +
+               dt * (calibfit_terms_f[i][2] + dt * calibfit_terms_f[i][3]));
+    }
+    for (i = 0; i < 3; ++i) {
+        u[i] = (calibfit_b_d_f[i] + k[9 + i] - raw[i]) / k[6 + i];
+    }
+    accel[0] = u[0] + k[0] * u[1] + k[1] * u[2];
+    accel[1] = k[2] * u[0] + u[1] + k[3] * u[2];
+    accel[2] = k[4] * u[0] + k[5] * u[1] + u[2];
+}
+
+"""
+
+
 def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tuple[str, ...]]:
     """The header text (no notes, nothing dropped)."""
     valid = cal.valid_temperature_c
@@ -125,53 +177,7 @@ static const float calibfit_terms_f[12][4] = {{
 }};
 static const float calibfit_b_d_f[3] = {{{", ".join(_f(v) for v in cal.b_d)}}};
 
-/* 1 when temperature_c lies outside the fitted range (beyond the tolerance). */
-static inline int calibfit_is_extrapolated(double temperature_c)
-{{
-    return CALIBFIT_HAS_T_RANGE &&
-           (temperature_c < CALIBFIT_T_MIN_C - CALIBFIT_T_TOLERANCE_C ||
-            temperature_c > CALIBFIT_T_MAX_C + CALIBFIT_T_TOLERANCE_C);
-}}
-
-/* raw output -> specific force in m/s^2 at temperature_c (double precision). */
-static inline void calibfit_correct(const double raw[3], double temperature_c, double accel[3])
-{{
-    const double dt = temperature_c - CALIBFIT_T_REF_C;
-    double k[12];
-    double u[3];
-    int i;
-    for (i = 0; i < 12; ++i) {{
-        k[i] = calibfit_terms[i][0] + dt * (calibfit_terms[i][1] +
-               dt * (calibfit_terms[i][2] + dt * calibfit_terms[i][3]));
-    }}
-    for (i = 0; i < 3; ++i) {{
-        u[i] = (calibfit_b_d[i] + k[9 + i] - raw[i]) / k[6 + i];
-    }}
-    accel[0] = u[0] + k[0] * u[1] + k[1] * u[2];
-    accel[1] = k[2] * u[0] + u[1] + k[3] * u[2];
-    accel[2] = k[4] * u[0] + k[5] * u[1] + u[2];
-}}
-
-/* the same in single precision, for small MCUs. */
-static inline void calibfit_correct_f(const float raw[3], float temperature_c, float accel[3])
-{{
-    const float dt = temperature_c - (float)CALIBFIT_T_REF_C;
-    float k[12];
-    float u[3];
-    int i;
-    for (i = 0; i < 12; ++i) {{
-        k[i] = calibfit_terms_f[i][0] + dt * (calibfit_terms_f[i][1] +
-               dt * (calibfit_terms_f[i][2] + dt * calibfit_terms_f[i][3]));
-    }}
-    for (i = 0; i < 3; ++i) {{
-        u[i] = (calibfit_b_d_f[i] + k[9 + i] - raw[i]) / k[6 + i];
-    }}
-    accel[0] = u[0] + k[0] * u[1] + k[1] * u[2];
-    accel[1] = k[2] * u[0] + u[1] + k[3] * u[2];
-    accel[2] = k[4] * u[0] + k[5] * u[1] + u[2];
-}}
-
-#endif /* {GUARD} */
+{_C_FUNCTIONS}#endif /* {GUARD} */
 """
     return header, [], ()
 
