@@ -674,15 +674,21 @@ def test_a_set_is_renamed_whole_even_when_a_signal_arrives_meanwhile(
         renamed.append(Path(dst).name)
 
     monkeypatch.setattr(atomic.os, "replace", replace_)
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, [])
-    with pytest.raises(KeyboardInterrupt), output_set([tmp_path / "a", tmp_path / "b"]):
-        atomic_write_text(tmp_path / "a", "a")
-        atomic_write_text(tmp_path / "b", "b")
-        assert not (tmp_path / "a").exists()  # nothing renamed before the set ends
-    assert renamed == ["a", "b"]
-    assert (tmp_path / "a").read_text() == "a" and (tmp_path / "b").read_text() == "b"
-    assert signal.pthread_sigmask(signal.SIG_BLOCK, []) == before
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    # Ctrl-C as at a terminal: a process started in the background by a
+    # non-interactive shell (as CI may be) inherits SIGINT ignored
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        before = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+        with pytest.raises(KeyboardInterrupt), output_set([tmp_path / "a", tmp_path / "b"]):
+            atomic_write_text(tmp_path / "a", "a")
+            atomic_write_text(tmp_path / "b", "b")
+            assert not (tmp_path / "a").exists()  # nothing renamed before the set ends
+        assert renamed == ["a", "b"]
+        assert (tmp_path / "a").read_text() == "a" and (tmp_path / "b").read_text() == "b"
+        assert signal.pthread_sigmask(signal.SIG_BLOCK, []) == before
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     with pytest.raises(RuntimeError, match="not planned"), output_set([tmp_path / "a"]):
         atomic_write_text(tmp_path / "c", "c")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
