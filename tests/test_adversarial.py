@@ -686,3 +686,181 @@ def test_a_set_is_renamed_whole_even_when_a_signal_arrives_meanwhile(
     with pytest.raises(RuntimeError, match="not planned"), output_set([tmp_path / "a"]):
         atomic_write_text(tmp_path / "c", "c")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
+
+
+# ----------------------------------------------------------------------------- 7. memory
+def _rewrite(src: Path, dst: Path, edit: Callable[[h5py.Group], None]) -> Path:
+    """A copy of ``src`` with ``edit`` applied to its first recording group."""
+    shutil.copy2(src, dst)
+    with h5py.File(dst, "r+") as fh:
+        recs = fh["recordings"]
+        edit(recs[next(iter(recs))])
+    return dst
+
+
+def _declare(key: str, shape: tuple[int, ...]) -> Callable[[h5py.Group], None]:
+    """Replace dataset ``key`` by one declaring ``shape``, no chunk written (a few KB)."""
+    def edit(g: h5py.Group) -> None:
+        if key in g:
+            del g[key]
+        g.create_dataset(key, shape=shape, dtype="f8", chunks=(min(shape[0], 4096), *shape[1:]))
+    return edit
+
+
+def _run_limited(argv: list[object], limit_gib: float = 3.0, timeout: float = 60.0
+                 ) -> tuple[int, str]:
+    """``calibfit ARGV`` in a subprocess under an address-space limit; (status, stderr)."""
+    code = ("import resource, sys\n"
+            f"lim = int({limit_gib} * 2**30)\n"
+            "resource.setrlimit(resource.RLIMIT_AS, (lim, lim))\n"
+            "from calibfit.cli import main\n"
+            "sys.exit(main(sys.argv[1:]))\n")
+    proc = subprocess.run([sys.executable, "-c", code, *map(str, argv)], capture_output=True,
+                          text=True, timeout=timeout, check=False, cwd=REPO,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    return proc.returncode, proc.stderr
+
+
+HUGE = {
+    "raw-1e9": ("raw", (10**9, 3)),
+    "reference-1e9": ("reference", (10**9, 3)),
+    "raw-1e8": ("raw", (10**8, 3)),
+    "time-1e8": ("time", (10**8,)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HUGE))
+@pytest.mark.parametrize("verb", ["fit", "apply"])
+def test_huge_declared_shape_is_refused_before_any_allocation(case: str, verb: str, base: Path,
+                                                              tmp_path: Path) -> None:
+    """Case 7: a small file declaring (1e9, 3) is refused from its metadata, under 3 GiB."""
+    key, shape = HUGE[case]
+    bad = _rewrite(base / "rig.h5", tmp_path / "huge.h5", _declare(key, shape))
+    assert bad.stat().st_size < 2 << 20
+    argv: list[object] = (["fit", bad, "-o", tmp_path / "o.json", "--quiet"] if verb == "fit"
+                          else ["apply", base / "rig.json", bad, "-o", tmp_path / "o.h5"])
+    status, err = _run_limited(argv)
+    line = _one_error(status, err)
+    assert "huge.h5" in line and key in line
+    assert not (tmp_path / "o.json").exists() and not (tmp_path / "o.h5").exists()
+
+
+@pytest.mark.parametrize("kind", ["dev-zero", "dev-urandom", "zero-as-csv", "fifo-csv",
+                                  "fifo-h5"])
+@pytest.mark.parametrize("verb", ["fit", "validate"])
+def test_device_or_fifo_input_is_refused_at_once(kind: str, verb: str, base: Path,
+                                                 tmp_path: Path) -> None:
+    """Case 7: /dev/zero, /dev/urandom (as is or behind a .csv link) and FIFOs: exit 2, no hang."""
+    if kind.startswith("dev-"):
+        path = Path("/dev/" + kind[4:])
+    elif kind == "zero-as-csv":
+        path = tmp_path / "zero.csv"
+        path.symlink_to("/dev/zero")
+    else:
+        path = tmp_path / ("f.csv" if kind == "fifo-csv" else "f.h5")
+        os.mkfifo(path)
+    argv: list[object] = (["fit", path, "-o", tmp_path / "o.json"] if verb == "fit"
+                          else ["validate", base / "rig.json", path])
+    status, err = _run_limited(argv, timeout=30)
+    line = _one_error(status, err)
+    assert str(path) in line and ("device" in line or "FIFO" in line)
+
+
+@pytest.mark.parametrize("kind", ["dev-zero", "fifo"])
+def test_device_or_fifo_coefficient_file_or_recipe_is_refused(kind: str, base: Path,
+                                                              tmp_path: Path) -> None:
+    """Case 7: a coefficient file or a recipe that never ends is refused too."""
+    path = tmp_path / "c.json"
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/zero")
+    recipe = tmp_path / "r.toml"
+    recipe.symlink_to(path)
+    for argv in (["validate", path, base / "rig.h5"], ["export", path, "--format", "csv",
+                                                         "-o", tmp_path / "e.csv"],
+                 ["run", recipe]):
+        status, err = _run_limited(argv, timeout=30)
+        assert str(path.name if argv[0] != "run" else recipe.name) in _one_error(status, err)
+
+
+# ----------------------------------------------------------------------------- 11. links
+def _link_edits(other: Path) -> dict[str, Callable[[h5py.Group], None]]:
+    import numpy as np
+
+    def borrow(g: h5py.Group) -> None:  # the outside file holds this recording's own samples
+        with h5py.File(other, "a") as fh:
+            fh["raw"] = g["raw"][()]
+
+    def external(g: h5py.Group) -> None:
+        borrow(g)
+        del g["raw"]
+        g["raw"] = h5py.ExternalLink(str(other), "/raw")
+
+    def soft_to_external(g: h5py.Group) -> None:
+        borrow(g)
+        g.file["elsewhere"] = h5py.ExternalLink(str(other), "/raw")
+        del g["raw"]
+        g["raw"] = h5py.SoftLink("/elsewhere")
+
+    def virtual(g: h5py.Group) -> None:
+        borrow(g)
+        n = g["raw"].shape[0]
+        del g["raw"]
+        layout = h5py.VirtualLayout((n, 3), "f8")
+        layout[:] = h5py.VirtualSource(str(other), "raw", shape=(n, 3))
+        g.create_virtual_dataset("raw", layout, fillvalue=0.0)
+
+    def external_storage(g: h5py.Group) -> None:
+        data = np.asarray(g["raw"][()], dtype="f8")
+        data.tofile(other.with_suffix(".bin"))
+        del g["raw"]
+        g.create_dataset("raw", data.shape, "f8",
+                         external=[(str(other.with_suffix(".bin")), 0, data.nbytes)])
+
+    def soft_loop(g: h5py.Group) -> None:
+        del g["raw"]
+        g["raw"] = h5py.SoftLink(g.name + "/raw")
+
+    def group_external(g: h5py.Group) -> None:
+        with h5py.File(other, "a") as fh:
+            g.file.copy(g, fh, name="rec")
+        g.parent["linked"] = h5py.ExternalLink(str(other), "/rec")
+
+    return {"external-link": external, "soft-link-to-external": soft_to_external,
+            "virtual-dataset": virtual, "external-storage": external_storage,
+            "soft-link-loop": soft_loop, "recording-is-external": group_external}
+
+
+LINKS = ["external-link", "soft-link-to-external", "virtual-dataset", "external-storage",
+         "soft-link-loop", "recording-is-external"]
+
+
+@pytest.mark.parametrize("kind", LINKS)
+@pytest.mark.parametrize("verb", ["fit", "apply", "validate"])
+def test_links_that_leave_the_file_are_refused(kind: str, verb: str, base: Path, cli,
+                                               tmp_path: Path) -> None:
+    """Case 11: external links, links through them, outside virtual sources: exit 2, named."""
+    other = tmp_path / "other.h5"
+    bad = _rewrite(base / "rig.h5", tmp_path / "bad.h5", _link_edits(other)[kind])
+    argv: list[object] = {"fit": ["fit", bad, "-o", tmp_path / "o.json", "--quiet"],
+                          "apply": ["apply", base / "rig.json", bad, "-o", tmp_path / "o.h5"],
+                          "validate": ["validate", base / "rig.json", bad]}[verb]
+    status, _, err = cli(*argv)
+    line = _one_error(status, err)
+    assert "bad.h5" in line
+    assert ("linked" if kind == "recording-is-external" else "raw") in line
+
+
+def test_good_internal_soft_link_is_still_read(base: Path, cli, tmp_path: Path) -> None:
+    """A soft link inside the file (a logger's alias) is data of the file: read as before."""
+    def alias(g: h5py.Group) -> None:
+        g.file["store/raw"] = g["raw"][()]
+        del g["raw"]
+        g["raw"] = h5py.SoftLink("/store/raw")
+
+    good = _rewrite(base / "rig.h5", tmp_path / "alias.h5", alias)
+    status, _, err = cli("fit", good, "-o", tmp_path / "o.json", "--quiet")
+    assert status == 0, err
+    assert json.loads((tmp_path / "o.json").read_text())["coefficients"] == json.loads(
+        (base / "rig.json").read_text())["coefficients"]

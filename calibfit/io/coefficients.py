@@ -23,6 +23,7 @@ from calibfit.core import model
 from calibfit.core.calibration import FRAMES, Calibration
 from calibfit.core.errors import CoefficientFileError
 from calibfit.io.atomic import atomic_write_text
+from calibfit.io.input_files import MAX_DOCUMENT_BYTES, check_input_file
 
 __all__ = [
     "FORMAT",
@@ -372,8 +373,8 @@ def read_coefficients(path: str | os.PathLike[str]) -> Calibration:
         The file is missing, not JSON, or not a valid coefficient file.
     """
     p = Path(path)
-    if p.is_dir():
-        raise CoefficientFileError("is a folder, not a coefficient file", file=p)
+    check_input_file(p, what="coefficient file", max_bytes=MAX_DOCUMENT_BYTES,
+                     error=CoefficientFileError)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
+from calibfit.io.input_files import MAX_CSV_BYTES, check_input_file
 
 __all__ = [
     "FLOAT_KEYS",
@@ -127,10 +128,7 @@ def load_text(path: Path) -> CsvText:
         The file is missing, a folder, unreadable, HDF5, not UTF-8 text, holds
         NUL bytes, or has a bad or repeated metadata key.
     """
-    if not path.exists():
-        raise RecordingError("no such file", file=path)
-    if path.is_dir():
-        raise RecordingError("is a folder, not a recording file", file=path)
+    check_input_file(path, max_bytes=MAX_CSV_BYTES)
     try:
         data = path.read_bytes()
     except OSError as exc:

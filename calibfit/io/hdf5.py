@@ -18,8 +18,17 @@ from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
 from calibfit.core.recording import Recording, resolve_g_local
-from calibfit.core.rules import NAME_PATTERN, RAW_DTYPES, ArraySpec, RecordingSpec
+from calibfit.core.rules import (
+    NAME_PATTERN,
+    RAW_DTYPES,
+    ArraySpec,
+    RecordingSpec,
+    SampleStats,
+    check_metadata,
+    check_recording,
+)
 from calibfit.io.atomic import atomic_hdf5
+from calibfit.io.hdf5_guard import check_dataset, member, open_file
 
 if TYPE_CHECKING:  # pragma: no cover
     import h5py
@@ -28,6 +37,7 @@ if TYPE_CHECKING:  # pragma: no cover
 Fail = Callable[[str, str], RecordingError]
 
 __all__ = [
+    "MAX_REFERENCE_ROWS",
     "SAMPLE_DATASETS",
     "GroupMeta",
     "group_of",
@@ -40,8 +50,12 @@ __all__ = [
     "write_hdf5",
 ]
 
+#: Samples reduced at a time when a broken file's samples are checked.
+_REDUCE_STEP = 1 << 20
 _REQUIRED_ATTRS = ("sensor_id", "sample_rate_hz", "raw_units")
 _REQUIRED_DATA = ("time", "raw")
+#: The most rows (poses) a ``reference`` dataset may have; it is read whole.
+MAX_REFERENCE_ROWS = 100_000
 #: The per-sample datasets the contract's rules concern, with the dtype kinds each may have.
 SAMPLE_DATASETS = {"time": "fiu", "raw": "fiub", "temperature": "fiu", "pose": "iuf",
                    "attitude": "f"}
@@ -80,7 +94,7 @@ def _checked_dataset(group: h5py.Group, key: str, fail: Fail, kinds: str) -> h5p
     """``group[key]`` if it is a dataset of one of the dtype ``kinds``; else ``fail``."""
     import h5py  # slow to import: only when a file is read (calibfit --help)
 
-    obj = group[key]
+    obj = member(group, key, fail)
     if not isinstance(obj, h5py.Dataset):
         raise fail(key, "must be a dataset, found a group")
     if obj.shape is None:
@@ -88,6 +102,7 @@ def _checked_dataset(group: h5py.Group, key: str, fail: Fail, kinds: str) -> h5p
     if obj.dtype.kind not in kinds:
         what = "integer" if kinds == "iu" else "numeric"
         raise fail(key, f"must be {what}, found dtype {obj.dtype}")
+    check_dataset(obj, fail, key)
     return obj
 
 
@@ -190,7 +205,25 @@ class GroupMeta:
                              attitude=spec_of("attitude"), **self._metadata())
 
     def recording(self) -> Recording:
-        """Every sample read at once: the in-memory :class:`Recording`."""
+        """Every sample read at once: the in-memory :class:`Recording`.
+
+        The metadata rules run first, so a dataset whose shape disagrees with
+        ``time`` is refused before it is read; when a sample rule comes
+        before the broken one, the samples are reduced in bounded chunks over
+        ``time``'s length, and the first broken rule is reported as a whole
+        read would.
+        """
+        spec = self.spec()
+        _, error, samples_first = check_metadata(spec)
+        if error is not None:
+            if samples_first:
+                stats = SampleStats(spec)
+                n = spec.time.shape[0] if spec.time.shape else 0
+                for a in range(0, n, _REDUCE_STEP):
+                    stats.add(**{k: read_dataset(d, self.fail, k, a, min(a + _REDUCE_STEP, n))
+                                 for k, d in self.datasets.items()})
+                check_recording(spec, stats)
+            raise error
         arrays = {k: read_dataset(d, self.fail, k) for k, d in self.datasets.items()}
         if "temperature" not in arrays and self.temperature_c is not None:
             arrays["temperature"] = np.asarray(self.temperature_c)
@@ -243,7 +276,11 @@ def read_group_meta(path: Path, name: str, group: h5py.Group) -> GroupMeta:
         if key not in group:
             continue
         if key == "reference":
-            reference = read_dataset(_checked_dataset(group, key, fail, "fiu"), fail, key)
+            ref = _checked_dataset(group, key, fail, "fiu")
+            if ref.ndim and ref.shape[0] > MAX_REFERENCE_ROWS:
+                raise fail(key, f"must have shape [P, 3] with P ≤ {MAX_REFERENCE_ROWS}, got "
+                           f"{list(ref.shape)}")
+            reference = read_dataset(ref, fail, key)
         else:
             datasets[key] = _checked_dataset(group, key, fail, SAMPLE_DATASETS[key])
     b_d, sign, g_local, full_scale = _offsets(attrs, fail)
@@ -275,40 +312,6 @@ def _offsets(attrs: Mapping[str, Any], fail: Fail) -> tuple[
     return b_d, sign, g_local, opt.get("full_scale")
 
 
-def open_file(path: Path, **kwargs: int) -> h5py.File:
-    """``h5py.File(path, 'r')``, or a RecordingError saying why the file cannot be read.
-
-    Parameters
-    ----------
-    path : Path
-    **kwargs
-        Passed to :class:`h5py.File` (cache sizes).
-
-    Returns
-    -------
-    h5py.File
-    """
-    import h5py  # slow to import: only when a file is read (calibfit --help)
-
-    if not path.exists():
-        raise RecordingError("no such file", file=path)
-    if path.is_dir():
-        raise RecordingError("is a folder, not a recording file", file=path)
-    try:
-        return h5py.File(path, "r", **kwargs)
-    except (OSError, ValueError) as exc:
-        text = str(exc)
-        if path.is_file() and path.stat().st_size == 0:
-            msg = "is empty (0 bytes), not a readable HDF5 file"
-        elif "truncated" in text:
-            msg = "is truncated: not a readable HDF5 file (an interrupted copy or write?)"
-        elif "signature" in text:
-            msg = "is not a readable HDF5 file (no HDF5 signature; a CSV file needs a .csv suffix)"
-        else:
-            msg = f"is not a readable HDF5 file ({text.split('(')[0].strip() or 'OSError'})"
-        raise RecordingError(msg, file=path) from None
-
-
 def recording_names(fh: h5py.File, path: Path) -> list[str]:
     """The names under ``/recordings`` of an open file, or a RecordingError.
 
@@ -325,7 +328,10 @@ def recording_names(fh: h5py.File, path: Path) -> list[str]:
     """
     import h5py  # slow to import: only when a file is read (calibfit --help)
 
-    recs = fh.get("recordings")
+    def fail(fld: str, msg: str) -> RecordingError:
+        return RecordingError(msg, file=path, field=fld)
+
+    recs = member(fh, "recordings", fail) if "recordings" in fh else None
     if recs is None or not isinstance(recs, h5py.Group):
         raise RecordingError("has no /recordings group", file=path)
     names = list(recs.keys())
@@ -338,7 +344,10 @@ def group_of(fh: h5py.File, path: Path, name: str) -> h5py.Group:
     """``/recordings/<name>`` of an open file, which must be a group."""
     import h5py  # slow to import: only when a file is read (calibfit --help)
 
-    group = fh["recordings"][name]
+    def fail(fld: str, msg: str) -> RecordingError:
+        return RecordingError(msg, file=path, recording=_printable(name))
+
+    group = member(member(fh, "recordings", fail), name, fail)
     if not isinstance(group, h5py.Group):
         raise RecordingError("must be a group", file=path, recording=_printable(name))
     return group

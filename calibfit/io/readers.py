@@ -11,14 +11,17 @@ from __future__ import annotations
 
 import hashlib
 import os
-from collections.abc import Iterable, Iterator, Sequence
+import stat
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
-from calibfit.core.errors import RecordingError
+from calibfit.core.errors import CalibfitError, RecordingError
 from calibfit.core.recording import Recording
 from calibfit.io.chunks import Hdf5Source, MemorySource, RecordingSource
 from calibfit.io.csv import read_csv
-from calibfit.io.hdf5 import iter_hdf5, open_file, recording_names
+from calibfit.io.hdf5 import group_of, iter_hdf5, open_file, recording_names
+from calibfit.io.hdf5_guard import member
+from calibfit.io.input_files import check_input_file
 
 __all__ = [
     "CSV_SUFFIXES",
@@ -42,12 +45,12 @@ _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 def is_hdf5(path: Path) -> bool:
     """True when ``path`` is a readable file starting with the HDF5 signature."""
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            return False  # a FIFO or a device would block or never end
         with open(path, "rb") as fh:
             return fh.read(8) == _HDF5_MAGIC
     except OSError:
         return False
-
-
 
 
 def _is_csv(path: Path) -> bool:
@@ -79,20 +82,28 @@ def should_stream(inputs: Sequence[str | os.PathLike[str]], streaming: bool | No
     """
     if streaming is not None:
         return bool(streaming)
-    import h5py  # slow to import: only when a file is looked at (calibfit --help)
-
     for p in inputs:
-        if not is_hdf5(Path(p)):
+        path = Path(p)
+        if not is_hdf5(path):
             continue
         try:
-            with h5py.File(p, "r") as fh:
-                for g in fh["recordings"].values():
-                    t = g.get("time")
+            with open_file(path) as fh:
+                for name in recording_names(fh, path):
+                    g = group_of(fh, path, name)
+                    t = member(g, "time", _fail_of(path)) if "time" in g else None
                     if t is not None and t.shape and t.shape[0] > STREAM_THRESHOLD:
                         return True
-        except (OSError, KeyError, ValueError, AttributeError, TypeError):
+        except (CalibfitError, OSError, KeyError, ValueError, AttributeError, TypeError,
+                RuntimeError):
             continue  # the reader reports what is wrong
     return False
+
+
+def _fail_of(path: Path) -> Callable[[str, str], RecordingError]:
+    def fail(fld: str, msg: str) -> RecordingError:
+        return RecordingError(msg, file=path, field=fld)
+
+    return fail
 
 
 def _hdf5_sources(path: Path, streaming: bool, chunk_samples: int | None
@@ -140,6 +151,7 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
     seen: dict[tuple[str, str], str] = {}
     for p in paths:
         path = Path(p)
+        check_input_file(path)
         if _is_csv(path):
             sources: Iterable[RecordingSource] = [MemorySource(r) for r in read_csv(path)]
         else:

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from calibfit.app.recipe.schema import RecipeError, Value, validate_schema
+from calibfit.io.input_files import MAX_DOCUMENT_BYTES, check_input_file
 
 __all__ = ["Recipe", "load_recipe", "parse_recipe"]
 
@@ -134,6 +135,8 @@ def load_recipe(path: str | os.PathLike[str], *, base_dir: str | os.PathLike[str
         The file is missing, not UTF-8, not TOML, or breaks the schema.
     """
     p = Path(path)
+    if p.exists():
+        check_input_file(p, what="recipe", max_bytes=MAX_DOCUMENT_BYTES, error=RecipeError)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
