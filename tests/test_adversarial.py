@@ -864,3 +864,103 @@ def test_good_internal_soft_link_is_still_read(base: Path, cli, tmp_path: Path) 
     assert status == 0, err
     assert json.loads((tmp_path / "o.json").read_text())["coefficients"] == json.loads(
         (base / "rig.json").read_text())["coefficients"]
+
+
+# ----------------------------------------------------------------------------- 13. exit 2
+def _non_utf8_name(g: h5py.Group) -> None:
+    g.parent.move(g.name.rsplit("/", 1)[1], b"tu\xffmble")
+
+
+def _recursive_link(g: h5py.Group) -> None:
+    g.parent["loop"] = h5py.SoftLink(g.parent.name + "/loop")
+
+
+HOSTILE_HDF5 = {"non-utf8-name": (_non_utf8_name, "tu\\xffmble"),
+                "recursive-soft-link": (_recursive_link, "loop")}
+
+
+@pytest.mark.parametrize("kind", sorted(HOSTILE_HDF5))
+@pytest.mark.parametrize("verb", ["fit", "apply", "validate", "report"])
+def test_hostile_recording_names_are_exit_2(kind: str, verb: str, base: Path, cli,
+                                            tmp_path: Path) -> None:
+    """Case 13: a recording name that is not UTF-8, a soft link to itself: one line, exit 2."""
+    edit, shown = HOSTILE_HDF5[kind]
+    bad = _rewrite(base / "rig.h5", tmp_path / "bad.h5", edit)
+    argv: list[object] = {"fit": ["fit", bad, "-o", tmp_path / "o.json"],
+                          "apply": ["apply", base / "rig.json", bad, "-o", tmp_path / "o.h5"],
+                          "validate": ["validate", base / "rig.json", bad],
+                          "report": ["report", base / "rig.json", "--data", bad, "-o",
+                                     tmp_path / "r.html"]}[verb]
+    status, _, err = cli(*argv)
+    line = _one_error(status, err)
+    assert "bad.h5" in line and shown in line
+
+
+CSV_DOC = """# sensor_id: unit-1
+# sample_rate_hz: 100
+# raw_units: counts
+# reference: [[0, 0, -1], [0, 0, 1]]
+time,raw_x,raw_y,raw_z,temperature,pose
+0.00,10,20,2000,25.0,0
+0.01,11,21,2001,25.0,0
+0.02,12,22,-2000,25.0,1
+"""
+HOSTILE_CSV = {
+    "reference-nested-1e5": ("[[0, 0, -1], [0, 0, 1]]", "[" * 100_000 + "]" * 100_000,
+                             "reference"),
+    "reference-5000-digits": ("[[0, 0, -1]", "[[0, 0, " + "1" * 5000 + "]", "reference"),
+    "pose-1e20": ("25.0,1\n", "25.0,100000000000000000000\n", "pose"),
+    "pose-50M-digits": ("25.0,1\n", "25.0," + "1" * 50_000_000 + "\n", "pose"),
+    "cell-50M-digits": ("0.02,12,", "0.02," + "9" * 50_000_000 + ",", "raw_x"),
+    "vector-5000-digits": ("# raw_units", "# B_D: [" + "1" * 5000 + ", 0, 0]\n# raw_units",
+                           "B_D"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_CSV))
+def test_hostile_csv_cells_are_exit_2_with_a_short_line(case: str, cli, tmp_path: Path) -> None:
+    """Case 13: nested, huge or overlong CSV values: exit 2, a line of bounded length."""
+    old, new, fld = HOSTILE_CSV[case]
+    assert old in CSV_DOC
+    path = tmp_path / "bad.csv"
+    path.write_text(CSV_DOC.replace(old, new, 1))
+    status, _, err = cli("fit", path, "-o", tmp_path / "o.json")
+    line = _one_error(status, err)
+    assert f"field '{fld}'" in line and len(line) < 400
+
+
+def _huge_number(doc: dict) -> str:
+    return json.dumps(doc, indent=1).replace('"format_version": 1', '"format_version": '
+                                             + "1" * 5000, 1)
+
+
+@pytest.mark.parametrize("verb", ["validate", "apply", "export", "report"])
+def test_coefficient_number_over_4300_digits_is_exit_2(verb: str, base: Path, cli,
+                                                       tmp_path: Path) -> None:
+    """Case 13: Python refuses int('1' * 5000); every verb says so as bad input."""
+    bad = tmp_path / "big.json"
+    bad.write_text(_huge_number(json.loads((base / "rig.json").read_text())))
+    argv: list[object] = {"validate": ["validate", bad, base / "held.h5"],
+                          "apply": ["apply", bad, base / "rig.h5", "-o", tmp_path / "o.h5"],
+                          "export": ["export", bad, "--format", "csv", "-o", tmp_path / "e.csv"],
+                          "report": ["report", bad, "-o", tmp_path / "r.html"]}[verb]
+    status, _, err = cli(*argv)
+    assert "big.json" in _one_error(status, err)
+
+
+@pytest.mark.parametrize("text", ["a = " + "[" * 100_000 + "]" * 100_000 + "\n",
+                                  "a = " + "1" * 5000 + "\n"], ids=["nested-1e5", "5000-digits"])
+def test_hostile_toml_recipe_is_exit_2(text: str, cli, tmp_path: Path) -> None:
+    """Case 13: a recipe nested 1e5 deep (RecursionError in tomllib), or an overlong number."""
+    recipe = tmp_path / "deep.toml"
+    recipe.write_text(text)
+    status, _, err = cli("run", recipe)
+    assert "deep.toml" in _one_error(status, err)
+
+
+@pytest.mark.parametrize("address", ["not a url", "http://127.0.0.1:9"])
+def test_bad_scheduler_address_is_exit_2(address: str, base: Path, cli, tmp_path: Path) -> None:
+    """Case 13: ``batch --scheduler`` that is not a Dask address: usage error, exit 2."""
+    status, _, err = cli("batch", base / "rig.h5", "-o", tmp_path / "out", "--scheduler",
+                         address)
+    assert "--scheduler" in _one_error(status, err)

@@ -395,6 +395,9 @@ def read_coefficients(path: str | os.PathLike[str]) -> Calibration:
     except RecursionError:
         raise CoefficientFileError("is not a coefficient file (JSON nested too deeply)",
                                    file=p) from None
+    except ValueError:  # Python refuses integers of more than 4300 digits
+        raise CoefficientFileError("is not a coefficient file (a JSON number of more than 4300 "
+                                   "digits)", file=p) from None
     return calibration_from_dict(doc, file=p)
 
 

@@ -41,6 +41,14 @@ __all__ = [
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
 _INT = re.compile(r"^[+-]?\d+$")
+_INT64 = (-(2**63), 2**63 - 1)
+
+
+def _fits_int64(v: str) -> bool:
+    """Whether the integer text ``v`` is an int64 (never converting more than 19 digits)."""
+    digits = v.lstrip("+-").lstrip("0") or "0"
+    return len(digits) <= 19 and _INT64[0] <= int(v[0] + digits if v[0] in "+-" else digits) \
+        <= _INT64[1]
 #: Metadata keys whose value is one number.
 FLOAT_KEYS = ("sample_rate_hz", "g_local", "latitude_deg", "height_m", "temperature_c",
               "full_scale")  # fmt: skip
@@ -208,18 +216,35 @@ def parse_vector(value: str, fail: Any, key: str) -> float | NDArray[np.float64]
     try:
         obj = json.loads(text) if text.startswith("[") else [float(x) for x in
                                                              re.split(r"[\s,]+", text) if x]
-    except (ValueError, json.JSONDecodeError):
-        raise fail(key, f"must be a number or 3 numbers, got {value!r}") from None
+    except (ValueError, RecursionError):  # bad JSON, nested too deep, > 4300 digits
+        raise fail(key, f"must be a number or 3 numbers, got {shown(value)}") from None
     if (
         not isinstance(obj, list)
         or len(obj) not in (1, 3)
         or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in obj)
     ):
-        raise fail(key, f"must be a number or 3 numbers, got {value!r}")
+        raise fail(key, f"must be a number or 3 numbers, got {shown(value)}")
     arr = np.asarray(obj, dtype=float)
     if not np.all(np.isfinite(arr)):
-        raise fail(key, f"must be finite, got {value!r}")
+        raise fail(key, f"must be finite, got {shown(value)}")
     return float(arr[0]) if arr.size == 1 else arr
+
+
+def shown(value: str, limit: int = 40) -> str:
+    """``repr(value)``, cut to ``limit`` characters with its length said (for messages).
+
+    Parameters
+    ----------
+    value : str
+    limit : int
+
+    Returns
+    -------
+    str
+    """
+    if len(value) <= limit:
+        return repr(value)
+    return f"{value[:limit]!r}… ({len(value)} characters)"
 
 
 def parse_number(value: str, fail: Any, key: str) -> float:
@@ -239,9 +264,9 @@ def parse_number(value: str, fail: Any, key: str) -> float:
     try:
         f = float(value)
     except ValueError:
-        raise fail(key, f"must be a number, got {value!r}") from None
+        raise fail(key, f"must be a number, got {shown(value)}") from None
     if not np.isfinite(f):
-        raise fail(key, f"must be finite, got {value!r}")
+        raise fail(key, f"must be finite, got {shown(value)}")
     return f
 
 
@@ -262,7 +287,7 @@ def parse_reference(value: str, fail: Any) -> NDArray[np.float64]:
     """
     try:
         obj = json.loads(value)
-    except json.JSONDecodeError:
+    except (ValueError, RecursionError):  # bad JSON, nested too deep, > 4300 digits
         obj = None
     try:
         arr = np.asarray(obj, dtype=float)
@@ -299,7 +324,9 @@ def column(
     if integer:
         for v, no in zip(vals, nos, strict=True):
             if not _INT.match(v):
-                raise fail(fld, f"line {no}: {v!r} is not an integer label")
+                raise fail(fld, f"line {no}: {shown(v)} is not an integer label")
+            if not _fits_int64(v):
+                raise fail(fld, f"line {no}: label {shown(v)} is outside the int64 range")
         return np.array([int(v) for v in vals], dtype=np.int64)
     try:
         arr = np.array(vals, dtype=np.float64)
@@ -310,11 +337,11 @@ def column(
             try:
                 float(v)
             except ValueError:
-                what = "an empty cell" if not v else f"{v!r} is not a number"
+                what = "an empty cell" if not v else f"{shown(v)} is not a number"
                 raise fail(fld, f"line {no}: {what}") from None
     bad = np.flatnonzero(~np.isfinite(arr))
     if bad.size:
-        raise fail(fld, f"line {nos[bad[0]]}: {vals[bad[0]]!r} is not a finite number")
+        raise fail(fld, f"line {nos[bad[0]]}: {shown(vals[bad[0]])} is not a finite number")
     return arr
 
 

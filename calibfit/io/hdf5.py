@@ -335,9 +335,22 @@ def recording_names(fh: h5py.File, path: Path) -> list[str]:
     if recs is None or not isinstance(recs, h5py.Group):
         raise RecordingError("has no /recordings group", file=path)
     names = list(recs.keys())
+    for name in names:  # h5py hands a name that is not UTF-8 over as bytes
+        if not _is_utf8(name):
+            shown = ascii(name)[2:-1] if isinstance(name, bytes) else _printable(name)
+            raise RecordingError("is not UTF-8 text (letters, digits, '_', '-' or '.')",
+                                 file=path, recording=shown, field="name")
     if not names:
         raise RecordingError("has no recordings in /recordings", file=path)
     return names
+
+
+def _is_utf8(name: str | bytes) -> bool:
+    try:
+        name.decode("utf-8") if isinstance(name, bytes) else name.encode("utf-8")
+    except UnicodeError:
+        return False
+    return True
 
 
 def group_of(fh: h5py.File, path: Path, name: str) -> h5py.Group:

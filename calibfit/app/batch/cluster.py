@@ -43,6 +43,9 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
         except (OSError, TimeoutError) as exc:
             raise CalibfitError(f"cannot connect to the Dask scheduler ({exc})",
                                 field="--scheduler") from None  # fmt: skip
+        except (ValueError, TypeError) as exc:  # 'not a url', http://…: not a Dask address
+            raise CalibfitError(f"{scheduler!r} is not a Dask scheduler address, e.g. "
+                                f"tcp://host:8786 ({exc})", field="--scheduler") from None
         try:
             yield client
         finally:

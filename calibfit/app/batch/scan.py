@@ -17,6 +17,7 @@ from typing import Final
 
 from calibfit.core.errors import CalibfitError, RecordingError
 from calibfit.io.csv_text import stem_name
+from calibfit.io.hdf5 import group_of, open_file, recording_names
 from calibfit.io.readers import CSV_SUFFIXES, HDF5_SUFFIXES, is_hdf5
 from calibfit.outputs.fleet import FLEET_NAMES
 
@@ -111,18 +112,11 @@ def _hdf5_sensor_ids(path: Path) -> list[tuple[str, str]]:
     """``(recording, sensor_id)`` of every recording of an HDF5 file (attributes only)."""
     import h5py  # heavy (~0.2 s): only HDF5 inputs need it
 
-    try:
-        fh = h5py.File(path, "r")
-    except (OSError, ValueError) as exc:
-        reason = str(exc).split("(")[0].strip() or exc.__class__.__name__
-        raise RecordingError(f"is not a readable HDF5 file ({reason})", file=path) from None
     out = []
-    with fh:
+    with open_file(path) as fh:
         try:
-            group = fh.get("recordings")
-            if not isinstance(group, h5py.Group) or not len(group):
-                raise RecordingError("has no recordings in /recordings", file=path)
-            for name, g in group.items():
+            for name in recording_names(fh, path):
+                g = group_of(fh, path, name)
                 sid = g.attrs.get("sensor_id") if isinstance(g, h5py.Group) else None
                 if isinstance(sid, bytes):
                     sid = sid.decode("utf-8", errors="replace")

@@ -66,7 +66,7 @@ class Recipe:
 def _parse_value(text: str) -> Value:
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (ValueError, RecursionError):  # not TOML (TOMLDecodeError), too deep or too long
         return text
 
 
@@ -116,6 +116,10 @@ def parse_recipe(text: str, *, path: str | os.PathLike[str] = "",
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RecipeError(f"not valid TOML: {exc}", file=where) from None
+    except RecursionError:
+        raise RecipeError("not valid TOML: nested too deeply", file=where) from None
+    except ValueError:  # Python refuses integers of more than 4300 digits
+        raise RecipeError("not valid TOML: a number of more than 4300 digits", file=where) from None
     for item in overrides:
         _apply_override(doc, item, where)
     validate_schema(doc, where)
