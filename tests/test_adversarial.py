@@ -964,3 +964,71 @@ def test_bad_scheduler_address_is_exit_2(address: str, base: Path, cli, tmp_path
     status, _, err = cli("batch", base / "rig.h5", "-o", tmp_path / "out", "--scheduler",
                          address)
     assert "--scheduler" in _one_error(status, err)
+
+
+# ----------------------------------------------------------------------------- 10. numbers
+def _offset_2_60(g: h5py.Group) -> None:
+    import numpy as np
+
+    raw = np.asarray(g["raw"][()], dtype=np.int64) + 2**60
+    del g["raw"]
+    g["raw"] = raw
+    g.attrs["B_D"] = float(2**60)
+
+
+def _temperature(value: float) -> Callable[[h5py.Group], None]:
+    def edit(g: h5py.Group) -> None:
+        import numpy as np
+
+        n = g["time"].shape[0]
+        if "temperature" in g:
+            del g["temperature"]
+        g["temperature"] = np.full(n, value)
+    return edit
+
+
+def _temperature_attr(g: h5py.Group) -> None:
+    if "temperature" in g:
+        del g["temperature"]
+    g.attrs["temperature_c"] = 1e308
+
+
+WRONG_NUMBERS = {
+    "int64-above-2^53": (_offset_2_60, "raw", "2^53"),
+    "temperature-1e308": (_temperature(1e308), "temperature", "1000"),
+    "temperature-1001": (_temperature(1001.0), "temperature", "1000"),
+    "temperature_c-1e308": (_temperature_attr, "temperature", "1000"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(WRONG_NUMBERS))
+@pytest.mark.parametrize("streaming", [False, True], ids=["memory", "streamed"])
+def test_numbers_float64_cannot_hold_or_absurd_temperatures_are_refused(
+        case: str, streaming: bool, base: Path, cli, tmp_path: Path) -> None:
+    """Case 10: a 2^60 offset in int64 raw, temperatures of 1e308 °C: exit 2 at read time."""
+    from calibfit.core.errors import RecordingError
+    from calibfit.io.chunks import drain
+    from calibfit.io.readers import open_sources
+
+    edit, fld, said = WRONG_NUMBERS[case]
+    bad = _rewrite(base / "rig.h5", tmp_path / "bad.h5", edit)
+    if streaming:  # the chunked reader (recordings over 4 M samples) applies the same rule
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with pytest.raises(RecordingError, match=f"field '{fld}'.*{re.escape(said)}"):
+                drain(open_sources(bad, streaming=True, chunk_samples=100))
+        return
+    status, _, err = cli("fit", bad, "-o", tmp_path / "o.json")
+    line = _one_error(status, err)
+    assert f"field '{fld}'" in line and said in line
+    assert "overflow" not in err and not (tmp_path / "o.json").exists()
+
+
+def test_noise_far_above_the_signal_is_refused(cli, tmp_path: Path) -> None:
+    """Case 10: 3e5 counts of noise per sample fit S_X of either sign: refused, as documented."""
+    path = write_recording_file(tmp_path / "noisy.h5",
+                                [six_face_recording(noise_counts=3e5, n_per_pose=200)])
+    status, _, err = cli("fit", path, "-o", tmp_path / "o.json", "--quiet")
+    line = _one_error(status, err)
+    assert "noise is far above the signal" in line and "S_" in line
+    assert not (tmp_path / "o.json").exists()

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
 from calibfit.core.gravity import STANDARD_GRAVITY
-from calibfit.core.sample_stats import SampleStats
+from calibfit.core.sample_stats import MAX_TEMPERATURE_C, SampleStats
 
 __all__ = [
     "NAME_PATTERN",
@@ -270,6 +270,11 @@ class _Walk:
         st = self.samples()
         if st is not None and st.raw_nonfinite:
             raise self.fail("raw", f"has {st.raw_nonfinite} NaN or infinite value(s)")
+        if st is not None and st.raw_inexact:
+            raise self.fail("raw", "has integers beyond ±2^53, which float64 (the fit's "
+                            "arithmetic) cannot hold exactly; B_D is subtracted in float64 "
+                            "too, so it does not help: store V − B_D (with B_D = 0) or a "
+                            "narrower type")
 
     def _temperature(self) -> None:
         spec, n = self.spec.temperature, self.n
@@ -283,6 +288,9 @@ class _Walk:
             raise self.fail("temperature", "has NaN or infinite values")
         if st is not None and st.temperature_cold:
             raise self.fail("temperature", "is below absolute zero: is it in °C?")
+        if st is not None and st.temperature_hot:
+            raise self.fail("temperature", f"is above {MAX_TEMPERATURE_C:g} °C: not a "
+                            "temperature a sensor is calibrated at (is it in °C?)")
 
     def _reference(self) -> None:
         if self.spec.reference is None:

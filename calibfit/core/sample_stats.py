@@ -12,7 +12,12 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SampleStats"]
+__all__ = ["EXACT_INTEGER", "MAX_TEMPERATURE_C", "SampleStats"]
+
+#: The largest integer magnitude below which float64 holds every integer exactly (2⁵³).
+EXACT_INTEGER = 2**53
+#: The hottest temperature a recording may carry, °C (a calibration never sees more).
+MAX_TEMPERATURE_C = 1000.0
 
 
 class _DeclaresRawType(Protocol):
@@ -40,8 +45,11 @@ class SampleStats:
         NaN or infinite values.
     time_back : (int, float, float) or None
         The first sample ``i`` with ``time[i + 1] ≤ time[i]``, and the two times.
-    temperature_nonfinite, temperature_cold : bool
-        A NaN or infinite temperature; one below absolute zero.
+    temperature_nonfinite, temperature_cold, temperature_hot : bool
+        A NaN or infinite temperature; one below absolute zero; one above
+        :data:`MAX_TEMPERATURE_C`.
+    raw_inexact : bool
+        A stored integer beyond ±:data:`EXACT_INTEGER`, which float64 cannot hold exactly.
     pose_not_integer, pose_below : bool
         A label that is not an integer; one below −1.
     pose_max : int
@@ -65,6 +73,8 @@ class SampleStats:
         self.raw_max: np.float64 | None = None
         self.temperature_nonfinite = False
         self.temperature_cold = False
+        self.temperature_hot = False
+        self.raw_inexact = False
         self.pose_not_integer = False
         self.pose_below = False
         self.pose_max = -1
@@ -83,6 +93,7 @@ class SampleStats:
                 t = temperature.astype(np.float64, copy=False)
                 self.temperature_nonfinite |= not bool(np.all(np.isfinite(t)))
                 self.temperature_cold |= bool(np.any(t < -273.15))
+                self.temperature_hot |= bool(np.any(t > MAX_TEMPERATURE_C))
             if pose is not None and pose.dtype.kind in "iuf":
                 self._pose(pose)
             if attitude is not None and attitude.dtype.kind in "biuf":
@@ -105,6 +116,9 @@ class SampleStats:
     def _raw(self, raw: NDArray[Any]) -> None:
         if raw.dtype.kind == "f":
             self.raw_nonfinite += int(np.sum(~np.isfinite(raw)))
+        elif raw.dtype.kind in "iu" and raw.dtype.itemsize >= 8 and raw.size:  # exact compare
+            self.raw_inexact |= bool(np.any(raw > EXACT_INTEGER)) or (
+                raw.dtype.kind == "i" and bool(np.any(raw < -EXACT_INTEGER)))
         dt = self.int_dtype
         if dt is None or raw.size == 0:
             return

@@ -16,13 +16,14 @@ import numpy as np
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
+from calibfit.core.errors import IdentifiabilityError
 from calibfit.core.options import FitOptions
 from calibfit.core.rules import RecordingHeader
 from calibfit.fit import thermal
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.windows.static import StaticWindow
 
-__all__ = ["calibration_from_tumble", "fit_windows"]
+__all__ = ["SCALE_SIGMAS", "calibration_from_tumble", "fit_windows"]
 
 
 def _temperature_range(windows: Sequence[StaticWindow]) -> tuple[float, float] | None:
@@ -105,8 +106,8 @@ def fit_windows(
     """
     prov = dict(provenance or {})
     if thermal.wants_thermal(windows, options.thermal):
-        return thermal.calibration_from_windows(windows, sensor, options,  # type: ignore[arg-type]
-                                                provenance=prov)
+        return _scale_determined(thermal.calibration_from_windows(
+            windows, sensor, options, provenance=prov), windows)  # type: ignore[arg-type]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fit = fit_tumble(windows, options.tumble)
@@ -120,7 +121,32 @@ def fit_windows(
         "windows": [_window_row(i, w, fit) for i, w in enumerate(fit.windows)],
         "warnings": [str(w.message) for w in caught],
     }
-    return calibration_from_tumble(fit, sensor, fit_info=info, provenance=prov)
+    return _scale_determined(calibration_from_tumble(fit, sensor, fit_info=info,
+                                                     provenance=prov), windows)
+
+
+#: A scale factor whose standard deviation exceeds ``|S|`` divided by this is not determined.
+SCALE_SIGMAS = 3.0
+
+
+def _scale_determined(cal: Calibration, windows: Sequence[StaticWindow]) -> Calibration:
+    """``cal``, unless a scale factor is not even told from 0 at 3σ: noise far above the signal.
+
+    With window means far noisier than the field's signal the fit still
+    converges, to an ``S`` of either sign with a standard deviation larger
+    than itself (``S_X = +945 ± 10053`` where the truth is −214): refused.
+    """
+    s, sd = cal.terms[6:9, 0], cal.std[6:9, 0]
+    bad = np.flatnonzero(SCALE_SIGMAS * sd >= np.abs(s))
+    if bad.size:
+        i = int(bad[0])
+        w = windows[0]
+        raise IdentifiabilityError(
+            f"the noise is far above the signal: {model.COEFF_NAMES[6 + i]} = {s[i]:.4g} ± "
+            f"{sd[i]:.3g} is not told from 0 (its sign is not determined); longer static "
+            "holds, more poses or a quieter sensor are needed", file=w.source or None,
+            recording=w.recording, field="raw")
+    return cal
 
 
 def _window_row(i: int, w: StaticWindow, fit: TumbleFit) -> dict[str, Any]:
