@@ -17,6 +17,7 @@ from calibfit.core.calibration import Calibration
 from calibfit.io.atomic import atomic_hdf5
 from calibfit.io.coefficients import write_coefficients
 from calibfit.io.hdf5 import write_hdf5
+from calibfit.io.signals import check_signals
 from data_synth.scenarios import Scenario, _rig_true, finish_truth, setup
 from data_synth.thermal import ChamberProfile
 
@@ -161,6 +162,7 @@ def write_long_ramp(
         d_ch = g.create_dataset("chamber_temperature", (n_samples,), np.float64, **kw)
         g.create_dataset("reference", data=nominal)
         for k0 in range(0, n_samples, chunk):
+            check_signals()  # Ctrl-C noted while libhdf5 wrote the last chunk: stop here
             k1 = min(k0 + chunk, n_samples)
             t = np.arange(k0, k1) / rate
             f, lab = tl.specific_force(k0, k1)

@@ -1032,3 +1032,92 @@ def test_noise_far_above_the_signal_is_refused(cli, tmp_path: Path) -> None:
     line = _one_error(status, err)
     assert "noise is far above the signal" in line and "S_" in line
     assert not (tmp_path / "o.json").exists()
+
+
+# ----------------------------------------------------------------------------- 8. signals
+STREAMED_APPLY = """
+import os, signal, sys
+import calibfit.io.atomic as atomic
+import calibfit.io.readers as readers
+from calibfit.cli import main
+
+readers.STREAM_THRESHOLD = 100  # the streamed apply (> 4 M samples) on a small recording
+real, calls = atomic._GuardedFile.write, []
+
+def write(self, data):  # Ctrl-C arrives while libhdf5 is calling back into Python
+    calls.append(1)
+    if len(calls) == 3:
+        os.kill(os.getpid(), signal.SIG{sig})
+    return real(self, data)
+
+atomic._GuardedFile.write = write
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("sig,code", [("INT", 130), ("TERM", 143)])
+def test_signal_inside_the_streamed_writer_is_not_swallowed(sig: str, code: int, base: Path,
+                                                            tmp_path: Path) -> None:
+    """Case 8: a signal while libhdf5 writes through Python stops the command, exit 130/143.
+
+    Before, the KeyboardInterrupt raised inside libhdf5's callback was printed as
+    "Exception ignored" and the apply carried on to exit 0 with its output (or crashed).
+    """
+    out = tmp_path / "a.h5"
+    proc = subprocess.run([sys.executable, "-c", STREAMED_APPLY.replace("{sig}", sig), "apply",
+                           str(base / "rig.json"), str(base / "rig.h5"), "-o", str(out)],
+                          capture_output=True, text=True, timeout=120, check=False, cwd=REPO,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == code, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"calibfit: error: {'terminated' if sig == 'TERM' else 'interrupted'}; "
+        "no output was written"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_while_the_parser_is_built_is_one_line(cli, monkeypatch: pytest.MonkeyPatch
+                                                     ) -> None:  # fmt: skip
+    """Case 8: Ctrl-C during ``build_parser`` (importing the verbs): 130, no traceback."""
+    import calibfit.cli as cli_module
+
+    def interrupted(name: str) -> object:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_module.importlib, "import_module", interrupted)
+    status, _, err = cli("fit", "x.h5", "-o", "x.json")
+    assert status == 130 and err == "calibfit: error: interrupted; no output was written\n"
+
+
+def test_batch_on_sigterm_exits_143(base: Path, cli, tmp_path: Path,
+                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """Case 8: ``batch`` terminated (SIGTERM, as ``timeout`` or systemd send it): 143, not 130."""
+    import calibfit.app.batch as batch_app
+    from calibfit.core.errors import Terminated
+
+    def terminated(*args: object, **kwargs: object) -> None:
+        raise Terminated
+
+    monkeypatch.setattr(batch_app, "fit_fleet", terminated)
+    status, _, err = cli("batch", base / "rig.h5", "-o", tmp_path / "out")
+    assert status == 143, err
+    assert _one_error(status, err, 143).startswith("calibfit: error: terminated; ")
+
+
+def test_signal_after_the_outputs_are_in_place_says_they_are_complete(
+        base: Path, cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Case 8: Ctrl-C during the renames: 130, and the line says the outputs are complete."""
+    import calibfit.io.atomic as atomic
+
+    real = os.replace
+
+    def replace_(src: object, dst: object) -> None:
+        os.kill(os.getpid(), signal.SIGINT)  # held back until the set is in place
+        real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", replace_)
+    out = tmp_path / "c.json"
+    status, _, err = cli("export", base / "rig.json", "--format", "json", "-o", out)
+    assert status == 130
+    assert err == ("calibfit: error: interrupted; after its outputs were written (they are "
+                   "complete)\n")
+    assert json.loads(out.read_text())["sensor_id"]

@@ -35,6 +35,7 @@ from calibfit.io.atomic import atomic_hdf5
 from calibfit.io.chunks import MemorySource, RecordingSource, drain, with_progress
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import file_sha256, open_sources, should_stream
+from calibfit.io.signals import check_signals
 from calibfit.windows import collect
 from calibfit.windows.static import StaticWindow, WindowOptions
 
@@ -360,6 +361,7 @@ def _apply_one(cal: Calibration, src: RecordingSource, root: h5py.Group) -> None
         g.create_dataset("reference", data=hdr.reference)
     t_lo, t_hi = np.inf, -np.inf
     for c in with_progress(src.chunks(), src, "applying", True):
+        check_signals()  # a Ctrl-C noted while libhdf5 wrote the last chunk ends the command here
         d_acc[c.start:c.stop] = model.forward(c.raw, cal.terms, c.temperature, cal.b_d)
         d_time[c.start:c.stop] = c.time
         if d_temp is not None and c.temperature is not None:

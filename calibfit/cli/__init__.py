@@ -22,8 +22,9 @@ import warnings
 from collections.abc import Sequence
 
 from calibfit import __version__
-from calibfit.core.errors import CalibfitError
+from calibfit.core.errors import CalibfitError, Terminated
 from calibfit.io.safe_text import TerminalText, escape_controls
+from calibfit.io.signals import commits
 
 __all__ = ["main"]
 
@@ -39,12 +40,36 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, turned into an exception so that partial outputs are removed."""
+#: Signals received during this command (a handler's exception may be swallowed in C).
+_RECEIVED: list[int] = []
 
 
 def _on_sigterm(signum: int, frame: object) -> None:
-    raise _Terminated()
+    _RECEIVED.append(signum)
+    raise Terminated()
+
+
+def _on_sigint(signum: int, frame: object) -> None:
+    _RECEIVED.append(signum)
+    raise KeyboardInterrupt
+
+
+def _install_handlers() -> dict[int, object]:
+    """calibfit's SIGINT and SIGTERM handlers (main thread only); the previous ones."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    _RECEIVED.clear()
+    return {signal.SIGTERM: signal.signal(signal.SIGTERM, _on_sigterm),
+            signal.SIGINT: signal.signal(signal.SIGINT, _on_sigint)}
+
+
+def _stopped(signum: int, wrote: bool) -> int:
+    """Report a signal in one line; its exit status (130 SIGINT, 143 SIGTERM)."""
+    word = "terminated" if signum == signal.SIGTERM else "interrupted"
+    tail = ("after its outputs were written (they are complete)" if wrote
+            else "no output was written")
+    sys.stderr.write(f"calibfit: error: {word}; {tail}\n")
+    return 143 if signum == signal.SIGTERM else 130
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
@@ -98,13 +123,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     -------
     int
     """
-    args_list = list(sys.argv[1:] if argv is None else argv)
+    previous = _install_handlers()
+    before = commits()
+    try:
+        status = _run(list(sys.argv[1:] if argv is None else argv))
+    except KeyboardInterrupt as exc:  # also while the parser is built; SIGTERM is Terminated
+        return _stopped(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT,
+                        commits() > before)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)  # type: ignore[arg-type]
+    if _RECEIVED:  # a handler's exception was swallowed (raised inside a callback from C)
+        return _stopped(_RECEIVED[0], commits() > before)
+    return status
+
+
+def _run(args_list: list[str]) -> int:
+    """Parse and run one command; errors as one line and their exit status."""
     parser = build_parser(args_list)
     args = parser.parse_args(args_list)
     warnings.showwarning = _show_warning
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")
@@ -120,12 +158,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         line = escape_controls(f"{exc}".replace("\n", " ").rstrip())
         sys.stderr.write(f"calibfit: error: {line}\n")
         return exc.exit_status
-    except _Terminated:
-        sys.stderr.write("calibfit: error: terminated; no output was written\n")
-        return 143
-    except KeyboardInterrupt:
-        sys.stderr.write("calibfit: error: interrupted; no output was written\n")
-        return 130
     except BrokenPipeError:
         return 1
     except Exception as exc:  # a bug: say so plainly, no traceback
@@ -134,9 +166,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             "(this is a bug in calibfit; please report it with the command you ran)\n"
         )
         return 1
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
     return int(status or 0)
 
 

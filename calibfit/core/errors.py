@@ -20,6 +20,7 @@ __all__ = [
     "IdentifiabilityError",
     "OutputWriteError",
     "RecordingError",
+    "Terminated",
     "where",
 ]
 
@@ -109,3 +110,11 @@ class ExtrapolationWarning(CalibfitWarning):
 
 class FitQualityWarning(CalibfitWarning):
     """Residuals above the noise, outliers dropped, chains poorly converged."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C's KeyboardInterrupt so that partial outputs are removed.
+
+    The command line reports it with exit status 143 (128 + SIGTERM).
+    """
+

@@ -28,14 +28,13 @@ import io
 import itertools
 import os
 import signal
-import threading
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING
 
 from calibfit.core.errors import CalibfitError, OutputWriteError
+from calibfit.io.signals import deferred_signals, hold_signals, note_commit
 
 if TYPE_CHECKING:  # pragma: no cover
     import h5py
@@ -55,8 +54,6 @@ __all__ = [
 #: errno values that mean "the machine cannot store this file", not bad input nor a bug.
 WRITE_FAULTS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES,
                           errno.EPERM})  # fmt: skip
-#: A Python signal handler, as :func:`signal.signal` takes and returns it.
-_Handler = Callable[[int, FrameType | None], object] | int | signal.Handlers
 _ROOM_FAULTS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})  # never raised by a read
 
 
@@ -200,6 +197,7 @@ def atomic_path(destination: str | os.PathLike[str]) -> Iterator[Path]:
         _set_mode(tmp_path, dest)
         if active is None:
             os.replace(tmp_path, dest)
+            note_commit()
         else:
             active.staged.append((tmp_path, dest))
     except OSError as exc:
@@ -289,7 +287,10 @@ def atomic_hdf5(destination: str | os.PathLike[str], *,
         clean :class:`OutputWriteError`. False, for files too large to hold
         in memory (streamed writers): written to the temporary file through
         a guard that records the first failed write and lets libhdf5 close
-        cleanly, then raises it.
+        cleanly, then raises it. SIGINT and SIGTERM are then held
+        (:func:`calibfit.io.signals.deferred_signals`): the writer calls
+        :func:`~calibfit.io.signals.check_signals` between chunks, and a
+        signal still pending at the end stops the rename.
 
     Yields
     ------
@@ -309,7 +310,9 @@ def atomic_hdf5(destination: str | os.PathLike[str], *,
             fh.close()
         atomic_write_bytes(destination, image)
         return
-    with atomic_path(destination) as tmp:
+    # libhdf5 calls back into the guard: a KeyboardInterrupt raised there would be ignored
+    # (and the write left half done), so signals wait for check_signals() or the end
+    with atomic_path(destination) as tmp, deferred_signals():
         with open(tmp, "r+b", buffering=0) as raw:
             guard = _GuardedFile(raw)
             with h5py.File(guard, "w") as fh:
@@ -396,11 +399,12 @@ def _rename_all(staged: list[tuple[Path, Path]]) -> None:
     noted signal is raised again, so Ctrl-C still ends the command.
     """
     pending: list[int] = []
-    previous = _hold_signals(pending)
+    previous = hold_signals(pending)
     try:
         for i, (tmp, dest) in enumerate(staged):
             try:
                 os.replace(tmp, dest)
+                note_commit()
             except OSError as exc:
                 _discard(staged[i:])
                 fault = write_fault(exc, dest, any_file=True)
@@ -412,19 +416,6 @@ def _rename_all(staged: list[tuple[Path, Path]]) -> None:
             signal.signal(signum, handler)
         for signum in dict.fromkeys(pending):
             signal.raise_signal(signum)
-
-
-def _hold_signals(pending: list[int]) -> dict[int, _Handler]:
-    """Install a handler that appends SIGINT/SIGTERM to ``pending``; return the old ones."""
-    if threading.current_thread() is not threading.main_thread():
-        return {}  # only the main thread receives Python's signal handlers
-    previous = {}
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        old = signal.getsignal(signum)
-        if old is None:  # installed outside Python: leave it
-            continue
-        previous[signum] = signal.signal(signum, lambda n, _f: pending.append(n))
-    return previous
 
 
 def _umask() -> int:

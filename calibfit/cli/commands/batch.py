@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 from calibfit.cli.commands import fit as fit_verb
 from calibfit.cli.commands._common import int_at_least, positive_float
-from calibfit.core.errors import CalibfitError
+from calibfit.core.errors import CalibfitError, Terminated
 from calibfit.io.safe_text import escape_controls
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -101,11 +101,12 @@ def run(args: argparse.Namespace) -> int:
             outlier_z=args.outlier_z, scheduler=args.scheduler, workers=args.workers,
             progress=False if args.quiet else None,
         )  # fmt: skip
-    except KeyboardInterrupt:
-        sys.stderr.write("calibfit: error: interrupted; units already finished keep their "
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated): 130 or 143
+        word = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        sys.stderr.write(f"calibfit: error: {word}; units already finished keep their "
                          "coefficient files, no partial file and no fleet summary was "
                          "written\n")  # fmt: skip
-        return 130
+        return 143 if isinstance(exc, Terminated) else 130
     for u in fleet.units:
         if u.status == "failed":
             who = f"unit '{u.sensor_id}'" if u.sensor_id else "input"
