@@ -1121,3 +1121,60 @@ def test_signal_after_the_outputs_are_in_place_says_they_are_complete(
     assert err == ("calibfit: error: interrupted; after its outputs were written (they are "
                    "complete)\n")
     assert json.loads(out.read_text())["sensor_id"]
+
+
+# ----------------------------------------------------------------------------- 6. endless loops
+def _hang_like_libhdf5(path: Path) -> None:
+    """What a byte-flipped attribute heap does to libhdf5: loop forever, deaf to signals."""
+    import time
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    while True:
+        time.sleep(0.01)
+
+
+@pytest.mark.parametrize("verb", ["fit", "validate", "batch"])
+def test_a_reader_that_never_returns_costs_seconds_not_the_command(
+        verb: str, base: Path, cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Case 6: metadata are read in a child with a deadline; a looping file is refused.
+
+    No looping file could be made by flipping bytes (300 tries, and the issue's
+    own), so the reader is made to hang on purpose.
+    """
+    import time
+
+    import calibfit.io.hdf5_guard as guard
+
+    monkeypatch.setattr(guard, "_walk_metadata", _hang_like_libhdf5)
+    monkeypatch.setattr(guard, "METADATA_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(guard, "_PROBED", set())
+    bad = tmp_path / "loops.h5"
+    shutil.copy2(base / "rig.h5", bad)
+    argv: list[object] = {"fit": ["fit", bad, "-o", tmp_path / "o.json"],
+                          "validate": ["validate", base / "rig.json", bad],
+                          "batch": ["batch", bad, "-o", tmp_path / "out", "--no-report"]}[verb]
+    t0 = time.monotonic()
+    status, _, err = cli(*argv)
+    assert time.monotonic() - t0 < 30
+    if verb == "batch":  # the unit fails; the fleet is not blocked
+        assert status == 3 and "did not finish within 1 s" in err, err
+        return
+    line = _one_error(status, err)
+    assert "loops.h5" in line and "did not finish within 1 s" in line
+
+
+def test_metadata_probe_is_cheap_and_once_per_file(base: Path) -> None:
+    """Case 6: the child costs milliseconds, and a file is probed once per process."""
+    import time
+
+    import calibfit.io.hdf5_guard as guard
+
+    guard._PROBED.clear()
+    t0 = time.perf_counter()
+    guard.probe_metadata(base / "rig.h5")
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(100):
+        guard.probe_metadata(base / "rig.h5")
+    assert first < 0.5 and time.perf_counter() - t0 < 0.05

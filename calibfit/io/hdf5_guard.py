@@ -9,11 +9,20 @@ metadata alone:
   only the file it was given, so data read from elsewhere would change
   without ``batch`` resume seeing it;
 - a dataset that declares far more samples than the file stores (a 285 KB
-  file declaring ``raw`` as (1e9, 3) would make a whole read allocate 24 GB).
+  file declaring ``raw`` as (1e9, 3) would make a whole read allocate 24 GB);
+- a file whose metadata send libhdf5 into an endless loop (a flipped byte in
+  an attribute's heap), which ignores Ctrl-C and SIGTERM: before a file is
+  first opened, its metadata (every attribute, link and dataset header under
+  ``/recordings``) are read once in a forked child process that must finish
+  within :data:`METADATA_TIMEOUT_S` (about 5 ms per file).
 """
 
 from __future__ import annotations
 
+import os
+import select
+import signal
+import time
 from collections.abc import Callable
 from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING
@@ -29,6 +38,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "MAX_EXPANSION",
     "MAX_LINK_HOPS",
+    "METADATA_TIMEOUT_S",
     "MIN_CHECKED_BYTES",
     "check_dataset",
     "member",
@@ -42,6 +52,8 @@ Fail = Callable[[str, str], RecordingError]
 MIN_CHECKED_BYTES = 64 << 20
 #: At most this many bytes read per byte stored (deflate, HDF5's standard filter, gives ≤ 1,032).
 MAX_EXPANSION = 1100
+#: Seconds a file's metadata may take to read (in a child process) before it is refused.
+METADATA_TIMEOUT_S = 10.0
 #: Soft links followed one after the other before the chain is called a loop.
 MAX_LINK_HOPS = 32
 
@@ -164,6 +176,7 @@ def open_file(path: Path, **kwargs: int) -> h5py.File:
     import h5py  # slow to import: only when a file is read (calibfit --help)
 
     check_input_file(path)
+    probe_metadata(path)
     try:
         return h5py.File(path, "r", **kwargs)
     except (OSError, ValueError) as exc:
@@ -177,3 +190,93 @@ def open_file(path: Path, **kwargs: int) -> h5py.File:
         else:
             msg = f"is not a readable HDF5 file ({text.split('(')[0].strip() or 'OSError'})"
         raise RecordingError(msg, file=path) from None
+
+
+_PROBED: set[tuple[int, int, int, int]] = set()
+
+
+def _walk_metadata(path: Path) -> None:
+    """Read every attribute, link and dataset header of the root and ``/recordings``."""
+    import h5py  # slow to import: only when a file is read (calibfit --help)
+
+    def visit(group: h5py.Group, depth: int) -> None:
+        dict(group.attrs)
+        for key in group:
+            if not isinstance(group.get(key, getlink=True), h5py.HardLink):
+                continue  # links are checked, not followed, by member()
+            obj = group[key]
+            if isinstance(obj, h5py.Group) and depth < 2:
+                visit(obj, depth + 1)
+            elif isinstance(obj, h5py.Dataset):
+                dict(obj.attrs)
+                _ = (obj.shape, obj.dtype, obj.chunks, obj.id.get_storage_size())
+
+    with h5py.File(path, "r") as fh:
+        dict(fh.attrs)
+        recs = fh.get("recordings", getlink=True)
+        if isinstance(recs, h5py.HardLink) and isinstance(fh["recordings"], h5py.Group):
+            visit(fh["recordings"], 0)
+
+
+def _wait(pid: int, timeout: float) -> bool:
+    """Whether child ``pid`` ended within ``timeout`` seconds (it is reaped either way)."""
+    deadline = time.monotonic() + timeout
+    try:
+        fd = os.pidfd_open(pid)
+    except (AttributeError, OSError):
+        fd = None
+    try:
+        while True:
+            done, _status = os.waitpid(pid, os.WNOHANG)
+            left = deadline - time.monotonic()
+            if done or left <= 0:
+                break
+            if fd is not None:
+                select.select([fd], [], [], left)
+            else:
+                time.sleep(min(left, 0.002))
+    finally:
+        if fd is not None:
+            os.close(fd)
+        if not done:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+    return bool(done)
+
+
+def probe_metadata(path: Path, timeout: float | None = None) -> None:
+    """Read a file's metadata once in a forked child; refuse the file if that does not end.
+
+    A damaged HDF5 file can send libhdf5 into an endless loop that no signal
+    interrupts; in a child it costs ``timeout`` seconds, not the command (or a
+    fleet). Each file (by device, inode, size and modification time) is probed
+    once per process; errors the child meets are left for the reader to report.
+
+    Parameters
+    ----------
+    path : Path
+    timeout : float, optional
+        Seconds; default :data:`METADATA_TIMEOUT_S`.
+
+    Raises
+    ------
+    RecordingError
+        The metadata did not finish reading in time.
+    """
+    st = os.stat(path)
+    key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+    if key in _PROBED or not hasattr(os, "fork"):
+        return
+    limit = METADATA_TIMEOUT_S if timeout is None else timeout
+    pid = os.fork()
+    if pid == 0:  # the child: read, and leave without running any of the parent's exit code
+        try:
+            _walk_metadata(path)
+        finally:
+            os._exit(0)
+    if not _wait(pid, limit):
+        raise RecordingError(f"reading its metadata did not finish within {limit:g} s "
+                             "(a damaged file can send libhdf5 into an endless loop): refused",
+                             file=path)
+    _PROBED.add(key)
+
