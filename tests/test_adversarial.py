@@ -1178,3 +1178,29 @@ def test_metadata_probe_is_cheap_and_once_per_file(base: Path) -> None:
     for _ in range(100):
         guard.probe_metadata(base / "rig.h5")
     assert first < 0.5 and time.perf_counter() - t0 < 0.05
+
+
+# ----------------------------------------------------------------------------- low: poses
+def _pose_as(dtype: str, value: float) -> Callable[[h5py.Group], None]:
+    def edit(g: h5py.Group) -> None:
+        import numpy as np
+
+        pose = np.asarray(g["pose"][()]).astype(dtype)
+        pose[len(pose) // 2] = value
+        del g["pose"]
+        g["pose"] = pose
+    return edit
+
+
+POSES = {"uint64-2^64-1": ("uint64", 2**64 - 1), "int64-2^40": ("int64", 2**40),
+         "float-1e20": ("float64", 1e20), "uint32-2^31": ("uint32", 2**31)}
+
+
+@pytest.mark.parametrize("case", sorted(POSES))
+def test_pose_labels_beyond_int32_are_refused_not_wrapped(case: str, base: Path, cli,
+                                                          tmp_path: Path) -> None:
+    """Low: a uint64 label 2^64 − 1 used to become −1 (moving); labels above 2^31 − 1 refused."""
+    bad = _rewrite(base / "rig.h5", tmp_path / "bad.h5", _pose_as(*POSES[case]))
+    status, _, err = cli("fit", bad, "-o", tmp_path / "o.json")
+    line = _one_error(status, err)
+    assert "field 'pose'" in line and "2^31" in line

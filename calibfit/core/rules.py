@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
 from calibfit.core.gravity import STANDARD_GRAVITY
-from calibfit.core.sample_stats import MAX_TEMPERATURE_C, SampleStats
+from calibfit.core.sample_stats import MAX_POSE_LABEL, MAX_TEMPERATURE_C, SampleStats
 
 __all__ = [
     "NAME_PATTERN",
@@ -323,6 +323,9 @@ class _Walk:
             return
         if st.pose_not_integer:
             raise self.fail("pose", "must hold integer labels")
+        if st.pose_too_large:
+            raise self.fail("pose", f"has labels above {MAX_POSE_LABEL} (2^31 − 1): labels "
+                            "number the poses (0, 1, …), −1 while moving")
         if st.pose_below:
             raise self.fail("pose", "labels must be ≥ 0, or −1 while moving")
         if ref is not None and st.pose_max >= ref.shape[0]:

@@ -12,10 +12,12 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["EXACT_INTEGER", "MAX_TEMPERATURE_C", "SampleStats"]
+__all__ = ["EXACT_INTEGER", "MAX_POSE_LABEL", "MAX_TEMPERATURE_C", "SampleStats"]
 
 #: The largest integer magnitude below which float64 holds every integer exactly (2⁵³).
 EXACT_INTEGER = 2**53
+#: The largest pose label (int32, as ``apply`` and the HDF5 writer store labels).
+MAX_POSE_LABEL = 2**31 - 1
 #: The hottest temperature a recording may carry, °C (a calibration never sees more).
 MAX_TEMPERATURE_C = 1000.0
 
@@ -50,8 +52,8 @@ class SampleStats:
         :data:`MAX_TEMPERATURE_C`.
     raw_inexact : bool
         A stored integer beyond ±:data:`EXACT_INTEGER`, which float64 cannot hold exactly.
-    pose_not_integer, pose_below : bool
-        A label that is not an integer; one below −1.
+    pose_not_integer, pose_below, pose_too_large : bool
+        A label that is not an integer; one below −1; one above :data:`MAX_POSE_LABEL`.
     pose_max : int
         The largest label (−1 when none).
     attitude_nonfinite : bool
@@ -77,6 +79,7 @@ class SampleStats:
         self.raw_inexact = False
         self.pose_not_integer = False
         self.pose_below = False
+        self.pose_too_large = False
         self.pose_max = -1
         self.attitude_nonfinite = False
 
@@ -134,6 +137,9 @@ class SampleStats:
     def _pose(self, p: NDArray[Any]) -> None:
         if p.dtype.kind == "f" and (not np.all(np.isfinite(p)) or np.any(p != np.round(p))):
             self.pose_not_integer = True
+            return
+        if p.size and bool(p.max() > MAX_POSE_LABEL):  # compared as stored: 2^64 − 1 is not −1
+            self.pose_too_large = True
             return
         labels = p.astype(np.int64)
         self.pose_below |= bool(np.any(labels < -1))
