@@ -692,3 +692,521 @@ def test_a_set_is_renamed_whole_even_when_a_signal_arrives_meanwhile(
     with pytest.raises(RuntimeError, match="not planned"), output_set([tmp_path / "a"]):
         atomic_write_text(tmp_path / "c", "c")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
+
+
+# ----------------------------------------------------------------------------- 7. memory
+def _rewrite(src: Path, dst: Path, edit: Callable[[h5py.Group], None]) -> Path:
+    """A copy of ``src`` with ``edit`` applied to its first recording group."""
+    shutil.copy2(src, dst)
+    with h5py.File(dst, "r+") as fh:
+        recs = fh["recordings"]
+        edit(recs[next(iter(recs))])
+    return dst
+
+
+def _declare(key: str, shape: tuple[int, ...]) -> Callable[[h5py.Group], None]:
+    """Replace dataset ``key`` by one declaring ``shape``, no chunk written (a few KB)."""
+    def edit(g: h5py.Group) -> None:
+        if key in g:
+            del g[key]
+        g.create_dataset(key, shape=shape, dtype="f8", chunks=(min(shape[0], 4096), *shape[1:]))
+    return edit
+
+
+def _run_limited(argv: list[object], limit_gib: float = 3.0, timeout: float = 60.0
+                 ) -> tuple[int, str]:
+    """``calibfit ARGV`` in a subprocess under an address-space limit; (status, stderr)."""
+    code = ("import resource, sys\n"
+            f"lim = int({limit_gib} * 2**30)\n"
+            "resource.setrlimit(resource.RLIMIT_AS, (lim, lim))\n"
+            "from calibfit.cli import main\n"
+            "sys.exit(main(sys.argv[1:]))\n")
+    proc = subprocess.run([sys.executable, "-c", code, *map(str, argv)], capture_output=True,
+                          text=True, timeout=timeout, check=False, cwd=REPO,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    return proc.returncode, proc.stderr
+
+
+HUGE = {
+    "raw-1e9": ("raw", (10**9, 3)),
+    "reference-1e9": ("reference", (10**9, 3)),
+    "raw-1e8": ("raw", (10**8, 3)),
+    "time-1e8": ("time", (10**8,)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HUGE))
+@pytest.mark.parametrize("verb", ["fit", "apply"])
+def test_huge_declared_shape_is_refused_before_any_allocation(case: str, verb: str, base: Path,
+                                                              tmp_path: Path) -> None:
+    """Case 7: a small file declaring (1e9, 3) is refused from its metadata, under 3 GiB."""
+    key, shape = HUGE[case]
+    bad = _rewrite(base / "rig.h5", tmp_path / "huge.h5", _declare(key, shape))
+    assert bad.stat().st_size < 2 << 20
+    argv: list[object] = (["fit", bad, "-o", tmp_path / "o.json", "--quiet"] if verb == "fit"
+                          else ["apply", base / "rig.json", bad, "-o", tmp_path / "o.h5"])
+    status, err = _run_limited(argv)
+    line = _one_error(status, err)
+    assert "huge.h5" in line and key in line
+    assert not (tmp_path / "o.json").exists() and not (tmp_path / "o.h5").exists()
+
+
+@pytest.mark.parametrize("kind", ["dev-zero", "dev-urandom", "zero-as-csv", "fifo-csv",
+                                  "fifo-h5"])
+@pytest.mark.parametrize("verb", ["fit", "validate"])
+def test_device_or_fifo_input_is_refused_at_once(kind: str, verb: str, base: Path,
+                                                 tmp_path: Path) -> None:
+    """Case 7: /dev/zero, /dev/urandom (as is or behind a .csv link) and FIFOs: exit 2, no hang."""
+    if kind.startswith("dev-"):
+        path = Path("/dev/" + kind[4:])
+    elif kind == "zero-as-csv":
+        path = tmp_path / "zero.csv"
+        path.symlink_to("/dev/zero")
+    else:
+        path = tmp_path / ("f.csv" if kind == "fifo-csv" else "f.h5")
+        os.mkfifo(path)
+    argv: list[object] = (["fit", path, "-o", tmp_path / "o.json"] if verb == "fit"
+                          else ["validate", base / "rig.json", path])
+    status, err = _run_limited(argv, timeout=30)
+    line = _one_error(status, err)
+    assert str(path) in line and ("device" in line or "FIFO" in line)
+
+
+@pytest.mark.parametrize("kind", ["dev-zero", "fifo"])
+def test_device_or_fifo_coefficient_file_or_recipe_is_refused(kind: str, base: Path,
+                                                              tmp_path: Path) -> None:
+    """Case 7: a coefficient file or a recipe that never ends is refused too."""
+    path = tmp_path / "c.json"
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/zero")
+    recipe = tmp_path / "r.toml"
+    recipe.symlink_to(path)
+    for argv in (["validate", path, base / "rig.h5"], ["export", path, "--format", "csv",
+                                                         "-o", tmp_path / "e.csv"],
+                 ["run", recipe]):
+        status, err = _run_limited(argv, timeout=30)
+        assert str(path.name if argv[0] != "run" else recipe.name) in _one_error(status, err)
+
+
+# ----------------------------------------------------------------------------- 11. links
+def _link_edits(other: Path) -> dict[str, Callable[[h5py.Group], None]]:
+    import numpy as np
+
+    def borrow(g: h5py.Group) -> None:  # the outside file holds this recording's own samples
+        with h5py.File(other, "a") as fh:
+            fh["raw"] = g["raw"][()]
+
+    def external(g: h5py.Group) -> None:
+        borrow(g)
+        del g["raw"]
+        g["raw"] = h5py.ExternalLink(str(other), "/raw")
+
+    def soft_to_external(g: h5py.Group) -> None:
+        borrow(g)
+        g.file["elsewhere"] = h5py.ExternalLink(str(other), "/raw")
+        del g["raw"]
+        g["raw"] = h5py.SoftLink("/elsewhere")
+
+    def virtual(g: h5py.Group) -> None:
+        borrow(g)
+        n = g["raw"].shape[0]
+        del g["raw"]
+        layout = h5py.VirtualLayout((n, 3), "f8")
+        layout[:] = h5py.VirtualSource(str(other), "raw", shape=(n, 3))
+        g.create_virtual_dataset("raw", layout, fillvalue=0.0)
+
+    def external_storage(g: h5py.Group) -> None:
+        data = np.asarray(g["raw"][()], dtype="f8")
+        data.tofile(other.with_suffix(".bin"))
+        del g["raw"]
+        g.create_dataset("raw", data.shape, "f8",
+                         external=[(str(other.with_suffix(".bin")), 0, data.nbytes)])
+
+    def soft_loop(g: h5py.Group) -> None:
+        del g["raw"]
+        g["raw"] = h5py.SoftLink(g.name + "/raw")
+
+    def group_external(g: h5py.Group) -> None:
+        with h5py.File(other, "a") as fh:
+            g.file.copy(g, fh, name="rec")
+        g.parent["linked"] = h5py.ExternalLink(str(other), "/rec")
+
+    return {"external-link": external, "soft-link-to-external": soft_to_external,
+            "virtual-dataset": virtual, "external-storage": external_storage,
+            "soft-link-loop": soft_loop, "recording-is-external": group_external}
+
+
+LINKS = ["external-link", "soft-link-to-external", "virtual-dataset", "external-storage",
+         "soft-link-loop", "recording-is-external"]
+
+
+@pytest.mark.parametrize("kind", LINKS)
+@pytest.mark.parametrize("verb", ["fit", "apply", "validate"])
+def test_links_that_leave_the_file_are_refused(kind: str, verb: str, base: Path, cli,
+                                               tmp_path: Path) -> None:
+    """Case 11: external links, links through them, outside virtual sources: exit 2, named."""
+    other = tmp_path / "other.h5"
+    bad = _rewrite(base / "rig.h5", tmp_path / "bad.h5", _link_edits(other)[kind])
+    argv: list[object] = {"fit": ["fit", bad, "-o", tmp_path / "o.json", "--quiet"],
+                          "apply": ["apply", base / "rig.json", bad, "-o", tmp_path / "o.h5"],
+                          "validate": ["validate", base / "rig.json", bad]}[verb]
+    status, _, err = cli(*argv)
+    line = _one_error(status, err)
+    assert "bad.h5" in line
+    assert ("linked" if kind == "recording-is-external" else "raw") in line
+
+
+def test_good_internal_soft_link_is_still_read(base: Path, cli, tmp_path: Path) -> None:
+    """A soft link inside the file (a logger's alias) is data of the file: read as before."""
+    def alias(g: h5py.Group) -> None:
+        g.file["store/raw"] = g["raw"][()]
+        del g["raw"]
+        g["raw"] = h5py.SoftLink("/store/raw")
+
+    good = _rewrite(base / "rig.h5", tmp_path / "alias.h5", alias)
+    status, _, err = cli("fit", good, "-o", tmp_path / "o.json", "--quiet")
+    assert status == 0, err
+    assert json.loads((tmp_path / "o.json").read_text())["coefficients"] == json.loads(
+        (base / "rig.json").read_text())["coefficients"]
+
+
+# ----------------------------------------------------------------------------- 13. exit 2
+def _non_utf8_name(g: h5py.Group) -> None:
+    g.parent.move(g.name.rsplit("/", 1)[1], b"tu\xffmble")
+
+
+def _recursive_link(g: h5py.Group) -> None:
+    g.parent["loop"] = h5py.SoftLink(g.parent.name + "/loop")
+
+
+HOSTILE_HDF5 = {"non-utf8-name": (_non_utf8_name, "tu\\xffmble"),
+                "recursive-soft-link": (_recursive_link, "loop")}
+
+
+@pytest.mark.parametrize("kind", sorted(HOSTILE_HDF5))
+@pytest.mark.parametrize("verb", ["fit", "apply", "validate", "report"])
+def test_hostile_recording_names_are_exit_2(kind: str, verb: str, base: Path, cli,
+                                            tmp_path: Path) -> None:
+    """Case 13: a recording name that is not UTF-8, a soft link to itself: one line, exit 2."""
+    edit, shown = HOSTILE_HDF5[kind]
+    bad = _rewrite(base / "rig.h5", tmp_path / "bad.h5", edit)
+    argv: list[object] = {"fit": ["fit", bad, "-o", tmp_path / "o.json"],
+                          "apply": ["apply", base / "rig.json", bad, "-o", tmp_path / "o.h5"],
+                          "validate": ["validate", base / "rig.json", bad],
+                          "report": ["report", base / "rig.json", "--data", bad, "-o",
+                                     tmp_path / "r.html"]}[verb]
+    status, _, err = cli(*argv)
+    line = _one_error(status, err)
+    assert "bad.h5" in line and shown in line
+
+
+CSV_DOC = """# sensor_id: unit-1
+# sample_rate_hz: 100
+# raw_units: counts
+# reference: [[0, 0, -1], [0, 0, 1]]
+time,raw_x,raw_y,raw_z,temperature,pose
+0.00,10,20,2000,25.0,0
+0.01,11,21,2001,25.0,0
+0.02,12,22,-2000,25.0,1
+"""
+HOSTILE_CSV = {
+    "reference-nested-1e5": ("[[0, 0, -1], [0, 0, 1]]", "[" * 100_000 + "]" * 100_000,
+                             "reference"),
+    "reference-5000-digits": ("[[0, 0, -1]", "[[0, 0, " + "1" * 5000 + "]", "reference"),
+    "pose-1e20": ("25.0,1\n", "25.0,100000000000000000000\n", "pose"),
+    "pose-50M-digits": ("25.0,1\n", "25.0," + "1" * 50_000_000 + "\n", "pose"),
+    "cell-50M-digits": ("0.02,12,", "0.02," + "9" * 50_000_000 + ",", "raw_x"),
+    "vector-5000-digits": ("# raw_units", "# B_D: [" + "1" * 5000 + ", 0, 0]\n# raw_units",
+                           "B_D"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_CSV))
+def test_hostile_csv_cells_are_exit_2_with_a_short_line(case: str, cli, tmp_path: Path) -> None:
+    """Case 13: nested, huge or overlong CSV values: exit 2, a line of bounded length."""
+    old, new, fld = HOSTILE_CSV[case]
+    assert old in CSV_DOC
+    path = tmp_path / "bad.csv"
+    path.write_text(CSV_DOC.replace(old, new, 1))
+    status, _, err = cli("fit", path, "-o", tmp_path / "o.json")
+    line = _one_error(status, err)
+    assert f"field '{fld}'" in line and len(line) < 400
+
+
+def _huge_number(doc: dict) -> str:
+    return json.dumps(doc, indent=1).replace('"format_version": 1', '"format_version": '
+                                             + "1" * 5000, 1)
+
+
+@pytest.mark.parametrize("verb", ["validate", "apply", "export", "report"])
+def test_coefficient_number_over_4300_digits_is_exit_2(verb: str, base: Path, cli,
+                                                       tmp_path: Path) -> None:
+    """Case 13: Python refuses int('1' * 5000); every verb says so as bad input."""
+    bad = tmp_path / "big.json"
+    bad.write_text(_huge_number(json.loads((base / "rig.json").read_text())))
+    argv: list[object] = {"validate": ["validate", bad, base / "held.h5"],
+                          "apply": ["apply", bad, base / "rig.h5", "-o", tmp_path / "o.h5"],
+                          "export": ["export", bad, "--format", "csv", "-o", tmp_path / "e.csv"],
+                          "report": ["report", bad, "-o", tmp_path / "r.html"]}[verb]
+    status, _, err = cli(*argv)
+    assert "big.json" in _one_error(status, err)
+
+
+@pytest.mark.parametrize("text", ["a = " + "[" * 100_000 + "]" * 100_000 + "\n",
+                                  "a = " + "1" * 5000 + "\n"], ids=["nested-1e5", "5000-digits"])
+def test_hostile_toml_recipe_is_exit_2(text: str, cli, tmp_path: Path) -> None:
+    """Case 13: a recipe nested 1e5 deep (RecursionError in tomllib), or an overlong number."""
+    recipe = tmp_path / "deep.toml"
+    recipe.write_text(text)
+    status, _, err = cli("run", recipe)
+    assert "deep.toml" in _one_error(status, err)
+
+
+@pytest.mark.parametrize("address", ["not a url", "http://127.0.0.1:9"])
+def test_bad_scheduler_address_is_exit_2(address: str, base: Path, cli, tmp_path: Path) -> None:
+    """Case 13: ``batch --scheduler`` that is not a Dask address: usage error, exit 2."""
+    status, _, err = cli("batch", base / "rig.h5", "-o", tmp_path / "out", "--scheduler",
+                         address)
+    assert "--scheduler" in _one_error(status, err)
+
+
+# ----------------------------------------------------------------------------- 10. numbers
+def _offset_2_60(g: h5py.Group) -> None:
+    import numpy as np
+
+    raw = np.asarray(g["raw"][()], dtype=np.int64) + 2**60
+    del g["raw"]
+    g["raw"] = raw
+    g.attrs["B_D"] = float(2**60)
+
+
+def _temperature(value: float) -> Callable[[h5py.Group], None]:
+    def edit(g: h5py.Group) -> None:
+        import numpy as np
+
+        n = g["time"].shape[0]
+        if "temperature" in g:
+            del g["temperature"]
+        g["temperature"] = np.full(n, value)
+    return edit
+
+
+def _temperature_attr(g: h5py.Group) -> None:
+    if "temperature" in g:
+        del g["temperature"]
+    g.attrs["temperature_c"] = 1e308
+
+
+WRONG_NUMBERS = {
+    "int64-above-2^53": (_offset_2_60, "raw", "2^53"),
+    "temperature-1e308": (_temperature(1e308), "temperature", "1000"),
+    "temperature-1001": (_temperature(1001.0), "temperature", "1000"),
+    "temperature_c-1e308": (_temperature_attr, "temperature", "1000"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(WRONG_NUMBERS))
+@pytest.mark.parametrize("streaming", [False, True], ids=["memory", "streamed"])
+def test_numbers_float64_cannot_hold_or_absurd_temperatures_are_refused(
+        case: str, streaming: bool, base: Path, cli, tmp_path: Path) -> None:
+    """Case 10: a 2^60 offset in int64 raw, temperatures of 1e308 °C: exit 2 at read time."""
+    from calibfit.core.errors import RecordingError
+    from calibfit.io.chunks import drain
+    from calibfit.io.readers import open_sources
+
+    edit, fld, said = WRONG_NUMBERS[case]
+    bad = _rewrite(base / "rig.h5", tmp_path / "bad.h5", edit)
+    if streaming:  # the chunked reader (recordings over 4 M samples) applies the same rule
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with pytest.raises(RecordingError, match=f"field '{fld}'.*{re.escape(said)}"):
+                drain(open_sources(bad, streaming=True, chunk_samples=100))
+        return
+    status, _, err = cli("fit", bad, "-o", tmp_path / "o.json")
+    line = _one_error(status, err)
+    assert f"field '{fld}'" in line and said in line
+    assert "overflow" not in err and not (tmp_path / "o.json").exists()
+
+
+def test_noise_far_above_the_signal_is_refused(cli, tmp_path: Path) -> None:
+    """Case 10: 3e5 counts of noise per sample fit S_X of either sign: refused, as documented."""
+    path = write_recording_file(tmp_path / "noisy.h5",
+                                [six_face_recording(noise_counts=3e5, n_per_pose=200)])
+    status, _, err = cli("fit", path, "-o", tmp_path / "o.json", "--quiet")
+    line = _one_error(status, err)
+    assert "noise is far above the signal" in line and "S_" in line
+    assert not (tmp_path / "o.json").exists()
+
+
+# ----------------------------------------------------------------------------- 8. signals
+STREAMED_APPLY = """
+import os, signal, sys
+import calibfit.io.atomic as atomic
+import calibfit.io.readers as readers
+from calibfit.cli import main
+
+readers.STREAM_THRESHOLD = 100  # the streamed apply (> 4 M samples) on a small recording
+real, calls = atomic._GuardedFile.write, []
+
+def write(self, data):  # Ctrl-C arrives while libhdf5 is calling back into Python
+    calls.append(1)
+    if len(calls) == 3:
+        os.kill(os.getpid(), signal.SIG{sig})
+    return real(self, data)
+
+atomic._GuardedFile.write = write
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("sig,code", [("INT", 130), ("TERM", 143)])
+def test_signal_inside_the_streamed_writer_is_not_swallowed(sig: str, code: int, base: Path,
+                                                            tmp_path: Path) -> None:
+    """Case 8: a signal while libhdf5 writes through Python stops the command, exit 130/143.
+
+    Before, the KeyboardInterrupt raised inside libhdf5's callback was printed as
+    "Exception ignored" and the apply carried on to exit 0 with its output (or crashed).
+    """
+    out = tmp_path / "a.h5"
+    proc = subprocess.run([sys.executable, "-c", STREAMED_APPLY.replace("{sig}", sig), "apply",
+                           str(base / "rig.json"), str(base / "rig.h5"), "-o", str(out)],
+                          capture_output=True, text=True, timeout=120, check=False, cwd=REPO,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == code, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"calibfit: error: {'terminated' if sig == 'TERM' else 'interrupted'}; "
+        "no output was written"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_while_the_parser_is_built_is_one_line(cli, monkeypatch: pytest.MonkeyPatch
+                                                     ) -> None:  # fmt: skip
+    """Case 8: Ctrl-C during ``build_parser`` (importing the verbs): 130, no traceback."""
+    import calibfit.cli as cli_module
+
+    def interrupted(name: str) -> object:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_module.importlib, "import_module", interrupted)
+    status, _, err = cli("fit", "x.h5", "-o", "x.json")
+    assert status == 130 and err == "calibfit: error: interrupted; no output was written\n"
+
+
+def test_batch_on_sigterm_exits_143(base: Path, cli, tmp_path: Path,
+                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """Case 8: ``batch`` terminated (SIGTERM, as ``timeout`` or systemd send it): 143, not 130."""
+    import calibfit.app.batch as batch_app
+    from calibfit.core.errors import Terminated
+
+    def terminated(*args: object, **kwargs: object) -> None:
+        raise Terminated
+
+    monkeypatch.setattr(batch_app, "fit_fleet", terminated)
+    status, _, err = cli("batch", base / "rig.h5", "-o", tmp_path / "out")
+    assert status == 143, err
+    assert _one_error(status, err, 143).startswith("calibfit: error: terminated; ")
+
+
+def test_signal_after_the_outputs_are_in_place_says_they_are_complete(
+        base: Path, cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Case 8: Ctrl-C during the renames: 130, and the line says the outputs are complete."""
+    import calibfit.io.atomic as atomic
+
+    real = os.replace
+
+    def replace_(src: object, dst: object) -> None:
+        os.kill(os.getpid(), signal.SIGINT)  # held back until the set is in place
+        real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", replace_)
+    out = tmp_path / "c.json"
+    status, _, err = cli("export", base / "rig.json", "--format", "json", "-o", out)
+    assert status == 130
+    assert err == ("calibfit: error: interrupted; after its outputs were written (they are "
+                   "complete)\n")
+    assert json.loads(out.read_text())["sensor_id"]
+
+
+# ----------------------------------------------------------------------------- 6. endless loops
+def _hang_like_libhdf5(path: Path) -> None:
+    """What a byte-flipped attribute heap does to libhdf5: loop forever, deaf to signals."""
+    import time
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    while True:
+        time.sleep(0.01)
+
+
+@pytest.mark.parametrize("verb", ["fit", "validate", "batch"])
+def test_a_reader_that_never_returns_costs_seconds_not_the_command(
+        verb: str, base: Path, cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Case 6: metadata are read in a child with a deadline; a looping file is refused.
+
+    No looping file could be made by flipping bytes (300 tries, and the issue's
+    own), so the reader is made to hang on purpose.
+    """
+    import time
+
+    import calibfit.io.hdf5_guard as guard
+
+    monkeypatch.setattr(guard, "_walk_metadata", _hang_like_libhdf5)
+    monkeypatch.setattr(guard, "METADATA_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(guard, "_PROBED", set())
+    bad = tmp_path / "loops.h5"
+    shutil.copy2(base / "rig.h5", bad)
+    argv: list[object] = {"fit": ["fit", bad, "-o", tmp_path / "o.json"],
+                          "validate": ["validate", base / "rig.json", bad],
+                          "batch": ["batch", bad, "-o", tmp_path / "out", "--no-report"]}[verb]
+    t0 = time.monotonic()
+    status, _, err = cli(*argv)
+    assert time.monotonic() - t0 < 30
+    if verb == "batch":  # the unit fails; the fleet is not blocked
+        assert status == 3 and "did not finish within 1 s" in err, err
+        return
+    line = _one_error(status, err)
+    assert "loops.h5" in line and "did not finish within 1 s" in line
+
+
+def test_metadata_probe_is_cheap_and_once_per_file(base: Path) -> None:
+    """Case 6: the child costs milliseconds, and a file is probed once per process."""
+    import time
+
+    import calibfit.io.hdf5_guard as guard
+
+    guard._PROBED.clear()
+    t0 = time.perf_counter()
+    guard.probe_metadata(base / "rig.h5")
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(100):
+        guard.probe_metadata(base / "rig.h5")
+    assert first < 0.5 and time.perf_counter() - t0 < 0.05
+
+
+# ----------------------------------------------------------------------------- low: poses
+def _pose_as(dtype: str, value: float) -> Callable[[h5py.Group], None]:
+    def edit(g: h5py.Group) -> None:
+        import numpy as np
+
+        pose = np.asarray(g["pose"][()]).astype(dtype)
+        pose[len(pose) // 2] = value
+        del g["pose"]
+        g["pose"] = pose
+    return edit
+
+
+POSES = {"uint64-2^64-1": ("uint64", 2**64 - 1), "int64-2^40": ("int64", 2**40),
+         "float-1e20": ("float64", 1e20), "uint32-2^31": ("uint32", 2**31)}
+
+
+@pytest.mark.parametrize("case", sorted(POSES))
+def test_pose_labels_beyond_int32_are_refused_not_wrapped(case: str, base: Path, cli,
+                                                          tmp_path: Path) -> None:
+    """Low: a uint64 label 2^64 − 1 used to become −1 (moving); labels above 2^31 − 1 refused."""
+    bad = _rewrite(base / "rig.h5", tmp_path / "bad.h5", _pose_as(*POSES[case]))
+    status, _, err = cli("fit", bad, "-o", tmp_path / "o.json")
+    line = _one_error(status, err)
+    assert "field 'pose'" in line and "2^31" in line

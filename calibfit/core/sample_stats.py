@@ -12,7 +12,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SampleStats"]
+__all__ = ["EXACT_INTEGER", "MAX_POSE_LABEL", "MAX_TEMPERATURE_C", "SampleStats"]
+
+#: The largest integer magnitude below which float64 holds every integer exactly (2⁵³).
+EXACT_INTEGER = 2**53
+#: The largest pose label (int32, as ``apply`` and the HDF5 writer store labels).
+MAX_POSE_LABEL = 2**31 - 1
+#: The hottest temperature a recording may carry, °C (a calibration never sees more).
+MAX_TEMPERATURE_C = 1000.0
 
 
 class _DeclaresRawType(Protocol):
@@ -40,10 +47,13 @@ class SampleStats:
         NaN or infinite values.
     time_back : (int, float, float) or None
         The first sample ``i`` with ``time[i + 1] ≤ time[i]``, and the two times.
-    temperature_nonfinite, temperature_cold : bool
-        A NaN or infinite temperature; one below absolute zero.
-    pose_not_integer, pose_below : bool
-        A label that is not an integer; one below −1.
+    temperature_nonfinite, temperature_cold, temperature_hot : bool
+        A NaN or infinite temperature; one below absolute zero; one above
+        :data:`MAX_TEMPERATURE_C`.
+    raw_inexact : bool
+        A stored integer beyond ±:data:`EXACT_INTEGER`, which float64 cannot hold exactly.
+    pose_not_integer, pose_below, pose_too_large : bool
+        A label that is not an integer; one below −1; one above :data:`MAX_POSE_LABEL`.
     pose_max : int
         The largest label (−1 when none).
     attitude_nonfinite : bool
@@ -65,8 +75,11 @@ class SampleStats:
         self.raw_max: np.float64 | None = None
         self.temperature_nonfinite = False
         self.temperature_cold = False
+        self.temperature_hot = False
+        self.raw_inexact = False
         self.pose_not_integer = False
         self.pose_below = False
+        self.pose_too_large = False
         self.pose_max = -1
         self.attitude_nonfinite = False
 
@@ -83,6 +96,7 @@ class SampleStats:
                 t = temperature.astype(np.float64, copy=False)
                 self.temperature_nonfinite |= not bool(np.all(np.isfinite(t)))
                 self.temperature_cold |= bool(np.any(t < -273.15))
+                self.temperature_hot |= bool(np.any(t > MAX_TEMPERATURE_C))
             if pose is not None and pose.dtype.kind in "iuf":
                 self._pose(pose)
             if attitude is not None and attitude.dtype.kind in "biuf":
@@ -105,6 +119,9 @@ class SampleStats:
     def _raw(self, raw: NDArray[Any]) -> None:
         if raw.dtype.kind == "f":
             self.raw_nonfinite += int(np.sum(~np.isfinite(raw)))
+        elif raw.dtype.kind in "iu" and raw.dtype.itemsize >= 8 and raw.size:  # exact compare
+            self.raw_inexact |= bool(np.any(raw > EXACT_INTEGER)) or (
+                raw.dtype.kind == "i" and bool(np.any(raw < -EXACT_INTEGER)))
         dt = self.int_dtype
         if dt is None or raw.size == 0:
             return
@@ -120,6 +137,9 @@ class SampleStats:
     def _pose(self, p: NDArray[Any]) -> None:
         if p.dtype.kind == "f" and (not np.all(np.isfinite(p)) or np.any(p != np.round(p))):
             self.pose_not_integer = True
+            return
+        if p.size and bool(p.max() > MAX_POSE_LABEL):  # compared as stored: 2^64 − 1 is not −1
+            self.pose_too_large = True
             return
         labels = p.astype(np.int64)
         self.pose_below |= bool(np.any(labels < -1))

@@ -24,6 +24,7 @@ from calibfit.core import model
 from calibfit.core.calibration import FRAMES, Calibration
 from calibfit.core.errors import CoefficientFileError
 from calibfit.io.atomic import atomic_write_text
+from calibfit.io.input_files import MAX_DOCUMENT_BYTES, check_input_file
 
 __all__ = [
     "FORMAT",
@@ -404,8 +405,8 @@ def read_coefficients(path: str | os.PathLike[str]) -> Calibration:
         The file is missing, not JSON, or not a valid coefficient file.
     """
     p = Path(path)
-    if p.is_dir():
-        raise CoefficientFileError("is a folder, not a coefficient file", file=p)
+    check_input_file(p, what="coefficient file", max_bytes=MAX_DOCUMENT_BYTES,
+                     error=CoefficientFileError)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -426,6 +427,9 @@ def read_coefficients(path: str | os.PathLike[str]) -> Calibration:
     except RecursionError:
         raise CoefficientFileError("is not a coefficient file (JSON nested too deeply)",
                                    file=p) from None
+    except ValueError:  # Python refuses integers of more than 4300 digits
+        raise CoefficientFileError("is not a coefficient file (a JSON number of more than 4300 "
+                                   "digits)", file=p) from None
     return calibration_from_dict(doc, file=p)
 
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from calibfit.app.recipe.schema import RecipeError, Value, validate_schema
+from calibfit.io.input_files import MAX_DOCUMENT_BYTES, check_input_file
 
 __all__ = ["Recipe", "load_recipe", "parse_recipe"]
 
@@ -65,7 +66,7 @@ class Recipe:
 def _parse_value(text: str) -> Value:
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (ValueError, RecursionError):  # not TOML (TOMLDecodeError), too deep or too long
         return text
 
 
@@ -115,6 +116,10 @@ def parse_recipe(text: str, *, path: str | os.PathLike[str] = "",
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RecipeError(f"not valid TOML: {exc}", file=where) from None
+    except RecursionError:
+        raise RecipeError("not valid TOML: nested too deeply", file=where) from None
+    except ValueError:  # Python refuses integers of more than 4300 digits
+        raise RecipeError("not valid TOML: a number of more than 4300 digits", file=where) from None
     for item in overrides:
         _apply_override(doc, item, where)
     validate_schema(doc, where)
@@ -134,6 +139,8 @@ def load_recipe(path: str | os.PathLike[str], *, base_dir: str | os.PathLike[str
         The file is missing, not UTF-8, not TOML, or breaks the schema.
     """
     p = Path(path)
+    if p.exists():
+        check_input_file(p, what="recipe", max_bytes=MAX_DOCUMENT_BYTES, error=RecipeError)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
