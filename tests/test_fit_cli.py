@@ -380,3 +380,15 @@ def test_coverage_rig26_data_synth() -> None:
         zs.append(err / np.sqrt(np.diag(cov)))
         d2.append(err @ np.linalg.solve(cov, err))
     _check_coverage(np.array(zs), np.array(d2), 12)
+
+
+def test_holdout_every_third_face_leaves_the_four_pose_minimum(cli, tmp_path: Path) -> None:
+    """Six faces, every third held out: four known poses remain, exactly the minimum."""
+    _, path = scenario_file(tmp_path, "rig6", 3)
+    out = tmp_path / "c.json"
+    status, _, err = cli("fit", path, "-o", out, "--holdout-every", "3", "--no-mcmc")
+    assert status == 0, err
+    doc = json.loads(out.read_text())
+    assert doc["fit"]["windows_used"] == 4 and doc["fit"]["dof"] == 0
+    assert doc["fit"]["holdout"]["n_held_windows"] == 2
+    assert doc["fit"]["holdout"]["validation"]["overall"]["pass"] is True

@@ -19,6 +19,7 @@ tests are deterministic; the rate says how unlucky a seed would have to be.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import warnings
 
@@ -330,6 +331,36 @@ def test_refuses_too_few_poses(known: bool, n: int) -> None:
     dirs = faces6()[:n] if known else sphere(n, rng)
     with pytest.raises(IdentifiabilityError, match="too few poses"):
         fit_tumble(make_windows(truth, dirs, rng, known=known))
+
+
+def test_four_known_poses_are_the_minimum_and_fit() -> None:
+    """Four known, non-coplanar poses: 12 equations for 12 coefficients, no drift.
+
+    The fit is exactly determined: no degree of freedom for a χ² test, but the
+    covariance of the GLS solution is still the inverse Fisher information of
+    the (estimated) window covariances, so each std lies in the same bracket
+    around the CRLB as for larger designs (see test_laplace_std_matches_crlb).
+    With a bias drift the same four poses cannot be fitted, and the message
+    says so.
+    """
+    rng = np.random.default_rng(45)
+    dirs = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / np.sqrt(3.0)
+    truth = draw_unit(rng)
+    ws = make_windows(truth, dirs, rng, known=True)
+    fit = fit_tumble(ws)
+    assert fit.dof == 0 and len(fit.windows) == 4 and fit.frame == "reference"
+    assert np.isnan(fit.chi2_per_dof)
+    crlb = crlb_std(truth, dirs, known=True)
+    whiten = np.diag(1.0 / SIGMA)
+    lam = np.concatenate([np.linalg.eigvalsh(whiten @ w.sample_cov @ whiten) for w in ws])
+    free = list(FREE_KNOWN)
+    ratio = fit.std[free] / crlb[free]
+    assert np.all(ratio >= np.sqrt(lam.min()) * (1 - 1e-3)), ratio
+    assert np.all(ratio <= np.sqrt(lam.max()) * (1 + 1e-3)), ratio
+    timed = [dataclasses.replace(w, t_start=10.0 * i, t_stop=10.0 * i + 2.0)
+             for i, w in enumerate(ws)]  # holds one after another: drift terms exist
+    with pytest.raises(IdentifiabilityError, match="too few poses for the linear bias drift"):
+        fit_tumble(timed, TumbleOptions(bias_drift="linear"))
 
 
 def test_known_orientation_asked_without_reference() -> None:

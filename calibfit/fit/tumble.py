@@ -167,13 +167,16 @@ def _checked_design(windows: tuple[StaticWindow, ...], opts: TumbleOptions,
     check_covariances(windows)  # every weight below needs an invertible window covariance
     check_identifiable(windows, known, field=sensor.field)
     design = Design.of(windows, known, opts.bias_drift, sensor.field)
-    if design.dof <= 0:  # (without drift terms too: no degree of freedom left)
+    # as many equations as unknowns is an exactly determined fit (the documented minimum of
+    # 4 known poses): it has a covariance, only no χ² test; drift terms need more
+    if design.dof < 0 or (design.dof == 0 and design.drift.n > 0):
         src0, rec0 = windows[0].source, windows[0].recording
-        raise IdentifiabilityError(
-            f"too few poses for the linear bias drift: {len(windows)} windows give "
-            f"{design.q * len(windows)} equations for {design.n_coefficients} coefficients and "
-            f"{design.drift.n} drift terms (add poses, or fit without bias drift)",
-            file=src0 or None, recording=rec0, field="pose")
+        counts = (f"{len(windows)} windows give {design.q * len(windows)} equations for "
+                  f"{design.n_coefficients} coefficients")
+        what = (f"too few poses for the linear bias drift: {counts} and {design.drift.n} drift "
+                "terms (add poses, or fit without bias drift)") if design.drift.n else (
+                f"too few poses: {counts} (add poses)")
+        raise IdentifiabilityError(what, file=src0 or None, recording=rec0, field="pose")
     return design
 
 
