@@ -7,6 +7,14 @@
   samples, acc_x, acc_y, acc_z, gyr_*``; ``part`` names the segment).
 - ``mpu6050``: logs of the tomisuarez2 MPU-6050 logger (``Fs,100`` style
   ``key,value`` lines, then ``ax, ay, az, gx, gy, gz``; no time column).
+- ``imu_tk``: the whitespace-separated text of imu_tk and most published
+  tumbles: no header, one sample per line, ``t ax ay az`` and optionally
+  more columns (ignored).
+
+Cells are separated by commas, tabs (``.tsv`` files, and lines with tabs but
+no comma) or runs of whitespace (lines with neither). A missing
+``raw_units`` is inferred from the samples with a warning
+(:mod:`calibfit.io.text_units`), never silently taken as ``counts``.
 
 The dialect is detected from the first lines unless given. The exact rules
 are in ``docs/recording-format.md``; every broken rule is a
@@ -32,15 +40,17 @@ from calibfit.io.csv_text import (
     VECTOR_KEYS,
     CsvText,
     column,
-    delimiter_of,
     is_number,
     load_text,
     parse_number,
     parse_reference,
     parse_vector,
+    positional_table,
     stem_name,
     table,
 )
+from calibfit.io.text_layout import delimiter_name, delimiter_of, split_cells
+from calibfit.io.text_units import TIME_UNITS, infer_raw_units, time_unit_factor
 
 __all__ = [
     "DIALECTS",
@@ -52,7 +62,9 @@ __all__ = [
 ]
 
 #: The dialects :func:`read_csv` knows (``auto`` detects one of the others).
-DIALECTS: Final = ("auto", "calibfit", "imucal", "mpu6050")
+DIALECTS: Final = ("auto", "calibfit", "imucal", "mpu6050", "imu_tk")
+#: Dialects whose raw units are counts by definition (no inference).
+_COUNTS_DIALECTS: Final = ("imucal", "mpu6050")
 #: imucal ``part`` names of the six static faces, in the order of their pose labels 0…5.
 IMUCAL_FACES: Final = ("x_p", "x_a", "y_p", "y_a", "z_p", "z_a")
 #: Nominal specific force of each face in g (row p for label p): ``x_p`` is x axis up.
@@ -82,19 +94,27 @@ def detect_dialect(path: str | os.PathLike[str]) -> str:
     Returns
     -------
     str
-        ``'calibfit'``, ``'imucal'`` or ``'mpu6050'``.
+        ``'calibfit'``, ``'imucal'``, ``'mpu6050'`` or ``'imu_tk'``.
     """
-    return _detect(load_text(Path(path)), delimiter_of(Path(path)))
+    t = load_text(Path(path))
+    return _detect(t, _delimiter(t))
 
 
-def _detect(t: CsvText, delim: str) -> str:
+def _delimiter(t: CsvText) -> str | None:
+    return delimiter_of(t.path, t.lines[0][1] if t.lines else None)
+
+
+def _detect(t: CsvText, delim: str | None) -> str:
     if not t.lines:
         return "calibfit"
-    first = [f.strip().lower() for f in t.lines[0][1].split(delim)]
+    first = [f.strip().lower() for f in split_cells(t.lines[0][1], delim)]
     if len(first) == 2 and first[0] == "fs":
         return "mpu6050"
     if "part" in first and "samples" in first:
         return "imucal"
+    numbers = t.lines[0][1].split()  # imu_tk separates by any whitespace, tabs included
+    if delim in (None, "\t") and len(numbers) >= 4 and all(map(is_number, numbers)):
+        return "imu_tk"
     return "calibfit"
 
 
@@ -104,9 +124,9 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
     Parameters
     ----------
     path
-        The file (UTF-8 text; ``.tsv`` files are tab-separated, all others
-        comma-separated).
-    dialect : {'auto', 'calibfit', 'imucal', 'mpu6050'}
+        The file (UTF-8 text; ``.tsv`` files are tab-separated, others by
+        their first line: commas, else tabs, else runs of whitespace).
+    dialect : {'auto', 'calibfit', 'imucal', 'mpu6050', 'imu_tk'}
         How to read it; ``auto`` looks at the first line after the metadata
         (see :func:`detect_dialect` and ``docs/recording-format.md``).
 
@@ -128,7 +148,7 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
         raise RecordingError(f"unknown CSV dialect {dialect!r} (known: {', '.join(DIALECTS)})",
                              file=p)
     t = load_text(p)
-    delim = delimiter_of(p)
+    delim = _delimiter(t)
     found = _detect(t, delim)
     if dialect == "auto":
         dialect = found
@@ -136,7 +156,9 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
         raise RecordingError(f"looks like a {found} CSV, not {dialect}", file=p)
     meta = dict(t.meta)
     lines = t.lines
-    attrs: dict[str, Any] = {"csv_dialect": dialect}
+    if dialect == "imu_tk":
+        delim = None  # tabs, spaces or both: imu_tk reads any whitespace
+    attrs: dict[str, Any] = {"csv_dialect": dialect, "csv_delimiter": delimiter_name(delim)}
     if dialect == "mpu6050":
         lines = _mpu_preamble(p, lines, delim, meta, attrs)
     default_name = meta["name"][0] if "name" in meta else stem_name(p)
@@ -145,7 +167,12 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
         return RecordingError(f"line {meta[key][1]}: {msg}" if key in meta else msg,
                               file=p, field=key)
 
-    cells, nos = table(t, lines, delim, dialect, default_name)
+    if dialect == "imu_tk":
+        if not lines:
+            raise RecordingError("has no samples (empty recording)", file=p)
+        cells, nos = positional_table(t, lines, default_name)
+    else:
+        cells, nos = table(t, lines, delim, dialect, default_name)
     values: dict[str, Any] = {}
     for key, (value, _no) in meta.items():
         if key in FLOAT_KEYS:
@@ -160,6 +187,8 @@ def read_csv(path: str | os.PathLike[str], *, dialect: str = "auto") -> tuple[Re
         elif key in STRING_KEYS:
             if not value:
                 raise fail_meta(key, "is empty")
+            if key == "time_unit" and value not in TIME_UNITS:
+                raise fail_meta(key, f"must be one of {', '.join(TIME_UNITS)}, got {value!r}")
             values[key] = value
         else:
             attrs[key] = value
@@ -260,6 +289,8 @@ def _build(
         rec_attrs["pose_names"] = list(IMUCAL_FACES)
     elif "time" in cells:
         time = col("time")
+        if dialect == "imu_tk" or "time_unit" in values:
+            time = time * time_unit_factor(time, values.get("time_unit"), f"{p}: {name}")
         dt = np.diff(time)
         if np.any(dt <= 0):
             i = int(np.argmax(dt <= 0))
@@ -282,11 +313,19 @@ def _build(
     for key in ("g_local", "latitude_deg", "height_m"):
         if key in values:
             rec_attrs[key] = values[key]
+    raw_units = values.get("raw_units")
+    if raw_units is None:
+        if dialect in _COUNTS_DIALECTS or str(values.get("raw_dtype", "")).startswith(
+                ("int", "uint")):
+            raw_units = "counts"  # integer samples by the dialect or by raw_dtype
+        else:
+            raw_units = infer_raw_units(raw, g_local, f"{p}: {name}")
+            rec_attrs["raw_units_inferred"] = True
     return Recording(
         name=name,
         sensor_id=values.get("sensor_id", stem_name(p)),
         sample_rate_hz=rate,
-        raw_units=values.get("raw_units", "counts"),
+        raw_units=raw_units,
         time=time,
         raw=raw,
         temperature=temperature,

@@ -21,19 +21,21 @@ from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
 from calibfit.io.input_files import MAX_CSV_BYTES, check_input_file
+from calibfit.io.text_layout import headerless_message, shown, split_cells
 
 __all__ = [
     "FLOAT_KEYS",
+    "IMU_TK_COLUMNS",
     "STRING_KEYS",
     "VECTOR_KEYS",
     "CsvText",
     "column",
-    "delimiter_of",
     "is_number",
     "load_text",
     "parse_number",
     "parse_reference",
     "parse_vector",
+    "positional_table",
     "stem_name",
     "table",
 ]
@@ -55,7 +57,7 @@ FLOAT_KEYS = ("sample_rate_hz", "g_local", "latitude_deg", "height_m", "temperat
 #: Metadata keys whose value is a number or 3 numbers.
 VECTOR_KEYS = ("B_D", "scale_sign")
 #: Metadata keys whose value is a non-empty string.
-STRING_KEYS = ("sensor_id", "raw_units", "name", "raw_dtype", "reference")
+STRING_KEYS = ("sensor_id", "raw_units", "name", "raw_dtype", "reference", "time_unit")
 _KNOWN_KEYS = {k.lower(): k for k in (*FLOAT_KEYS, *VECTOR_KEYS, *STRING_KEYS)}
 #: Accepted column names (lower case) of each field.
 _ALIASES: Final = {
@@ -77,6 +79,8 @@ _DIALECT_FIELDS: Final = {
     "imucal": ("part", "samples", "raw_x", "raw_y", "raw_z", "temperature"),
     "mpu6050": ("raw_x", "raw_y", "raw_z", "temperature"),
 }
+#: The imu_tk dialect's columns, by position (further columns are ignored).
+IMU_TK_COLUMNS: Final = ("time", "raw_x", "raw_y", "raw_z")
 
 
 @dataclass(frozen=True)
@@ -179,22 +183,6 @@ def load_text(path: Path) -> CsvText:
     return CsvText(path, meta, lines)
 
 
-def delimiter_of(path: Path) -> str:
-    """The cell separator of ``path``: tab for ``.tsv`` files, else comma.
-
-    Parameters
-    ----------
-    path : Path
-        A CSV file.
-
-    Returns
-    -------
-    str
-        ``'\\t'`` or ``','``.
-    """
-    return "\t" if path.suffix.lower() == ".tsv" else ","
-
-
 def parse_vector(value: str, fail: Any, key: str) -> float | NDArray[np.float64]:
     """Parse a metadata value that is one number or 3 numbers.
 
@@ -228,23 +216,6 @@ def parse_vector(value: str, fail: Any, key: str) -> float | NDArray[np.float64]
     if not np.all(np.isfinite(arr)):
         raise fail(key, f"must be finite, got {shown(value)}")
     return float(arr[0]) if arr.size == 1 else arr
-
-
-def shown(value: str, limit: int = 40) -> str:
-    """``repr(value)``, cut to ``limit`` characters with its length said (for messages).
-
-    Parameters
-    ----------
-    value : str
-    limit : int
-
-    Returns
-    -------
-    str
-    """
-    if len(value) <= limit:
-        return repr(value)
-    return f"{value[:limit]!r}… ({len(value)} characters)"
 
 
 def parse_number(value: str, fail: Any, key: str) -> float:
@@ -346,7 +317,7 @@ def column(
 
 
 def table(
-    t: CsvText, lines: list[tuple[int, str]], delim: str, dialect: str, name: str
+    t: CsvText, lines: list[tuple[int, str]], delim: str | None, dialect: str, name: str
 ) -> tuple[dict[str, list[str]], list[int]]:
     """Header and rows: field name -> cells, and the line numbers of the rows.
 
@@ -356,8 +327,8 @@ def table(
         The file (its path names the errors).
     lines : list of (int, str)
         The header line and the rows below it.
-    delim : str
-        The cell separator (:func:`delimiter_of`).
+    delim : str or None
+        The cell separator (:func:`delimiter_of`; None: runs of whitespace).
     dialect : {'calibfit', 'imucal', 'mpu6050'}
         Which columns are accepted.
     name : str
@@ -377,10 +348,9 @@ def table(
     if not lines:
         raise fail(None, "has no header row and no samples (empty recording)")
     hno, htext = lines[0]
-    header = [h.strip().lower() for h in htext.split(delim)]
+    header = [h.strip().lower() for h in split_cells(htext, delim)]
     if all(is_number(h) for h in header):
-        raise fail(None, f"line {hno}: a header row is required (e.g. time,raw_x,raw_y,raw_z), "
-                   f"found numbers")
+        raise fail(None, headerless_message(hno, delim, len(header)))
     allowed = _DIALECT_FIELDS[dialect]
     where: dict[str, int] = {}
     for i, h in enumerate(header):
@@ -389,8 +359,10 @@ def table(
         fld = next((f for f in allowed if h in _ALIASES[f]), None)
         if fld is None:
             names = ", ".join(a for f in allowed for a in _ALIASES[f])
-            raise fail(h or "(empty)", f"line {hno}: unknown column in a {dialect} CSV "
-                       f"(known: {names}; gyroscope columns are ignored)")
+            sep = (" — the header is one column: cells must be separated by commas, tabs or "
+                   "spaces" if len(header) == 1 else "")
+            raise fail(shown(h) if h else "(empty)", f"line {hno}: unknown column in a "
+                       f"{dialect} CSV (known: {names}; gyroscope columns are ignored){sep}")
         if fld in where:
             raise fail(fld, f"line {hno}: given twice (columns {where[fld] + 1} and {i + 1})")
         where[fld] = i
@@ -401,7 +373,7 @@ def table(
     for no, text in rows:
         if text.startswith("#"):
             raise fail(None, f"line {no}: '#' lines are allowed only above the header")
-        parts = text.split(delim)
+        parts = split_cells(text, delim)
         if len(parts) != width:
             raise fail(None, f"line {no}: has {len(parts)} fields, the header has {width}")
         for f, i in where.items():
@@ -413,6 +385,42 @@ def table(
                        f"{', '.join(_ALIASES[f])})")
     if not nos:
         raise fail(None, "has a header but no samples (empty recording)")
+    return cells, nos
+
+
+def positional_table(
+    t: CsvText, lines: list[tuple[int, str]], name: str
+) -> tuple[dict[str, list[str]], list[int]]:
+    """Cells of a header-less imu_tk file: columns by position, ``t ax ay az`` first.
+
+    Parameters
+    ----------
+    t : CsvText
+        The file (its path names the errors).
+    lines : list of (int, str)
+        The rows (there is no header).
+    name : str
+        The recording name, for the errors.
+
+    Returns
+    -------
+    cells, nos
+        As for :func:`table`; fields :data:`IMU_TK_COLUMNS`.
+    """
+    width = len(lines[0][1].split())
+    cells: dict[str, list[str]] = {f: [] for f in IMU_TK_COLUMNS}
+    nos: list[int] = []
+    for no, text in lines:
+        if text.startswith("#"):
+            raise RecordingError(f"line {no}: '#' lines are allowed only above the samples",
+                                 file=t.path, recording=name)
+        parts = text.split()
+        if len(parts) != width:
+            raise RecordingError(f"line {no}: has {len(parts)} fields, the first row has "
+                                 f"{width}", file=t.path, recording=name)
+        for f, cell in zip(IMU_TK_COLUMNS, parts, strict=False):
+            cells[f].append(cell)
+        nos.append(no)
     return cells, nos
 
 
