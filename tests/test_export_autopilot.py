@@ -15,6 +15,13 @@ from calibfit.outputs.export._loss import G0
 
 DRIVER = ("px4", "ardupilot", "vectornav")
 OPTS = ExportOptions(nominal_scale=K_NOMINAL)
+#: PX4 with the sensor's id and thermal compensation switched on: the file as calibfit intends.
+PX4_FULL = ExportOptions(nominal_scale=K_NOMINAL, device_id=2490378, tc_enable=True)
+
+
+def opts_for(fmt: str) -> ExportOptions:
+    """Options under which each format's file applies as calibfit's model intends."""
+    return PX4_FULL if fmt == "px4" else OPTS
 
 
 def float32_bound_mg(cal: Calibration, fmt: str) -> float:
@@ -57,10 +64,26 @@ def test_exact_for_diagonal_scale_and_bias_only_tempco(fmt):
     cal = make_cal(
         11, misalignment=False, scale_tempco=False, bias_tempco=True, valid=(-20.0, 70.0)
     )
-    _, _, loss = render_checked(cal, fmt, OPTS)
+    _, _, loss = render_checked(cal, fmt, opts_for(fmt))
     assert loss.dropped == ()
-    assert loss.worst_mg < float32_bound_mg(cal, fmt)
-    assert loss.worst_mg < 1e-3  # and the bound itself is small: float32 only
+    if fmt == "ardupilot":
+        assert loss.worst_mg < float32_bound_mg(cal, fmt)
+        assert loss.worst_mg < 1e-3  # and the bound itself is small: float32 only
+        return
+    # PX4 holds its thermal offsets up to 1 °C away (republish rule): the error is the
+    # change of the bias over that 1 °C, the same in every orientation, plus float32
+    lo, hi = cal.valid_temperature_c
+    t = np.linspace(lo, hi, 25)
+    scale = -K_NOMINAL / cal.terms[6:9, 0]
+
+    def bias(tt):
+        d = np.clip(tt, lo, hi) - 25.0
+        return np.polynomial.polynomial.polyval(d, cal.terms[9:12].T).T / K_NOMINAL
+
+    band = max(np.linalg.norm((bias(t + d) - bias(t)) * scale, axis=1).max()
+               for d in np.linspace(-1, 1, 9)) / MG
+    assert band > 0.05  # ≈ 0.2 mg/°C at the ends of the range
+    assert abs(loss.worst_mg - band) < float32_bound_mg(cal, fmt)
 
 
 def test_vectornav_exact_at_one_temperature_with_full_misalignment():
@@ -77,7 +100,7 @@ def test_stated_loss_of_one_misalignment_term(fmt):
     m = 2e-3
     terms[model.COEFF_NAMES.index("M_XY"), 0] = m
     cal = Calibration("U", "counts", "reference", np.zeros(3), terms, np.zeros((12, 4)), "truth")
-    _, _, loss = render_checked(cal, fmt, OPTS)
+    _, _, loss = render_checked(cal, fmt, opts_for(fmt))
     assert loss.dropped == ("M_XY.0",)
     # the direction lattice reaches within its spacing of +y: cos(0.056) ≥ 1 − 1.6e-3
     assert m * 1000 * (1 - 2e-3) <= loss.worst_mg <= m * 1000 * (1 + 1e-5)
@@ -119,7 +142,8 @@ def test_scale_tempco_loss_matches_its_size():
 
 def test_px4_thermal_parameters_and_clamping():
     cal = make_cal(14, valid=(0.0, 50.0))
-    text, _, _ = render_checked(cal, "px4", ExportOptions(nominal_scale=K_NOMINAL, device_id=123))
+    text, _, _ = render_checked(
+        cal, "px4", ExportOptions(nominal_scale=K_NOMINAL, device_id=123, tc_enable=True))
     p = format_module("px4").parse(text)
     assert p["TC_A_ENABLE"] == 1 and p["TC_A0_TREF"] == 25 and p["TC_A0_ID"] == 123
     assert (p["TC_A0_TMIN"], p["TC_A0_TMAX"]) == (0.0, 50.0)
@@ -150,13 +174,14 @@ def test_ardupilot_instance_names_and_limits(tmp_path):
     opts = ExportOptions(nominal_scale=K_NOMINAL, instance=2)
     with pytest.warns(UserWarning) as rec:
         export_calibration(cal, "ardupilot", tmp_path / "a.parm", opts)
-    assert any("clipped to the format's limits" in str(w.message) for w in rec)
+    assert not any("clipped" in str(w.message) for w in rec)
     text, _, _ = render_checked(
         cal, "ardupilot", ExportOptions(nominal_scale=K_NOMINAL, instance=2)
     )
     p = format_module("ardupilot").parse(text)
     assert {"INS_ACC2OFFS_X", "INS_ACC2SCAL_Z", "INS_ACC2_CALTEMP", "INS_TCAL2_ACC3_Z"} <= set(p)
-    assert p["INS_TCAL2_TMAX"] == 80.0
+    # the @Range -70 80 is advisory: the firmware uses TMAX as stored, so the fit range stays
+    assert p["INS_TCAL2_TMAX"] == 85.0 and "advisory @Range -70 to 80" in text
 
 
 def test_vectornav_checksum_matches_the_manual_example():

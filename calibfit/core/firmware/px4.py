@@ -57,6 +57,7 @@ __all__ = [
     "apply_gyro",
     "apply_mag",
     "calibration_slot",
+    "change_taken",
     "default",
     "device_id_param",
     "device_id_unsigned",
@@ -282,8 +283,8 @@ class SensorState:
     ignored: tuple[str, ...] = field(default_factory=tuple)
 
 
-def _taken(current: NDArray[np.float64], new: NDArray[np.float64]) -> bool:
-    """``Vector3f(current − new).longerThan(0.01f)`` in float32."""
+def change_taken(current: ArrayLike, new: ArrayLike) -> bool:
+    """Whether PX4 takes ``new`` over ``current``: ``Vector3f(current − new).longerThan(0.01f)``."""
     d = (np.asarray(current, dtype=np.float32) - np.asarray(new, dtype=np.float32))
     return bool(np.sum(d * d, dtype=np.float32) > np.float32(CHANGE_THRESHOLD) ** 2)
 
@@ -303,7 +304,7 @@ def sensor_state(
     ignored: list[str] = []
     offset = np.asarray(boot.offset, dtype=float)
     new = _vec(params, f"CAL_{sensor}{slot}_{{a}}OFF")
-    if _taken(offset, new) and np.all(np.isfinite(new)):
+    if change_taken(offset, new) and np.all(np.isfinite(new)):
         offset = new
     elif np.any(new != offset):
         ignored.append(f"CAL_{sensor}{slot}_*OFF")
@@ -311,7 +312,7 @@ def sensor_state(
     if sensor in ("ACC", "MAG"):
         diag = np.asarray(boot.scale, dtype=float)
         new = _vec(params, f"CAL_{sensor}{slot}_{{a}}SCALE")
-        if _taken(diag, new) and np.all(new > 0) and np.all(np.isfinite(new)):
+        if change_taken(diag, new) and np.all(new > 0) and np.all(np.isfinite(new)):
             diag = new
         elif np.any(new != diag):
             ignored.append(f"CAL_{sensor}{slot}_*SCALE")
@@ -319,7 +320,7 @@ def sensor_state(
     if sensor == "MAG":
         od = np.asarray(boot.offdiagonal, dtype=float)
         new = _vec(params, f"CAL_MAG{slot}_{{a}}ODIAG")
-        if _taken(od, new) and np.all(np.isfinite(new)):
+        if change_taken(od, new) and np.all(np.isfinite(new)):
             od = new
         elif np.any(new != od):
             ignored.append(f"CAL_MAG{slot}_*ODIAG")

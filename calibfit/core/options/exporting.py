@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from calibfit.core.options.table import Number, Pair, Text, Whole, opt
+from calibfit.core.options.table import Number, Numbers, Pair, Switch, Text, Whole, opt
 
 __all__ = ["REFERENCE_TEMPERATURE_C", "ExportOptions"]
 
@@ -38,7 +38,16 @@ class ExportOptions:
         Sensor slot of the target: PX4 0–3 (default 0), ArduPilot 1–3
         (default 1).
     device_id : int, optional
-        PX4 device id written to ``CAL_ACCn_ID`` and ``TC_An_ID``.
+        PX4 device id written to ``CAL_<S>n_ID`` and ``TC_<x>n_ID`` (uint32,
+        or its signed int32 form; written signed). Default the coefficient
+        file's ``fit.device_id``.
+    tc_enable : bool
+        PX4: write ``TC_A_ENABLE``/``TC_G_ENABLE`` = 1, a global parameter
+        (every accelerometer/gyroscope of the vehicle). Off: left as the
+        vehicle has it.
+    frame_rotation : tuple of 9 float, optional
+        VectorNav: register 26 (Reference Frame Rotation, row-major) as it
+        was when the recording was made and will stay.
     samples : str, optional
         HDF5 file of posterior samples to copy into an ``hdf5`` export.
     """
@@ -63,7 +72,17 @@ class ExportOptions:
         help="px4: CAL_ACCn/TC_An slot 0–3 (default 0); ardupilot: IMU 1–3 (default 1)"))
     device_id: int | None = field(default=None, metadata=opt(
         conv=Whole(), flag="--device-id", key="outputs.exports.device_id", metavar="ID",
-        help="px4: device id for CAL_ACCn_ID and TC_An_ID"))
+        help="px4: the sensor's device id for CAL_<S>n_ID and TC_<x>n_ID (1 to 4294967295, or "
+        "its signed form; written signed); default the coefficient file's fit.device_id"))
+    tc_enable: bool = field(default=False, metadata=opt(
+        conv=Switch(on=True), flag="--tc-enable", key="outputs.exports.tc_enable",
+        help="px4: write TC_A_ENABLE/TC_G_ENABLE = 1, a GLOBAL parameter that switches thermal "
+        "compensation on for every accelerometer/gyroscope of the vehicle (default: not written)"))
+    frame_rotation: tuple[float, ...] | None = field(default=None, metadata=opt(
+        conv=Numbers(), flag="--frame-rotation", key="outputs.exports.frame_rotation",
+        metavar="R00,...,R22",
+        help="vectornav: register 26 (reference frame rotation, 9 numbers row-major) as it was "
+        "during the recording and will stay on the device (default identity)"))
     samples: str | None = field(default=None, metadata=opt(
         conv=Text(path=True), flag="--samples", key="outputs.exports.samples",
         metavar="FILE.h5", help="hdf5: posterior samples file to copy in"))

@@ -8,8 +8,10 @@ A format module defines ``NAME``, ``SUFFIX``, ``SUMMARY``, ``OPTIONS`` (the
 :class:`ExportOptions` fields it uses), ``LOSSY`` and ``DRIVER_UNITS``, and
 either ``write(cal, path, opts) -> notes`` (binary files) or
 ``render(cal, opts) -> (text, notes, dropped)`` with ``parse(text)``. A lossy
-module also has ``correct(params, x, temperature_c)``: its target firmware's
-equation on the numbers parsed back from the text. :func:`export_calibration`
+module also has ``loss(cal, opts, params) -> Loss``: its target firmware's
+code path (:mod:`calibfit.core.firmware`) on the numbers parsed back from the
+text (or, simpler, ``correct(params, x, temperature_c)``, the target's
+equation, which the generic loss applies). :func:`export_calibration`
 renders, parses the text back, measures the loss against calibfit's model
 (:mod:`calibfit.outputs.export._loss`), writes the loss into the file's header, and
 writes the file atomically.
@@ -111,13 +113,16 @@ def render_checked(cal, fmt: str, opts: ExportOptions | None = None):
     loss = None
     if mod.LOSSY:
         params = mod.parse(text)
-        k = _common.nominal_scale(cal, opts, fmt) if mod.DRIVER_UNITS else 1.0
+        if hasattr(mod, "loss"):  # the firmware's own code path (calibfit.core.firmware)
+            loss = mod.loss(cal, opts, params)
+        else:
+            k = _common.nominal_scale(cal, opts, fmt) if mod.DRIVER_UNITS else 1.0
 
-        def correct(raw, t):
-            x = _common.driver_input(raw, cal, k) if mod.DRIVER_UNITS else raw
-            return mod.correct(params, x, t)
+            def correct(raw, t):
+                x = _common.driver_input(raw, cal, k) if mod.DRIVER_UNITS else raw
+                return mod.correct(params, x, t)
 
-        loss = _loss.compute_loss(cal, correct, dropped)
+            loss = _loss.compute_loss(cal, correct, dropped)
         first, _, rest = text.partition("\n")
         text = first + "\n" + f"# loss: {loss.summary()}\n" + rest
     return text, list(notes), loss

@@ -15,6 +15,10 @@ into ``A = M·diag(1/S)·(B_D + B − V)`` gives the model in driver units,
 
 so the offsets a driver-level format holds are ``B/k`` (m/s²) and its scales
 ``−k/S`` (dimensionless, near +1 for a sensor whose nominal scale is right).
+
+The same holds for a gyroscope (``x`` in rad/s, ``k`` raw units per rad/s)
+and a magnetometer (``x`` in µT, ``k`` raw units per µT); each format converts
+µT to its own field unit (PX4 and VectorNav gauss, ArduPilot milligauss).
 """
 
 from __future__ import annotations
@@ -45,10 +49,23 @@ __all__ = [
     "driver_scale",
     "float32_text",
     "nominal_scale",
+    "sensor_of",
 ]
 
 #: Raw-unit spellings taken to mean the driver already outputs m/s².
 _MS2_UNITS: Final = ("m/s^2", "m/s2", "m s^-2", "m s-2", "m/s/s")
+#: Sensor type → (driver unit, {raw-unit spelling: k in raw units per driver unit}).
+_DRIVER_UNITS: Final = {
+    "accelerometer": ("m/s²", dict.fromkeys(_MS2_UNITS, 1.0)),
+    "gyroscope": ("rad/s", dict.fromkeys(("rad/s", "rad s^-1", "rad s-1", "rad/sec"), 1.0)),
+    "magnetometer": ("µT", {"ut": 1.0, "µt": 1.0, "microtesla": 1.0, "gauss": 0.01, "g": 0.01,
+                            "mg": 10.0, "milligauss": 10.0, "mgauss": 10.0}),
+}
+
+
+def sensor_of(cal: Calibration) -> str:
+    """The calibration's ``sensor_type`` (``accelerometer``, ``gyroscope``, ``magnetometer``)."""
+    return str(getattr(cal, "sensor_type", "accelerometer"))
 
 
 class ExportWarning(CalibfitWarning):
@@ -77,24 +94,27 @@ class ExportResult:
 
 
 def nominal_scale(cal: Calibration, opts: ExportOptions, fmt: str) -> float:
-    """The driver's nominal scale ``k`` (raw units per m/s²).
+    """The driver's nominal scale ``k``: raw units per m/s², rad/s or µT of the driver's output.
 
     Raises
     ------
     CalibfitError
-        ``raw_units`` is not m/s² and no ``--nominal-scale`` was given, or it is
-        zero or not finite.
+        ``raw_units`` is not the driver's unit (or, for a magnetometer,
+        gauss/milligauss) and no ``--nominal-scale`` was given, or it is zero
+        or not finite.
     """
     if opts.nominal_scale is not None:
         k = float(opts.nominal_scale)
         if not math.isfinite(k) or k == 0:
             raise CalibfitError(f"--nominal-scale must be a finite non-zero number, got {k}")
         return k
-    if cal.raw_units.strip().lower() in _MS2_UNITS:
-        return 1.0
+    unit, known = _DRIVER_UNITS.get(sensor_of(cal), _DRIVER_UNITS["accelerometer"])
+    k = known.get(cal.raw_units.strip().lower())
+    if k is not None:
+        return k
     raise CalibfitError(
-        f"is {cal.raw_units!r}; the {fmt} export corrects the driver's m/s² output, so give "
-        f"--nominal-scale (raw {cal.raw_units} per m/s² of that output)",
+        f"is {cal.raw_units!r}; the {fmt} export corrects the driver's {unit} output, so give "
+        f"--nominal-scale (raw {cal.raw_units} per {unit} of that output)",
         field="raw_units",
     )
 

@@ -1,23 +1,30 @@
 """How much a lossy export loses, computed once for every format.
 
-Each lossy format module implements its target's own correction equation,
-``correct(params, x, temperature_c)``, on the numbers parsed back from the
-text it wrote. The loss is the worst difference, in mg, between that and
-calibfit's model over every orientation with ``|A| = 1 g`` and every
-temperature of the fitted range (25 °C when the file has none):
+Each lossy format module parses back the text it wrote and applies its
+target firmware's own code path to those numbers
+(:mod:`calibfit.core.firmware`: thresholds, clipping, enable flags, id
+matching, the republish rule). The loss is the worst difference between that
+and calibfit's model over every direction of a test vector of the sensor's
+magnitude (:class:`Probe`: 1 g for the accelerometer, 1 rad/s for the
+gyroscope, the local field for the magnetometer) and every temperature of
+the fitted range (25 °C when the file has none):
 
-    loss = max over T, over unit u, of | correct(x(V), T) − A |,
-    A = g·u,  V = model.inverse(A, T).
+    loss = max over T, over unit u, (over held temperatures τ), of | firmware(x(V), T) − A |,
+    A = magnitude·u,  V = model.inverse(A, T).
 
 Directions are a Fibonacci lattice on the sphere (deterministic); the error
 is affine in ``A`` at each temperature, so 2000 points find its maximum to
-about 0.1 %.
+about 0.1 % (and the maximum over the ball ``|A| ≤ magnitude`` is on the
+sphere). A firmware correction may return several candidates per sample
+(shape ``(K, N, 3)``, e.g. PX4's offsets held at any temperature within 1 °C
+of the current one); the loss takes the worst.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
@@ -25,12 +32,57 @@ from numpy.typing import NDArray
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
-from calibfit.outputs.export._common import MG
+from calibfit.outputs.export._common import MG, sensor_of
 
-__all__ = ["Loss", "compute_loss", "loss_temperatures", "sphere_directions"]
+__all__ = ["PROBES", "Correct", "Loss", "Probe", "compute_loss", "loss_temperatures", "probe_for",
+           "sphere_directions"]
 
-#: Standard gravity, the |A| of every test orientation.
+#: Standard gravity, the |A| of every accelerometer test orientation.
 G0: Final = 9.80665
+#: The field magnitude a magnetometer loss uses when the file names none, µT.
+FIELD_UT_DEFAULT: Final = 50.0
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What a loss is measured over, and in which unit it is reported.
+
+    Attributes
+    ----------
+    magnitude : float
+        ``|A|`` of the test vectors, in the calibration's output units.
+    unit : str
+        Unit of the reported loss (``'mg'``, ``'deg/s'``, ``'uT'``).
+    unit_scale : float
+        One ``unit`` in output units.
+    described : str
+        The test vectors, for the summary (``'all 1 g orientations'``).
+    """
+
+    magnitude: float
+    unit: str
+    unit_scale: float
+    described: str
+
+
+#: The probe of each sensor type (the magnetometer's magnitude is refined by :func:`probe_for`).
+PROBES: Final = {
+    "accelerometer": Probe(G0, "mg", MG, "all 1 g orientations"),
+    "gyroscope": Probe(1.0, "deg/s", math.pi / 180.0, "every direction of a 1 rad/s rate"),
+    "magnetometer": Probe(FIELD_UT_DEFAULT, "uT", 1.0,
+                          f"every direction of a {FIELD_UT_DEFAULT:g} uT field"),
+}
+
+
+def probe_for(cal: Calibration) -> Probe:
+    """The probe of ``cal``'s sensor; a magnetometer uses ``fit.field_ut`` when present."""
+    sensor = sensor_of(cal)
+    p = PROBES[sensor]
+    if sensor == "magnetometer":
+        f = cal.fit.get("field_ut")
+        if isinstance(f, (int, float)) and math.isfinite(f) and f > 0:
+            return Probe(float(f), "uT", 1.0, f"every direction of a {float(f):g} uT field")
+    return p
 
 
 @dataclass(frozen=True)
@@ -39,27 +91,52 @@ class Loss:
 
     Parameters
     ----------
-    worst_mg : float
-        Maximum of ``|A_target − A_model|`` in mg.
+    worst : float
+        Maximum of ``|A_target − A_model|`` in ``unit``.
     temperature_c : float
         Where the worst case sits.
     direction : tuple of float
-        Unit specific-force direction of the worst case.
+        Unit direction of the worst case.
     temperatures_c : tuple of float
         ``(low, high)`` of the temperatures searched.
     dropped : tuple of str
         Model terms the format cannot hold (``NAME.k``, non-zero ones only).
-    reference_mg : float
-        The worst difference at 25 °C alone (what misalignment and any other
-        temperature-independent loss cost; the rest is thermal).
+    reference : float
+        The worst difference at 25 °C alone.
+    unit : str
+        ``'mg'`` (accelerometer), ``'deg/s'``, ``'uT'``.
+    described : str
+        The test vectors.
+    scenarios : tuple of (str, float)
+        The loss if a stated condition on the vehicle held (``'TC_A_ENABLE is
+        already 1'``), same unit; the stated loss assumes the firmware's
+        defaults for every parameter the file does not write.
     """
 
-    worst_mg: float
+    worst: float
     temperature_c: float
     direction: tuple[float, float, float]
     temperatures_c: tuple[float, float]
     dropped: tuple[str, ...]
-    reference_mg: float
+    reference: float
+    unit: str = "mg"
+    described: str = PROBES["accelerometer"].described
+    scenarios: tuple[tuple[str, float], ...] = field(default_factory=tuple)
+
+    @property
+    def worst_mg(self) -> float:
+        """:attr:`worst` of an accelerometer loss, mg."""
+        return self._mg(self.worst)
+
+    @property
+    def reference_mg(self) -> float:
+        """:attr:`reference` of an accelerometer loss, mg."""
+        return self._mg(self.reference)
+
+    def _mg(self, v: float) -> float:
+        if self.unit != "mg":
+            raise AttributeError(f"this loss is in {self.unit}, not mg")
+        return v
 
     def summary(self) -> str:
         """One line for stderr and file headers."""
@@ -67,12 +144,14 @@ class Loss:
         where = f"{lo:g} °C" if lo == hi else f"{lo:g} to {hi:g} °C"
         d = ", ".join(f"{c:+.3f}" for c in self.direction)
         dropped = ", ".join(self.dropped) if self.dropped else "none"
-        return (
-            f"worst difference from the calibfit model {self.worst_mg:.4g} mg over all 1 g "
-            f"orientations at {where} (at {self.temperature_c:g} °C, direction [{d}]), "
-            f"{self.reference_mg:.4g} mg at 25 °C; "
-            f"dropped terms: {dropped}"
+        line = (
+            f"worst difference from the calibfit model {self.worst:.4g} {self.unit} over "
+            f"{self.described} at {where} (at {self.temperature_c:g} °C, direction [{d}]), "
+            f"{self.reference:.4g} {self.unit} at 25 °C; dropped terms: {dropped}"
         )
+        for label, value in self.scenarios:
+            line += f"; if {label}: {value:.4g} {self.unit}"
+        return line
 
 
 def sphere_directions(n: int = 2000) -> NDArray[np.float64]:
@@ -94,11 +173,36 @@ def loss_temperatures(cal: Calibration, n: int = 25) -> NDArray[np.float64]:
     return np.linspace(lo, hi, n)
 
 
+Correct = Callable[[NDArray[np.float64], float], NDArray[np.float64]]
+
+
+def _worst(cal: Calibration, correct: Correct, probe: Probe, dirs: NDArray[np.float64],
+           temps: NDArray[np.float64]) -> tuple[float, float, NDArray[np.float64], float]:
+    vec = probe.magnitude * dirs
+
+    def errors(t: float) -> NDArray[np.float64]:
+        raw = model.inverse(vec, cal.terms, t, cal.b_d)
+        out = np.asarray(correct(raw, t), dtype=float)
+        err = np.linalg.norm(out - vec, axis=-1) / probe.unit_scale
+        return err.max(axis=0) if err.ndim == 2 else err
+
+    worst, worst_t, worst_d = -1.0, float(temps[0]), dirs[0]
+    for t in temps:
+        err = errors(float(t))
+        i = int(np.argmax(err))
+        if err[i] > worst:
+            worst, worst_t, worst_d = float(err[i]), float(t), dirs[i]
+    return worst, worst_t, worst_d, float(np.max(errors(model.REFERENCE_TEMPERATURE_C)))
+
+
 def compute_loss(
     cal: Calibration,
-    correct: Callable[[NDArray[np.float64], float], NDArray[np.float64]],
+    correct: Correct,
     dropped: tuple[str, ...] = (),
     n_directions: int = 2000,
+    *,
+    probe: Probe | None = None,
+    scenarios: Sequence[tuple[str, Correct]] = (),
 ) -> Loss:
     """Worst difference between a target's correction and calibfit's model.
 
@@ -106,38 +210,37 @@ def compute_loss(
     ----------
     cal : Calibration
     correct : callable
-        ``correct(raw, temperature_c) -> accel``: the target's equation applied
-        to calibfit raw output ``raw`` (N, 3); it does its own conversion to
-        the target's input units.
+        ``correct(raw, temperature_c) -> output``: the target's code path
+        applied to calibfit raw output ``raw`` (N, 3); it does its own
+        conversion to the target's units and back. It may return (K, N, 3):
+        K candidate outputs per sample, the worst counts.
     dropped : tuple of str
         Names of the terms the format cannot hold.
     n_directions : int
+    probe : Probe, optional
+        Default :func:`probe_for` ``cal``.
+    scenarios : sequence of (label, correct)
+        Other vehicle states to state the loss for.
 
     Returns
     -------
     Loss
     """
+    probe = probe or probe_for(cal)
     dirs = sphere_directions(n_directions)
-    accel = G0 * dirs
-
-    def errors(t: float) -> NDArray[np.float64]:
-        raw = model.inverse(accel, cal.terms, t, cal.b_d)
-        return np.linalg.norm(correct(raw, t) - accel, axis=1) / MG
-
     temps = loss_temperatures(cal)
-    worst, worst_t, worst_d = -1.0, float(temps[0]), dirs[0]
-    for t in temps:
-        err = errors(float(t))
-        i = int(np.argmax(err))
-        if err[i] > worst:
-            worst, worst_t, worst_d = float(err[i]), float(t), dirs[i]
+    worst, worst_t, worst_d, ref = _worst(cal, correct, probe, dirs, temps)
+    extra = tuple((label, _worst(cal, fn, probe, dirs, temps)[0]) for label, fn in scenarios)
     return Loss(
-        worst_mg=worst,
+        worst=worst,
         temperature_c=worst_t,
         direction=(float(worst_d[0]), float(worst_d[1]), float(worst_d[2])),
         temperatures_c=(float(temps[0]), float(temps[-1])),
         dropped=tuple(dropped),
-        reference_mg=float(np.max(errors(model.REFERENCE_TEMPERATURE_C))),
+        reference=ref,
+        unit=probe.unit,
+        described=probe.described,
+        scenarios=extra,
     )
 
 
@@ -155,3 +258,23 @@ def offset_scale_dropped(cal: Calibration) -> tuple[str, ...]:
     return tuple(
         nonzero_terms(cal, range(6), range(4)) + nonzero_terms(cal, range(6, 9), range(1, 4))
     )
+
+
+def offset_only_dropped(cal: Calibration, k: float) -> tuple[str, ...]:
+    """Terms an offsets-only format (PX4 and ArduPilot gyroscopes) cannot hold.
+
+    Every misalignment term, every scale temperature term, and ``S_a.0``
+    where the scale ``−k/S`` is not exactly 1.
+    """
+    s0 = [f"{model.COEFF_NAMES[i]}.0" for i in range(6, 9) if -k / cal.terms[i, 0] != 1.0]
+    return tuple(nonzero_terms(cal, range(6), range(4)) + s0
+                 + nonzero_terms(cal, range(6, 9), range(1, 4)))
+
+
+def matrix_dropped(cal: Calibration, matrix: NDArray[np.float64], kept: NDArray[np.float64],
+                   what: str) -> tuple[str, ...]:
+    """Every temperature term, and ``what`` when ``kept`` (what a format holds) ≠ ``matrix``."""
+    out = nonzero_terms(cal, range(12), range(1, 4))
+    if np.any(np.asarray(kept, dtype=float) != np.asarray(matrix, dtype=float)):
+        out.append(what)
+    return tuple(out)
