@@ -432,3 +432,38 @@ def test_vectornav_frame_rotation_checked(tmp_path):
     with pytest.raises(CalibfitError, match="9 numbers"):
         export_calibration(make_cal(64), "vectornav", tmp_path / "v.txt", ExportOptions(
             nominal_scale=K_NOMINAL, frame_rotation=(1, 0, 0)))
+
+
+# ------------------------------------------------------------------ command line
+def test_cli_device_id_tc_enable_and_frame_rotation(tmp_path, capsys):
+    from calibfit.cli import main  # reason: as the other CLI tests
+    from calibfit.io.coefficients import write_coefficients  # reason: as the other CLI tests
+
+    coeffs = tmp_path / "c.json"
+    write_coefficients(make_cal(71, valid=(-20.0, 70.0)), coeffs)
+    base = ["export", str(coeffs), "--nominal-scale", str(K_NOMINAL)]
+    for bad in ("0", "99999999999", "-3000000000"):
+        assert main([*base, "--format", "px4", "--device-id", bad,
+                     "-o", str(tmp_path / "x.params")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--device-id" in err
+    assert not (tmp_path / "x.params").exists()
+    out = tmp_path / "u.params"
+    assert main([*base, "--format", "px4", "--device-id", "3000000000", "--tc-enable",
+                 "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "TC_A_ENABLE = 1 is GLOBAL" in err and "every accelerometer" in err
+    p = qgc_load(out.read_text())
+    assert p["TC_A_ENABLE"] == 1 and p["CAL_ACC0_ID"] == 3000000000 - 2**32
+    assert main([*base, "--format", "ardupilot", "--tc-enable",
+                 "-o", str(tmp_path / "a.parm")]) == 2
+    assert "only to px4" in capsys.readouterr().err
+    v = tmp_path / "v.txt"
+    assert main([*base, "--format", "vectornav", "--frame-rotation=0,-1,0,1,0,0,0,0,1",
+                 "-o", str(v)]) == 0
+    capsys.readouterr()
+    _, C, _ = vn_load(v.read_text())
+    cal = make_cal(71, valid=(-20.0, 70.0))
+    M, S, _ = model.unpack(cal.values_at(25.0))
+    C_fit = -K_NOMINAL * model.k_from_ms(M, S)
+    np.testing.assert_allclose(C, ROT.T @ C_fit @ ROT, rtol=1e-6, atol=1e-7)
