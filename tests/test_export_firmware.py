@@ -467,3 +467,25 @@ def test_cli_device_id_tc_enable_and_frame_rotation(tmp_path, capsys):
     M, S, _ = model.unpack(cal.values_at(25.0))
     C_fit = -K_NOMINAL * model.k_from_ms(M, S)
     np.testing.assert_allclose(C, ROT.T @ C_fit @ ROT, rtol=1e-6, atol=1e-7)
+
+
+def test_px4_republish_band_matches_a_slow_ramp(tmp_path):
+    """The ±1 °C held band of the loss is what a slow ramp through PX4 actually produces.
+
+    A bias-only unit: everything else goes over exactly, so the loss is the band alone.
+    """
+    cal = make_cal(27, misalignment=False, scale_tempco=False, valid=(-20.0, 70.0))
+    _, text, res = export_text(tmp_path, cal, "px4", nominal_scale=K_NOMINAL, device_id=DEV,
+                               tc_enable=True)
+    p = qgc_load(text)
+    ramp = np.arange(-20.0, 70.0 + 1e-9, 0.01)
+    dirs = np.vstack([res.loss.direction, sphere_directions(40)])
+    worst = 0.0
+    for d in dirs:
+        for temps in (ramp, ramp[::-1]):  # warming up, then cooling down
+            a = np.tile(9.80665 * d, (len(temps), 1))
+            x = (model.inverse(a, cal.terms, temps, cal.b_d) - cal.b_d) / K_NOMINAL
+            out = px4.apply_accel(x, temps, p, device_id=DEV)  # the republish rule, in order
+            worst = max(worst, float(np.max(np.linalg.norm(out - a, axis=1))) / MG)
+    assert res.loss.worst_mg > 0.05  # ≈ the bias change over 1 °C at the ends of the range
+    assert 0.98 * res.loss.worst_mg <= worst <= 1.01 * res.loss.worst_mg

@@ -228,3 +228,11 @@ def test_vectornav_register_26_after_the_compensation():
     assert np.max(np.abs(naive - (y - b_fit) @ C_fit.T)) > 0.1
     np.testing.assert_allclose(vectornav.undo(out, C, B, R), x, atol=1e-5)
     assert vectornav.REGISTERS == {"accelerometer": 25, "gyroscope": 84, "magnetometer": 23}
+
+
+def test_px4_instance_names_the_device_by_its_slot():
+    p = {**_acc([0.2, -0.1, 0.3], [1.02, 0.99, 1.01], slot=1), **_tc()}
+    a = px4.apply_accel(X, 30.0, p, instance=1)
+    np.testing.assert_array_equal(a, px4.apply_accel(X, 30.0, p, device_id=DEV))
+    with pytest.raises(ValueError, match="device_id"):
+        px4.apply_accel(X, 30.0, p)

@@ -343,9 +343,24 @@ def _rows(x: ArrayLike) -> NDArray[np.float64]:
 
 
 # ------------------------------------------------------------------ apply / undo
+def _device(params: Mapping[str, float], sensor: Sensor, device_id: int | None,
+            instance: int | None) -> int:
+    """The device the model is applied to: ``device_id``, else the one slot ``instance`` names.
+
+    PX4 matches calibrations by device id alone; ``instance`` is a shorthand
+    for "the device whose id ``CAL_<sensor>{instance}_ID`` holds".
+    """
+    if device_id is not None:
+        return int(device_id) % 2**32
+    if instance is None:
+        raise ValueError("give device_id (or instance, the CAL slot whose id to use)")
+    return device_id_unsigned(_i(params, f"CAL_{sensor}{int(instance)}_ID"))
+
+
 def apply_accel(
     driver_out: ArrayLike, temperature_c: ArrayLike, params: Mapping[str, float], *,
-    device_id: int, boot_state: BootState | None = None, republish: bool = True,
+    device_id: int | None = None, instance: int | None = None,
+    boot_state: BootState | None = None, republish: bool = True,
 ) -> NDArray[np.float64]:
     """PX4's corrected acceleration (N, 3), m/s², before the rotation ``R``.
 
@@ -357,8 +372,11 @@ def apply_accel(
         The sensor temperature of each sample, in time order.
     params : mapping
         The vehicle's parameters (missing ones at PX4's defaults).
-    device_id : int
+    device_id : int, optional
         The sensor's device id (uint32 or signed form).
+    instance : int, optional
+        Instead of ``device_id``: the ``CAL_ACCn`` slot whose ``CAL_ACCn_ID``
+        names the device (PX4 itself matches by id only).
     boot_state : BootState, optional
         Default: a reboot after loading.
     republish : bool
@@ -366,43 +384,46 @@ def apply_accel(
         the offsets at each sample's own temperature.
     """
     x = _rows(driver_out)
-    st = sensor_state(params, "ACC", device_id, boot_state)
+    st = sensor_state(params, "ACC", _device(params, "ACC", device_id, instance), boot_state)
     return (x - _thermal(st, temperature_c, len(x), republish) - st.offset) * np.diag(st.scale)
 
 
 def undo_accel(
     corrected: ArrayLike, temperature_c: ArrayLike, params: Mapping[str, float], *,
-    device_id: int, boot_state: BootState | None = None, republish: bool = True,
+    device_id: int | None = None, instance: int | None = None,
+    boot_state: BootState | None = None, republish: bool = True,
 ) -> NDArray[np.float64]:
     """The driver output (N, 3) that :func:`apply_accel` turns into ``corrected``."""
     a = _rows(corrected)
-    st = sensor_state(params, "ACC", device_id, boot_state)
+    st = sensor_state(params, "ACC", _device(params, "ACC", device_id, instance), boot_state)
     return a / np.diag(st.scale) + st.offset + _thermal(st, temperature_c, len(a), republish)
 
 
 def apply_gyro(
     driver_out: ArrayLike, temperature_c: ArrayLike, params: Mapping[str, float], *,
-    device_id: int, boot_state: BootState | None = None, republish: bool = True,
+    device_id: int | None = None, instance: int | None = None,
+    boot_state: BootState | None = None, republish: bool = True,
 ) -> NDArray[np.float64]:
     """PX4's corrected rate (N, 3), rad/s: ``x − o_T − CAL_GYROn_*OFF`` (no scale)."""
     x = _rows(driver_out)
-    st = sensor_state(params, "GYRO", device_id, boot_state)
+    st = sensor_state(params, "GYRO", _device(params, "GYRO", device_id, instance), boot_state)
     return x - _thermal(st, temperature_c, len(x), republish) - st.offset
 
 
 def undo_gyro(
     corrected: ArrayLike, temperature_c: ArrayLike, params: Mapping[str, float], *,
-    device_id: int, boot_state: BootState | None = None, republish: bool = True,
+    device_id: int | None = None, instance: int | None = None,
+    boot_state: BootState | None = None, republish: bool = True,
 ) -> NDArray[np.float64]:
     """The driver output (N, 3) that :func:`apply_gyro` turns into ``corrected``."""
     w = _rows(corrected)
-    st = sensor_state(params, "GYRO", device_id, boot_state)
+    st = sensor_state(params, "GYRO", _device(params, "GYRO", device_id, instance), boot_state)
     return w + st.offset + _thermal(st, temperature_c, len(w), republish)
 
 
 def apply_mag(
-    driver_out: ArrayLike, params: Mapping[str, float], *, device_id: int,
-    boot_state: BootState | None = None, power: float = 0.0,
+    driver_out: ArrayLike, params: Mapping[str, float], *, device_id: int | None = None,
+    instance: int | None = None, boot_state: BootState | None = None, power: float = 0.0,
 ) -> NDArray[np.float64]:
     """PX4's corrected field (N, 3), gauss: ``S·(x + power·COMP − OFF)``.
 
@@ -410,17 +431,17 @@ def apply_mag(
     the bench). PX4's magnetometer has no ``TC_`` thermal block in this model.
     """
     x = _rows(driver_out)
-    st = sensor_state(params, "MAG", device_id, boot_state)
+    st = sensor_state(params, "MAG", _device(params, "MAG", device_id, instance), boot_state)
     comp = _vec(params, f"CAL_MAG{st.slot}_{{a}}COMP") if st.slot is not None else np.zeros(3)
     return (x + power * comp - st.offset) @ st.scale.T
 
 
 def undo_mag(
-    corrected: ArrayLike, params: Mapping[str, float], *, device_id: int,
-    boot_state: BootState | None = None, power: float = 0.0,
+    corrected: ArrayLike, params: Mapping[str, float], *, device_id: int | None = None,
+    instance: int | None = None, boot_state: BootState | None = None, power: float = 0.0,
 ) -> NDArray[np.float64]:
     """The driver output (N, 3) that :func:`apply_mag` turns into ``corrected``."""
     m = _rows(corrected)
-    st = sensor_state(params, "MAG", device_id, boot_state)
+    st = sensor_state(params, "MAG", _device(params, "MAG", device_id, instance), boot_state)
     comp = _vec(params, f"CAL_MAG{st.slot}_{{a}}COMP") if st.slot is not None else np.zeros(3)
     return np.linalg.solve(st.scale, m.T).T + st.offset - power * comp
