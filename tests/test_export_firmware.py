@@ -294,6 +294,9 @@ def test_px4_device_id_checked_and_from_the_fit(tmp_path):
     assert not any("CAL_ACC0_ID not written" in n for n in res.notes)
     assert qgc_load(text)["CAL_ACC0_ID"] == 3000000000 - 2**32
     assert "from fit.device_id" in text
+    hexed = dataclasses.replace(cal, fit={"device_id": "0x2600A"})  # as PX4 prints it
+    _, text, _ = export_text(tmp_path, hexed, "px4", nominal_scale=K_NOMINAL)
+    assert qgc_load(text)["CAL_ACC0_ID"] == 0x2600A
     with pytest.raises(CalibfitError, match=r"fit\.device_id"):
         export_calibration(dataclasses.replace(cal, fit={"device_id": 0}), "px4",
                            tmp_path / "y.params", ExportOptions(nominal_scale=K_NOMINAL))
@@ -363,11 +366,14 @@ def test_ardupilot_accel_tmax_above_80_is_kept(tmp_path):
     assert worst < 1e-3
 
 
-@pytest.mark.parametrize("n", [1, 3])
-def test_ardupilot_accel_typical_unit(tmp_path, n):
+@pytest.mark.parametrize(("n", "declared"), [(1, None), (3, None), (2, (-20.0, 60.0))])
+def test_ardupilot_accel_typical_unit(tmp_path, n, declared):
     cal = make_cal(52)
-    path, text, _ = export_text(tmp_path, cal, "ardupilot", nominal_scale=K_NOMINAL, instance=n)
+    path, text, _ = export_text(tmp_path, cal, "ardupilot", nominal_scale=K_NOMINAL, instance=n,
+                                temperature_range_c=declared)
     p = mavparm_load(path)
+    if declared:  # a narrower range: ArduPilot holds the correction at TMIN/TMAX beyond it
+        assert (p[f"INS_TCAL{n}_TMIN"], p[f"INS_TCAL{n}_TMAX"]) == declared
     worst = brute(cal, K_NOMINAL, lambda x, t: [ap.apply_accel(x, t, p, instance=n)],
                   9.80665, "mg")
     assert_equal_to_printed(text, worst, "mg")

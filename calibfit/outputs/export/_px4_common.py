@@ -42,7 +42,10 @@ def device_id(cal: Calibration, opts: c.ExportOptions) -> DeviceId | None:
     if raw is None:
         return None
     try:
-        value = int(raw) if not isinstance(raw, float) or raw.is_integer() else None
+        if isinstance(raw, str):
+            value = int(raw.strip(), 0)  # decimal, or 0x… as PX4 prints ids in hex
+        else:
+            value = int(raw) if not isinstance(raw, float) or raw.is_integer() else None
     except (TypeError, ValueError):
         value = None
     if value is None or isinstance(raw, bool):
