@@ -22,8 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export",
         help=HELP,
-        description=HELP + ". Lossy formats print on stderr "
-        "the worst difference from the calibfit model, in mg, and the dropped terms.",
+        description=HELP + ". Lossy formats print on stderr the worst difference "
+        "between the target firmware's own code path on the written file and the calibfit "
+        "model (mg, deg/s or uT by sensor_type), and the dropped terms.",
     )
     p.add_argument("coeffs", metavar="COEFFS.json", help="contract coefficient file")
     p.add_argument(

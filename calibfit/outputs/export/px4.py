@@ -45,6 +45,7 @@ OPTIONS = frozenset(
 LOSSY = True
 DRIVER_UNITS = True
 
+
 def _module(cal: Calibration) -> ModuleType:
     sensor = c.sensor_of(cal)
     if sensor == "magnetometer":
