@@ -17,12 +17,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from calibfit.core.errors import CalibfitError
-from calibfit.io.atomic import atomic_write_text
+from calibfit.io.atomic import atomic_write_bytes, atomic_write_text
 from calibfit.io.coefficients import read_coefficients, write_coefficients
 from calibfit.io.outputs import plan_outputs
 from calibfit.outputs.export import ExportResult, export_calibration, export_reads, format_module
 from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
 from data_synth.csv_out import recording_csv
+from data_synth.flightlog_out import LOG_SUFFIX_FORMATS, log_bytes
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.core.calibration import Calibration
@@ -120,7 +121,11 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
         A name of ``data_synth.SCENARIOS``.
     output : path
         ``OUT.h5``; with ``csv``, ``OUT.csv`` for one recording and
-        ``OUT.<name>.csv`` for each of several. The truth goes to ``OUT.truth.json``.
+        ``OUT.<name>.csv`` for each of several. A suffix ``.ulg`` (PX4 ULog),
+        ``.bin`` or ``.log`` (ArduPilot DataFlash, binary or text) writes a
+        flight log per recording (``OUT.<name>.ulg`` for several; the
+        scenario needs ``raw_units = "m/s^2"``, the driver's output; see
+        :mod:`data_synth.flightlog_out`). The truth goes to ``OUT.truth.json``.
     seed, unit_seed : int
         Procedure and noise seed; unit seed (default: ``seed``).
     options : mapping, optional
@@ -150,7 +155,17 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
         scen = make_scenario(scenario, seed=seed, unit_seed=unit_seed, **dict(options or {}))
     except ValueError as exc:
         raise CalibfitError(str(exc), field="--scenario options") from None
-    if csv:
+    if out.suffix.lower() in LOG_SUFFIX_FORMATS:
+        paths = [out] if len(scen.recordings) == 1 else [
+            out.with_name(f"{out.with_suffix('').name}.{r.name}{out.suffix}")
+            for r in scen.recordings]
+        plan = plan_outputs(outputs=[*(("-o (as a flight log)", p) for p in paths), truth_file])
+        with plan.commit():
+            for rec, path in zip(scen.recordings, paths, strict=True):
+                atomic_write_bytes(path, log_bytes(path.suffix, rec))
+            truth = truth_path(out)
+            write_coefficients(scen.truth, truth)
+    elif csv:
         paths = [out.with_suffix(".csv")] if len(scen.recordings) == 1 else [
             out.with_name(f"{out.with_suffix('').name}.{r.name}.csv") for r in scen.recordings]
         plan = plan_outputs(outputs=[*(("-o (as CSV)", p) for p in paths), truth_file])

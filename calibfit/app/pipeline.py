@@ -27,6 +27,7 @@ from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, ExtrapolationWarning, recorded_warnings, reissue
 from calibfit.core.options import FitOptions, as_record
+from calibfit.core.options.reading import LogOptions
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.calibrate import calibration_from_tumble
 from calibfit.fit.calibrate import fit_windows as _fit_windows
@@ -291,8 +292,9 @@ def fit_files(
         prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
         return {**prov, "reader": "streaming"} if stream else prov
 
-    sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples)
-    return _fit_sources(sources, options or FitOptions(), provenance,
+    opts = options or FitOptions()
+    sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples, log=opts.log)
+    return _fit_sources(sources, opts, provenance,
                         buffer_samples=buffer_samples)
 
 
@@ -303,6 +305,7 @@ def apply_file(
     *,
     streaming: bool | None = None,
     chunk_samples: int | None = None,
+    log: LogOptions | None = None,
 ) -> None:
     """Write calibrated ``accel`` for every recording of ``input_path``.
 
@@ -321,6 +324,8 @@ def apply_file(
         more than :data:`calibfit.io.readers.STREAM_THRESHOLD` samples.
     chunk_samples : int, optional
         Samples per chunk when streaming (default :data:`APPLY_CHUNK_SAMPLES`).
+    log : LogOptions, optional
+        How a flight log is read (:func:`calibfit.io.readers.open_sources`).
     """
     cal = read_coefficients(coeffs)
     stream = should_stream([input_path], streaming)
@@ -330,7 +335,7 @@ def apply_file(
         fh.attrs["calibfit_coefficients_sha256"] = file_sha256(coeffs)
         root = fh.create_group("recordings")
         sources = open_sources([input_path], streaming=stream,
-                               chunk_samples=chunk_samples or APPLY_CHUNK_SAMPLES)
+                               chunk_samples=chunk_samples or APPLY_CHUNK_SAMPLES, log=log)
         for src in sources:
             try:
                 check_units(cal, src.header)  # other raw units: refused; other unit or B_D: warned

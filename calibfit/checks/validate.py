@@ -55,6 +55,7 @@ from calibfit.core.options import AcceptanceLimits
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.sweep import tumble_score
 from calibfit.io.chunks import MemorySource, RecordingSource, drain
+from calibfit.core.options.reading import LogOptions
 from calibfit.io.readers import open_sources, should_stream
 from calibfit.windows.collect import source_windows
 from calibfit.windows.static import StaticWindow, WindowOptions
@@ -306,6 +307,7 @@ def validate_files(
     limits: AcceptanceLimits | None = None,
     coeffs_file: object = None,
     temperature_tolerance_c: float = 2.0,
+    log: LogOptions | None = None,
 ) -> ValidationResult:
     """:func:`validate_sources` of recording files, read whole or chunk by chunk.
 
@@ -320,13 +322,15 @@ def validate_files(
         See :func:`calibfit.app.pipeline.fit_files`.
     window_options, limits, coeffs_file, temperature_tolerance_c
         As for :func:`validate_sources`.
+    log : LogOptions, optional
+        How flight logs are read (:func:`calibfit.io.readers.open_sources`).
 
     Returns
     -------
     ValidationResult
     """
     sources = open_sources(inputs, streaming=should_stream(inputs, streaming),
-                           chunk_samples=chunk_samples)
+                           chunk_samples=chunk_samples, log=log)
     return validate_sources(cal, sources, window_options=window_options, limits=limits,
                             coeffs_file=coeffs_file,
                             temperature_tolerance_c=temperature_tolerance_c,

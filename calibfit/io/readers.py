@@ -16,26 +16,35 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
 from calibfit.core.errors import CalibfitError, RecordingError
+from calibfit.core.options.reading import LogOptions
 from calibfit.core.recording import Recording
 from calibfit.io.chunks import Hdf5Source, MemorySource, RecordingSource
 from calibfit.io.csv import read_csv
+from calibfit.io.dataflash import DATAFLASH_MAGIC, is_dataflash_text, read_dataflash
+from calibfit.io.flightlog import FlightLog, log_recording
 from calibfit.io.hdf5 import group_of, iter_hdf5, open_file, recording_names
 from calibfit.io.hdf5_guard import member
 from calibfit.io.input_files import check_input_file
+from calibfit.io.ulog import ULOG_MAGIC, read_ulog
 
 __all__ = [
     "CSV_SUFFIXES",
     "HDF5_SUFFIXES",
+    "LOG_SUFFIXES",
     "STREAM_THRESHOLD",
     "file_sha256",
     "is_hdf5",
+    "is_flight_log",
     "open_sources",
+    "read_flight_log",
     "read_recordings",
     "should_stream",
 ]
 
 HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf", ".he5")
 CSV_SUFFIXES = (".csv", ".txt", ".tsv")
+#: Flight-controller logs: PX4 ULog, ArduPilot DataFlash binary and text.
+LOG_SUFFIXES = (".ulg", ".bin", ".log")
 #: Recordings with more samples than this are read chunk by chunk unless told otherwise.
 STREAM_THRESHOLD = 4_000_000
 
@@ -55,6 +64,51 @@ def is_hdf5(path: Path) -> bool:
 
 def _is_csv(path: Path) -> bool:
     return path.suffix.lower() in CSV_SUFFIXES and not is_hdf5(path)
+
+
+def is_flight_log(path: str | os.PathLike[str]) -> bool:
+    """True for a PX4 ULog or ArduPilot DataFlash log: by its first bytes, else its suffix.
+
+    A file that starts with the ULog or binary DataFlash header is a log
+    whatever its name; otherwise a suffix in :data:`LOG_SUFFIXES` is (and is
+    refused by its reader when it is not one).
+    """
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(len(ULOG_MAGIC))
+    except OSError:
+        return False
+    if head.startswith(ULOG_MAGIC) or head.startswith(DATAFLASH_MAGIC):
+        return True
+    return p.suffix.lower() in LOG_SUFFIXES and not is_hdf5(p)
+
+
+def read_flight_log(path: str | os.PathLike[str]) -> FlightLog:
+    """Read a flight log, ULog or DataFlash by its first bytes (``.ulg``: ULog).
+
+    Parameters
+    ----------
+    path : path
+
+    Returns
+    -------
+    FlightLog
+
+    Raises
+    ------
+    RecordingError
+        Not a readable log of either kind.
+    """
+    p = Path(path)
+    check_input_file(p)
+    with open(p, "rb") as fh:
+        head = fh.read(len(ULOG_MAGIC))
+    if head.startswith(ULOG_MAGIC) or p.suffix.lower() == ".ulg":
+        return read_ulog(p)
+    if head.startswith(DATAFLASH_MAGIC) or is_dataflash_text(p):
+        return read_dataflash(p)
+    raise RecordingError("is neither a PX4 ULog nor an ArduPilot DataFlash log", file=p)
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -119,8 +173,8 @@ def _hdf5_sources(path: Path, streaming: bool, chunk_samples: int | None
 
 
 def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], *,
-                 streaming: bool = False, chunk_samples: int | None = None
-                 ) -> Iterator[RecordingSource]:
+                 streaming: bool = False, chunk_samples: int | None = None,
+                 log: LogOptions | None = None) -> Iterator[RecordingSource]:
     """The recordings of one or more files, one at a time, in order.
 
     Parameters
@@ -132,6 +186,9 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
         instead of whole; CSV files are always read whole.
     chunk_samples : int, optional
         Samples per chunk when streaming.
+    log : LogOptions, optional
+        How flight logs (:func:`is_flight_log`) are read: one recording each,
+        the accelerometer stream chosen (:func:`calibfit.io.flightlog.log_recording`).
 
     Yields
     ------
@@ -154,6 +211,8 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
         check_input_file(path)
         if _is_csv(path):
             sources: Iterable[RecordingSource] = [MemorySource(r) for r in read_csv(path)]
+        elif is_flight_log(path):
+            sources = [MemorySource(log_recording(read_flight_log(path), log))]
         else:
             sources = _hdf5_sources(path, streaming, chunk_samples)
         names = []
@@ -168,10 +227,9 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
             seen[key] = str(path)
 
 
-def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]]) -> tuple[
-    Recording, ...
-]:
-    """Read all recordings of one or more files (HDF5 or CSV, by suffix).
+def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], *,
+                    log: LogOptions | None = None) -> tuple[Recording, ...]:
+    """Read all recordings of one or more files (HDF5, CSV or flight logs).
 
     Parameters
     ----------
@@ -179,7 +237,10 @@ def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[s
         One path or several. A file that starts with the HDF5 signature is
         read as HDF5 whatever its name; otherwise a suffix in
         :data:`CSV_SUFFIXES` is read as CSV (:func:`calibfit.io.csv.read_csv`,
-        dialect detected) and anything else as HDF5.
+        dialect detected), a flight log (:func:`is_flight_log`) as one
+        recording of its chosen accelerometer stream, and anything else as HDF5.
+    log : LogOptions, optional
+        How flight logs are read.
 
     Returns
     -------
@@ -192,4 +253,5 @@ def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[s
         A file is unreadable or breaks the contract; two recordings of
         different files share a name and a sensor (ambiguous).
     """
-    return tuple(s.recording for s in open_sources(paths) if isinstance(s, MemorySource))
+    return tuple(s.recording for s in open_sources(paths, log=log)
+                 if isinstance(s, MemorySource))

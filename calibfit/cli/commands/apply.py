@@ -14,17 +14,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``apply`` sub-parser."""
     p = sub.add_parser("apply", help=HELP, description=HELP + ".")
     p.add_argument("coeffs", metavar="COEFFS.json", help="contract coefficient file")
-    p.add_argument("input", metavar="INPUT", help="recording file (HDF5 or CSV)")
+    from calibfit.cli.options import add_options  # reason: fast --help
+    from calibfit.core.options import LogOptions  # reason: fast --help
+
+    p.add_argument("input", metavar="INPUT",
+                   help="recording file (HDF5, CSV, PX4 ULog, ArduPilot DataFlash)")
     add_output(p, "output HDF5: /recordings/<name>/accel [N,3] in m/s², with time and temperature")
+    add_options(p, LogOptions)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Apply the calibration; see :func:`calibfit.app.pipeline.apply_file`."""
     from calibfit.app.pipeline import apply_file  # reason: fast --help
+    from calibfit.cli.options import options_from_args  # reason: fast --help
+    from calibfit.core.options import LogOptions  # reason: fast --help
 
     plan = plan_outputs(inputs=[("COEFFS.json", args.coeffs), ("INPUT", args.input)],
                         outputs=[("-o", args.output)])
     with plan.commit():
-        apply_file(args.coeffs, args.input, args.output)
+        apply_file(args.coeffs, args.input, args.output,
+                   log=options_from_args(LogOptions, args))
     return 0

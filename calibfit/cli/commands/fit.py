@@ -25,11 +25,12 @@ from calibfit.io.outputs import plan_outputs
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.core.options import FitOptions, HoldoutSpec
 
-HELP = "fit calibration coefficients from tumble recordings (HDF5 or CSV)"
+HELP = "fit calibration coefficients from tumble recordings (HDF5, CSV, PX4 or ArduPilot logs)"
 #: Options listed first in ``--help`` (the others of the main group follow in field order).
 MAIN_OPTIONS = ("mcmc", "seed", "tumble.orientation", "windows.detect", "windows.trim_s",
                 "windows.min_duration_s", "tumble.drop_outliers", "tumble.bias_drift")
 THERMAL_GROUP = "thermal fit (see docs/thermal.md)"
+LOG_GROUP = "flight logs: .ulg, .bin, .log (see docs/flight-logs.md)"
 HOLDOUT_GROUP = ("held-out check", "keep some static windows out of the fit and validate on "
                  "them (reported in the coefficient file's fit.holdout)")
 
@@ -61,11 +62,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from calibfit.cli.options import add_options  # reason: fast --help
     from calibfit.core.options import FitOptions  # reason: fast --help
 
-    p.add_argument("inputs", nargs="+", metavar="INPUT", help="recording files (HDF5 or CSV)")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="recording files (HDF5, CSV, PX4 ULog, ArduPilot DataFlash)")
     add_output(p, "output coefficient file (contract JSON), written atomically")
-    add_options(p, FitOptions, first=MAIN_OPTIONS, exclude=("thermal.", "holdout."))
+    add_options(p, FitOptions, first=MAIN_OPTIONS, exclude=("thermal.", "holdout.", "log."))
     p.add_argument("--quiet", action="store_true",
                    help="no summary line and no progress bars (warnings still go to stderr)")
+    add_options(p.add_argument_group(LOG_GROUP), FitOptions, under="log.")
     add_options(p.add_argument_group(THERMAL_GROUP), FitOptions, under="thermal.")
     add_holdout_arguments(p)
 

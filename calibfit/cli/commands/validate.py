@@ -69,10 +69,10 @@ def run(args: argparse.Namespace) -> int:
     cal = read_coefficients(args.coeffs)
     nominal = read_coefficients(args.nominal) if args.nominal else None
     # the drift check needs the samples in memory; validation alone reads long files in chunks
-    recs = read_recordings(args.inputs) if args.attitude is not None else ()
     opts = options_from_args(ValidateOptions, args)
+    recs = read_recordings(args.inputs, log=opts.log) if args.attitude is not None else ()
     kw = {"window_options": opts.windows, "limits": opts.limits, "coeffs_file": args.coeffs,
-          "temperature_tolerance_c": opts.temperature_tolerance_c}
+          "temperature_tolerance_c": opts.temperature_tolerance_c, "log": opts.log}
     result = (validate_recordings(cal, recs, **kw) if args.attitude is not None
               else validate_files(cal, args.inputs, **kw))
     drifts = {}

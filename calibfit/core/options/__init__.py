@@ -6,6 +6,8 @@
   ``mcmc`` and ``seed`` (``[mcmc]``);
 - :class:`ValidateOptions` (``calibfit validate``) holds :class:`WindowOptions`
   and :class:`AcceptanceLimits` (``[acceptance]``);
+- :class:`LogOptions` (flight logs: instance, topic, the vehicle's calibration;
+  held by ``FitOptions`` and ``ValidateOptions``, recipe ``[log]``);
 - :class:`ExportOptions` (``calibfit export``, ``[[outputs.exports]]``);
 - :class:`MCMCOptions`: the sampler (library only).
 
@@ -27,6 +29,7 @@ _EXPORTS = {
                      "HoldoutSpec", "MCMCOptions", "ThermalOptions", "TumbleOptions",
                      "WindowOptions"), "fitting"),
     **dict.fromkeys(("Leaf", "Opt", "argv_of", "as_record", "build", "leaves"), "table"),
+    **dict.fromkeys(("LOG_CALIBRATIONS", "LOG_TOPICS", "LogOptions"), "reading"),
     "OptionValueError": "values",
 }
 

@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass, field
 
 from calibfit.core.options.fitting import WindowOptions
+from calibfit.core.options.reading import LogOptions
 from calibfit.core.options.table import Number, opt
 from calibfit.core.options.values import non_negative
 
@@ -83,12 +84,15 @@ class ValidateOptions:
     ----------
     windows : WindowOptions
         Static windows, found exactly as ``fit`` finds them.
+    log : LogOptions
+        How flight logs are read (instance, topic, the vehicle's calibration).
     limits : AcceptanceLimits
     temperature_tolerance_c : float
         Windows within this many °C form one plateau in the per-temperature rows.
     """
 
     windows: WindowOptions = field(default_factory=WindowOptions)
+    log: LogOptions = field(default_factory=LogOptions)
     limits: AcceptanceLimits = field(default_factory=AcceptanceLimits)
     temperature_tolerance_c: float = field(default=2.0, metadata=opt(
         conv=Number(parse=non_negative), flag="--temperature-tolerance",

@@ -26,6 +26,7 @@ from calibfit.core.options.table import (
     nested,
     opt,
 )
+from calibfit.core.options.reading import LogOptions
 from calibfit.core.options.values import non_negative, positive, whole_at_least
 
 __all__ = [
@@ -356,6 +357,8 @@ class FitOptions:
     ----------
     windows : WindowOptions
         Static-window detection and statistics.
+    log : LogOptions
+        How flight logs are read (instance, topic, the vehicle's calibration).
     tumble : TumbleOptions
         Orientation, outlier handling, covariance scaling.
     thermal : ThermalOptions
@@ -379,6 +382,7 @@ class FitOptions:
     """
 
     windows: WindowOptions = field(default_factory=WindowOptions)
+    log: LogOptions = field(default_factory=LogOptions)
     tumble: TumbleOptions = field(default_factory=TumbleOptions)
     thermal: ThermalOptions = field(default_factory=ThermalOptions)
     mcmc: bool = field(default=True, metadata=opt(
