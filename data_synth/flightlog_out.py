@@ -37,6 +37,8 @@ __all__ = ["LOG_SUFFIX_FORMATS", "dataflash_bytes", "log_bytes", "site_for_gravi
 #: Output suffix → log format written by :func:`calibfit.app.jobs.synthesize`.
 LOG_SUFFIX_FORMATS = {".ulg": "ulog", ".bin": "dataflash", ".log": "dataflash-text"}
 _BOOT_US = 10_000_000  # the log starts 10 s after boot, like a real one
+#: PX4 parameters of type INT32 (the rest are FLOAT).
+_INT_SUFFIXES = ("_ID", "_ENABLE", "_PRIO", "_ROT", "_PRIME")
 
 
 def site_for_gravity(g: float) -> tuple[float, float]:
@@ -120,7 +122,7 @@ def _data(msg_id: int, fields: list[tuple[str, str, str]], columns: Mapping[str,
 
 
 def ulog_bytes(rec: Recording, *, device_id: int = 2490378,
-               params: Mapping[str, float] | None = None, combined: bool = False) -> bytes:
+               params: Mapping[str, float] | None = None, combined: bool = True) -> bytes:
     """The ULog file of ``rec`` as PX4 would log it.
 
     Parameters
@@ -157,7 +159,9 @@ def ulog_bytes(rec: Recording, *, device_id: int = 2490378,
                        ("sensor_id", rec.sensor_id)):
         out.append(_msg(b"I", _key_value(f"char[{len(value.encode())}]", key, value.encode())))
     for name, value in p.items():
-        if isinstance(value, int) and not isinstance(value, bool):
+        if name.endswith(_INT_SUFFIXES) or (isinstance(value, int) and not isinstance(value, bool)):
+            v = int(value) & 0xFFFFFFFF  # PX4 stores ids ≥ 2³¹ as negative int32
+            value = v - 2**32 if v >= 2**31 else v
             out.append(_msg(b"P", _key_value("int32_t", name, struct.pack("<i", value))))
         else:
             out.append(_msg(b"P", _key_value("float", name, struct.pack("<f", float(value)))))

@@ -23,6 +23,7 @@ from calibfit.io.outputs import plan_outputs
 from calibfit.outputs.export import ExportResult, export_calibration, export_reads, format_module
 from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
 from data_synth.csv_out import recording_csv
+from calibfit.app.flightlogs import read_param_file
 from data_synth.flightlog_out import LOG_SUFFIX_FORMATS, log_bytes
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -112,7 +113,8 @@ class Synthesized:
 
 def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
                unit_seed: int | None = None, options: Mapping[str, object] | None = None,
-               csv: bool = False, truth_datasets: bool = False) -> Synthesized:
+               csv: bool = False, truth_datasets: bool = False,
+               vehicle_params: str | os.PathLike[str] | None = None) -> Synthesized:
     """Simulate a :mod:`data_synth` scenario and write its recordings and truth, each atomically.
 
     Parameters
@@ -134,6 +136,10 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
         Write CSV (calibfit dialect) instead of HDF5.
     truth_datasets : bool
         HDF5: also write the ``specific_force`` and ``true_temperature`` datasets.
+    vehicle_params : path, optional
+        Flight logs: a ``.params``/``.parm`` file (e.g. an export) the simulated
+        vehicle has loaded: stored in the log and applied to its corrected
+        streams (``sensor_combined``, ``IMU``), as after loading a calibration.
 
     Returns
     -------
@@ -155,14 +161,18 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
         scen = make_scenario(scenario, seed=seed, unit_seed=unit_seed, **dict(options or {}))
     except ValueError as exc:
         raise CalibfitError(str(exc), field="--scenario options") from None
+    if vehicle_params is not None and out.suffix.lower() not in LOG_SUFFIX_FORMATS:
+        raise CalibfitError("--vehicle-params is for flight logs (-o OUT.ulg, .bin, .log)",
+                            field="--vehicle-params")
     if out.suffix.lower() in LOG_SUFFIX_FORMATS:
         paths = [out] if len(scen.recordings) == 1 else [
             out.with_name(f"{out.with_suffix('').name}.{r.name}{out.suffix}")
             for r in scen.recordings]
         plan = plan_outputs(outputs=[*(("-o (as a flight log)", p) for p in paths), truth_file])
+        params = read_param_file(vehicle_params) if vehicle_params is not None else None
         with plan.commit():
             for rec, path in zip(scen.recordings, paths, strict=True):
-                atomic_write_bytes(path, log_bytes(path.suffix, rec))
+                atomic_write_bytes(path, log_bytes(path.suffix, rec, params=params))
             truth = truth_path(out)
             write_coefficients(scen.truth, truth)
     elif csv:

@@ -23,6 +23,7 @@ import numpy as np
 from calibfit import __version__
 from calibfit.checks.holdout import attach_holdout, split_windows
 from calibfit.checks.validate import check_units
+from calibfit.app.flightlogs import check_poses
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, ExtrapolationWarning, recorded_warnings, reissue
@@ -49,6 +50,7 @@ __all__ = [
     "apply_file",
     "calibration_from_tumble",
     "collect_windows",
+    "device_id_of",
     "file_sha256",
     "fit_files",
     "fit_found_windows",
@@ -80,6 +82,20 @@ def _sensor_of(recs: Sequence[RecordingHeader]) -> RecordingHeader:
         if problem is not None:
             raise problem
     return recs[0]
+
+
+def device_id_of(sensors: Sequence[RecordingHeader]) -> int | None:
+    """The device id every recording names (flight logs: ``attrs["device_id"]``), else None.
+
+    None when a recording has none or two recordings disagree: the exporters
+    then take ``--device-id`` from the user (``fit.device_id`` in the
+    coefficient file, docs/flight-logs.md).
+    """
+    ids = {s.attrs.get("device_id") for s in sensors}
+    if len(ids) != 1:
+        return None
+    dev = ids.pop()
+    return None if dev is None else int(dev) & 0xFFFFFFFF
 
 
 def collect_windows(
@@ -206,6 +222,7 @@ def fit_found_windows(
             file=rec0.source,
             recording=rec0.name,
         )
+    check_poses(windows, sensors, opts)  # a flight log on the ground: refused by name
     fit_ws: tuple[StaticWindow, ...] = tuple(windows)
     held: tuple[StaticWindow, ...] = ()
     if opts.holdout is not None:
@@ -221,6 +238,7 @@ def fit_found_windows(
     if early:
         notes = [str(w.message) for w in early] + list(cal.fit.get("warnings", []))
         cal = replace(cal, fit={**cal.fit, "warnings": notes})
+    cal = replace(cal, fit={**cal.fit, "device_id": device_id_of(sensors)})
     if held:
         cal = attach_holdout(cal, held, opts.holdout, recordings=recordings,  # type: ignore[arg-type]
                              n_fit=len(fit_ws))

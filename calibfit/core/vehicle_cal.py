@@ -76,6 +76,9 @@ class VehicleCal:
         ArduPilot ``INS_ACCn_CALTEMP`` (the thermal term is relative to it).
     names : tuple of str
         The parameters that hold it (for messages and reports).
+    note : str
+        Why the calibration is the identity although parameters are stored
+        (PX4: no ``CAL_ACCn_ID`` is the device).
     """
 
     firmware: str
@@ -87,6 +90,7 @@ class VehicleCal:
     t_range: tuple[float, float]
     t_cal: float | None
     names: tuple[str, ...]
+    note: str = ""
 
     @property
     def is_identity(self) -> bool:
@@ -128,6 +132,8 @@ class VehicleCal:
 
     def describe(self) -> str:
         """One line: the parameters and their values."""
+        if self.note:
+            return self.note
         if self.is_identity:
             return f"{self.firmware} defaults (no calibration: {self.names[0]}… unset)"
         off = ", ".join(f"{v:.6g}" for v in self.offset)
@@ -169,7 +175,8 @@ def px4_cal(params: Mapping[str, float], device_id: int | None) -> VehicleCal:
     Raises
     ------
     CalibfitError
-        No calibration slot holds the device; the sensor or board is rotated.
+        The sensor or board is rotated. (No slot for the device is the
+        identity, as on the vehicle, with a ``note``.)
     """
     slots = [n for n in range(4) if f"CAL_ACC{n}_XOFF" in params]
     if device_id is None:
@@ -177,9 +184,11 @@ def px4_cal(params: Mapping[str, float], device_id: int | None) -> VehicleCal:
     else:
         found = [k for k in slots if int(params.get(f"CAL_ACC{k}_ID", -1)) & 0xFFFFFFFF
                  == device_id & 0xFFFFFFFF]
-        if not found:
-            raise CalibfitError(f"no CAL_ACCn_ID in the log's parameters is device {device_id} "
-                                "(is the sensor calibrated?)", field="CAL_ACCn_ID")
+        if not found:  # PX4 then applies no calibration to this device
+            return VehicleCal("px4", np.zeros(3), np.ones(3), np.eye(3), None, 25.0,
+                              (0.0, 100.0), None, ("CAL_ACCn_ID",),
+                              note=f"none: no CAL_ACCn_ID is device {device_id}, so PX4 "
+                              "applies no calibration to it")
         n = found[0]
     p = f"CAL_ACC{n}_"
     offset = np.array([_f(params, f"{p}{a}OFF", 0.0) for a in _AXES])

@@ -74,7 +74,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "with another --seed. See docs/synthetic-data.md.",
     )
     p.add_argument("-o", "--output", metavar="OUT.h5",
-                   help="output recording file; the truth goes to OUT.truth.json beside it")
+                   help="output recording file (.h5; .ulg PX4 ULog, .bin/.log ArduPilot "
+                   "DataFlash); the truth goes to OUT.truth.json beside it")
     p.add_argument("--list", action="store_true", help="list the scenarios and exit")
     p.add_argument("--scenario", default="rig26", metavar="NAME",
                    help="scenario name (default rig26; see --list)")
@@ -101,6 +102,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--csv", action="store_true",
                    help="write CSV (calibfit dialect) instead of HDF5: OUT.csv for one "
                    "recording, OUT.<name>.csv for each of several")
+    p.add_argument("--vehicle-params", metavar="FILE", default=None,
+                   help="flight logs (-o OUT.ulg, .bin, .log; needs --raw-units m/s^2): the "
+                   ".params/.parm file the simulated vehicle has loaded (stored in the log and "
+                   "applied to its corrected streams)")
     p.set_defaults(func=run)
 
 
@@ -144,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.output:
         raise CalibfitError("-o OUT.h5 is required (or --list)", field="--output")
     done = synthesize(args.scenario, args.output, seed=args.seed, unit_seed=args.unit_seed,
-                      options=_overrides(args), csv=args.csv, truth_datasets=args.truth_datasets)
+                      options=_overrides(args), csv=args.csv, truth_datasets=args.truth_datasets,
+                      vehicle_params=args.vehicle_params)
     print(done.summary)
     return 0

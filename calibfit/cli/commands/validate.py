@@ -28,8 +28,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     from calibfit.core.options import ValidateOptions  # reason: fast --help
 
     p = sub.add_parser("validate", help=HELP, description=HELP + ".")
-    p.add_argument("coeffs", metavar="COEFFS.json", help="contract coefficient file")
-    p.add_argument("inputs", nargs="+", metavar="INPUT", help="held-out recording files")
+    p.add_argument("coeffs", metavar="COEFFS.json",
+                   help="contract coefficient file (with --as-logged: the first INPUT)")
+    p.add_argument("inputs", nargs="*", metavar="INPUT", help="held-out recording files")
+    p.add_argument("--as-logged", action="store_true",
+                   help="flight logs: check the output as the vehicle corrects it with its "
+                   "stored parameters (no coefficient file: every argument is a log)")
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="with --as-logged: compare each log's stored parameters with this "
+                   "exported .params/.parm file (is it in effect?)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--strict", action="store_true", help="exit with status 1 when the check fails")
     p.add_argument("--windows", action="store_true", help="also list every window in the table")
@@ -63,6 +70,13 @@ def run(args: argparse.Namespace) -> int:
     from calibfit.io.coefficients import jsonable, read_coefficients  # reason: fast --help
     from calibfit.io.readers import read_recordings  # reason: fast --help
 
+    if args.as_logged:
+        return _as_logged(args)
+    if not args.inputs:
+        raise CalibfitError("needs at least one INPUT after COEFFS.json (or --as-logged LOG...)",
+                            field="INPUT")
+    if args.params is not None:
+        raise CalibfitError("--params is used with --as-logged", field="--params")
     if args.nominal is not None and args.attitude is None:
         raise CalibfitError("--nominal is used by the drift check; give --attitude too",
                             field="--nominal")
@@ -107,3 +121,50 @@ def run(args: argparse.Namespace) -> int:
             print()
             print(format_drift(d))
     return 1 if args.strict and not result.passed else 0
+
+
+def _as_logged(args: argparse.Namespace) -> int:
+    """``validate --as-logged LOG...``: the vehicle's own output against gravity."""
+    from dataclasses import replace  # reason: fast --help
+
+    from calibfit.app.flightlogs import compare_params, identity_calibration  # reason: fast --help
+    from calibfit.checks.validate import format_validation, validate_recordings  # reason: fast --help
+    from calibfit.cli.options import options_from_args  # reason: fast --help
+    from calibfit.core.options import ValidateOptions  # reason: fast --help
+    from calibfit.io.coefficients import jsonable  # reason: fast --help
+    from calibfit.io.readers import is_flight_log, read_flight_log, read_recordings  # reason: fast --help
+
+    inputs = [args.coeffs, *args.inputs]
+    for path in inputs:
+        if not is_flight_log(path):
+            raise CalibfitError("--as-logged checks flight logs (.ulg, .bin, .log); this is "
+                                "not one", file=path, field="--as-logged")
+    opts = options_from_args(ValidateOptions, args)
+    if opts.log.calibration == "undo":
+        raise CalibfitError("--as-logged checks the vehicle's output; it cannot be combined "
+                            "with --log-calibration undo", field="--log-calibration")
+    log = replace(opts.log, calibration="vehicle")
+    recs = read_recordings(inputs, log=log)
+    cal = identity_calibration(recs[0].sensor_id)
+    result = validate_recordings(cal, recs, window_options=opts.windows, limits=opts.limits,
+                                 coeffs_file="as logged",
+                                 temperature_tolerance_c=opts.temperature_tolerance_c)
+    checks = ([compare_params(args.params, read_flight_log(p).params) for p in inputs]
+              if args.params else [])
+    if args.json:
+        doc = result.to_dict()
+        doc["coefficients"] = {"path": None, "as_logged": True,
+                               "calibration": {r.name: r.attrs.get("log_calibration")
+                                               for r in recs}}
+        if checks:
+            doc["params_check"] = {str(p): c.to_dict() for p, c in zip(inputs, checks,
+                                                                      strict=True)}
+        print(json.dumps(jsonable(doc), indent=2, allow_nan=False))
+    else:
+        for r in recs:
+            print(f"{r.label}: {r.attrs.get('log_calibration')}")
+        print(format_validation(result, windows=args.windows))
+        for c in checks:
+            print(c.summary())
+    ok = result.passed and all(c.in_effect for c in checks)
+    return 1 if args.strict and not ok else 0
