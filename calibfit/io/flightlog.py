@@ -322,7 +322,13 @@ def log_recording(log: FlightLog, options: LogOptions | None = None) -> Recordin
                       f"{rate:.4g} Hz); static windows are split at gaps", LogWarning,
                       stacklevel=2)
     s = replace(s, temperature=_temperature(log, s))
-    raw, done, cal = _calibrated(log, s, opts.calibration)
+    try:
+        raw, done, cal = _calibrated(log, s, opts.calibration)
+    except RecordingError:
+        raise
+    except CalibfitError as exc:  # thermal terms without a temperature
+        raise RecordingError(exc.reason, file=log.path, recording=_name(log, s),
+                             field=exc.field) from None
     g = STANDARD_GRAVITY if log.site is None else normal_gravity(*log.site)
     attrs: dict[str, object] = {
         "log_format": log.log_format, "firmware": log.firmware, "log_topic": s.topic,

@@ -6,8 +6,10 @@ Topics read (see ``docs/flight-logs.md``):
   m/s², **before** the vehicle's ``CAL_ACC*`` calibration, with
   ``device_id`` and ``temperature``; time from ``timestamp_sample``.
 - ``sensor_combined``: the primary accelerometer **after** the vehicle's
-  calibration (offsets, scales, thermal offsets, board rotation), no
-  temperature; time ``timestamp + accelerometer_timestamp_relative``. Its
+  calibration (offsets, scales, thermal offsets, board rotation), with the
+  temperature of the same device's ``sensor_accel`` (nearest earlier sample;
+  none when that is not logged); time ``timestamp +
+  accelerometer_timestamp_relative``. Its
   device is ``sensor_selection.accel_device_id`` (else ``CAL_ACC_PRIME``,
   else ``CAL_ACC0_ID``).
 - ``sensor_gps`` / ``vehicle_gps_position`` (3-D fix): the site for ``g_local``.
@@ -19,6 +21,7 @@ counted in ``info``); logger dropouts are listed.
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +84,18 @@ def _sensor_combined(data: Any, device: int | None) -> AccelStream:
                        corrected=True)
 
 
+def _borrow_temperature(s: AccelStream, streams: list[AccelStream]) -> AccelStream:
+    """``sensor_combined`` with the temperature of its device's ``sensor_accel`` (nearest earlier)."""
+    if s.temperature is not None or s.device_id is None:
+        return s
+    src = [a for a in streams if a.topic == "sensor_accel" and a.device_id == s.device_id
+           and a.temperature is not None and a.time_us.size]
+    if not src:
+        return s
+    k = np.clip(np.searchsorted(src[0].time_us, s.time_us, side="right") - 1, 0, None)
+    return replace(s, temperature=src[0].temperature[k])
+
+
 def _site(ulog: Any) -> tuple[float, float] | None:
     for name in ("sensor_gps", "vehicle_gps_position"):
         for d in ulog.data_list:
@@ -137,6 +152,7 @@ def read_ulog(path: str | Path) -> FlightLog:
             streams.append(_sensor_accel(d))
         elif d.name == "sensor_combined" and d.data["timestamp"].size:
             streams.append(_sensor_combined(d, device))
+    streams = [_borrow_temperature(s, streams) for s in streams]
     if ulog.file_corruption:
         warnings.warn(f"{p}: the ULog file is damaged in places (pyulog skipped what it could "
                       "not read)", LogWarning, stacklevel=2)
