@@ -32,7 +32,9 @@ from calibfit.core.options import (
     REFERENCE_TEMPERATURE_C,
     ExportOptions,
     FitOptions,
+    InspectOptions,
     HoldoutSpec,
+    LogOptions,
     MCMCOptions,
     ThermalOptions,
     ValidateOptions,
@@ -57,19 +59,21 @@ from calibfit.core.options.values import positive
 
 #: The option class behind each verb's generated arguments.
 VERB_OPTIONS = {"fit": FitOptions, "validate": ValidateOptions, "export": ExportOptions,
-                "batch": FitOptions}
+                "batch": FitOptions, "inspect": InspectOptions, "apply": LogOptions}
 #: Each verb's own arguments (positional inputs, outputs, presentation), not options.
 VERB_OWN = {
     "fit": {"-h", "-o", "--quiet"},
     "validate": {"-h", "--json", "--strict", "--windows", "--attitude", "--drift-times",
-                 "--nominal"},
+                 "--nominal", "--as-logged", "--params"},
     "export": {"-h", "-o", "--format"},
+    "inspect": {"-h", "--json", "--params", "--strict"},
+    "apply": {"-h", "-o"},
     "batch": {"-h", "-o", "--quiet", "--scheduler", "--workers", "--force", "--no-report",
               "--outlier-z"},
 }
 #: Help texts batch rewords (its -o is a folder, its seed a batch seed).
 BATCH_RETITLED = {"--samples", "--no-samples", "--seed"}
-CLASSES = (FitOptions, ValidateOptions, ExportOptions, MCMCOptions)
+CLASSES = (FitOptions, ValidateOptions, ExportOptions, MCMCOptions, InspectOptions, LogOptions)
 
 
 def _spelled(cls: type) -> list[Leaf]:
@@ -111,7 +115,8 @@ def test_fit_options_are_typed() -> None:
 def test_provenance_record_keeps_its_layout() -> None:
     """``provenance.options`` as before the typed options (coefficient files unchanged)."""
     rec = as_record(FitOptions())
-    assert list(rec) == ["windows", "tumble", "thermal", "mcmc", "seed", "progress", "holdout"]
+    assert list(rec) == ["windows", "tumble", "thermal", "mcmc", "seed", "progress", "holdout",
+                         "log"]  # flight logs (issue 15): appended, the rest unchanged
     assert list(rec["thermal"]) == [
         "enabled", "grouping", "temperature_bin_c", "plateau_gap_c", "plateau_span_c", "order",
         "estimate", "extra_scatter", "bias_only", "samples", "n_walkers", "max_steps"]

@@ -46,7 +46,7 @@ MIN_ORIENTATIONS = 6
 
 def distinct_orientations(windows: Sequence[StaticWindow],
                           tolerance_deg: float = SAME_ORIENTATION_DEG) -> int:
-    """How many orientations the windows hold (mean directions more than ``tolerance_deg`` apart)."""
+    """How many orientations the windows hold (mean directions over ``tolerance_deg`` apart)."""
     seen: list[np.ndarray] = []
     cos_tol = math.cos(math.radians(tolerance_deg))
     for w in windows:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from calibfit.app.flightlogs import read_param_file
 from calibfit.core.errors import CalibfitError
 from calibfit.io.atomic import atomic_write_bytes, atomic_write_text
 from calibfit.io.coefficients import read_coefficients, write_coefficients
@@ -23,7 +24,6 @@ from calibfit.io.outputs import plan_outputs
 from calibfit.outputs.export import ExportResult, export_calibration, export_reads, format_module
 from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
 from data_synth.csv_out import recording_csv
-from calibfit.app.flightlogs import read_param_file
 from data_synth.flightlog_out import LOG_SUFFIX_FORMATS, log_bytes
 
 if TYPE_CHECKING:  # pragma: no cover

@@ -21,9 +21,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from calibfit import __version__
+from calibfit.app.flightlogs import check_poses
 from calibfit.checks.holdout import attach_holdout, split_windows
 from calibfit.checks.validate import check_units
-from calibfit.app.flightlogs import check_poses
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, ExtrapolationWarning, recorded_warnings, reissue

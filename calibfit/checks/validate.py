@@ -52,10 +52,10 @@ from calibfit.checks.results import (
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning, ExtrapolationWarning
 from calibfit.core.options import AcceptanceLimits
+from calibfit.core.options.reading import LogOptions
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.sweep import tumble_score
 from calibfit.io.chunks import MemorySource, RecordingSource, drain
-from calibfit.core.options.reading import LogOptions
 from calibfit.io.readers import open_sources, should_stream
 from calibfit.windows.collect import source_windows
 from calibfit.windows.static import StaticWindow, WindowOptions

@@ -126,7 +126,7 @@ class VehicleCal:
 
     def undo(self, a: NDArray[np.float64],
              temperature: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-        """The driver output that the firmware turned into ``a`` (the inverse of :meth:`correct`)."""
+        """The driver output the firmware turned into ``a`` (the inverse of :meth:`correct`)."""
         y = (np.asarray(a, dtype=float) @ self.rotation) / self.scale
         return y + self.offset + self._thermal_offset(temperature)
 

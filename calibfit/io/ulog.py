@@ -85,7 +85,7 @@ def _sensor_combined(data: Any, device: int | None) -> AccelStream:
 
 
 def _borrow_temperature(s: AccelStream, streams: list[AccelStream]) -> AccelStream:
-    """``sensor_combined`` with the temperature of its device's ``sensor_accel`` (nearest earlier)."""
+    """``sensor_combined`` with its device's ``sensor_accel`` temperature (nearest earlier)."""
     if s.temperature is not None or s.device_id is None:
         return s
     src = [a for a in streams if a.topic == "sensor_accel" and a.device_id == s.device_id

@@ -242,7 +242,7 @@ class _Run:
         opts = step.spec
         assert isinstance(opts, ValidateOptions)
         self.say(f"calibfit run: validate: {step.command()}")
-        self.held_recs = apply_metadata(read_recordings(self.held_files),
+        self.held_recs = apply_metadata(read_recordings(self.held_files, log=opts.log),
                                         self.recipe.section("metadata"), self.recipe.where)
         self.validation = validate_recordings(
             cal, self.held_recs, window_options=opts.windows, limits=opts.limits,
@@ -278,7 +278,9 @@ def _fit_and_check(run: _Run, fit_step: Step, limits: AcceptanceLimits | None
     md = run.recipe.section("metadata")
     run.say(f"calibfit run: fit: {fit_step.command()}"
             + (f"  (metadata overrides: {', '.join(md)})" if md else ""))
-    run.recs = apply_metadata(read_recordings(run.files), md, run.recipe.where)
+    assert isinstance(fit_step.spec, FitOptions)
+    run.recs = apply_metadata(read_recordings(run.files, log=fit_step.spec.log), md,
+                              run.recipe.where)
     cal = _fit(run.recipe, fit_step, run.recs, run.say)
     run.written.append(Path(run.coeffs))
     if cal.fit.get("samples_file"):

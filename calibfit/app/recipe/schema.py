@@ -78,7 +78,7 @@ _OWN: dict[str, dict[str, tuple[str, ...]]] = {
         "B_D": ("number", "array of 3 numbers"), "scale_sign": ("number", "array of 3 numbers"),
         "full_scale": ("number",),
     },
-    "windows": {}, "model": {}, "mcmc": {}, "holdout": {},
+    "windows": {}, "model": {}, "mcmc": {}, "holdout": {}, "log": {},
     "acceptance": {"strict": ("boolean",)},
     "outputs": {"coefficients": ("string",), "validation": ("string",), "report": ("string",),
                 "exports": ("array of tables",)},

@@ -16,13 +16,13 @@ from __future__ import annotations
 import argparse
 import json
 
-HELP = "list what a flight log (ULog, DataFlash) or recording file holds: streams, ids, still periods"
+HELP = "list what a flight log (ULog, DataFlash) or recording file holds: streams, still periods"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``inspect`` sub-parser."""
     from calibfit.cli.options import add_options  # reason: fast --help
-    from calibfit.core.options import LogOptions, WindowOptions  # reason: fast --help
+    from calibfit.core.options import InspectOptions  # reason: fast --help
 
     p = sub.add_parser("inspect", help=HELP, description=HELP + ".")
     p.add_argument("inputs", nargs="+", metavar="FILE",
@@ -34,9 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "file (exit 1 with --strict when they differ)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 1 when --params finds the calibration not in effect")
-    add_options(p, LogOptions)
-    add_options(p.add_argument_group("still periods (as fit finds them)"), WindowOptions,
-                first=("detect", "trim_s", "min_duration_s"))
+    add_options(p, InspectOptions, under="log.")
+    add_options(p.add_argument_group("still periods (as fit finds them)"), InspectOptions,
+                under="windows.", first=("windows.detect", "windows.trim_s",
+                                         "windows.min_duration_s"))
     p.set_defaults(func=run)
 
 
@@ -49,12 +50,12 @@ def run(args: argparse.Namespace) -> int:
     )
     from calibfit.cli.options import options_from_args  # reason: fast --help
     from calibfit.core.errors import CalibfitError  # reason: fast --help
-    from calibfit.core.options import LogOptions, WindowOptions  # reason: fast --help
+    from calibfit.core.options import InspectOptions  # reason: fast --help
     from calibfit.io.coefficients import jsonable  # reason: fast --help
     from calibfit.io.readers import is_flight_log, read_flight_log  # reason: fast --help
 
-    log_opts = options_from_args(LogOptions, args)
-    win_opts = options_from_args(WindowOptions, args)
+    opts = options_from_args(InspectOptions, args)
+    log_opts, win_opts = opts.log, opts.windows
     docs = []
     ok = True
     for path in args.inputs:

@@ -128,11 +128,18 @@ def _as_logged(args: argparse.Namespace) -> int:
     from dataclasses import replace  # reason: fast --help
 
     from calibfit.app.flightlogs import compare_params, identity_calibration  # reason: fast --help
-    from calibfit.checks.validate import format_validation, validate_recordings  # reason: fast --help
+    from calibfit.checks.validate import (  # reason: fast --help
+        format_validation,
+        validate_recordings,
+    )
     from calibfit.cli.options import options_from_args  # reason: fast --help
     from calibfit.core.options import ValidateOptions  # reason: fast --help
     from calibfit.io.coefficients import jsonable  # reason: fast --help
-    from calibfit.io.readers import is_flight_log, read_flight_log, read_recordings  # reason: fast --help
+    from calibfit.io.readers import (  # reason: fast --help
+        is_flight_log,
+        read_flight_log,
+        read_recordings,
+    )
 
     inputs = [args.coeffs, *args.inputs]
     for path in inputs:

@@ -6,6 +6,8 @@
   ``mcmc`` and ``seed`` (``[mcmc]``);
 - :class:`ValidateOptions` (``calibfit validate``) holds :class:`WindowOptions`
   and :class:`AcceptanceLimits` (``[acceptance]``);
+- :class:`InspectOptions` (``calibfit inspect``): :class:`WindowOptions` and
+  :class:`LogOptions`;
 - :class:`LogOptions` (flight logs: instance, topic, the vehicle's calibration;
   held by ``FitOptions`` and ``ValidateOptions``, recipe ``[log]``);
 - :class:`ExportOptions` (``calibfit export``, ``[[outputs.exports]]``);
@@ -23,7 +25,7 @@ import importlib
 #: Public name → its module. Loaded on first use (PEP 562): the command line
 #: imports :mod:`calibfit.core.options.values` alone for ``calibfit --help``.
 _EXPORTS = {
-    **dict.fromkeys(("AcceptanceLimits", "ValidateOptions"), "checking"),
+    **dict.fromkeys(("AcceptanceLimits", "InspectOptions", "ValidateOptions"), "checking"),
     **dict.fromkeys(("REFERENCE_TEMPERATURE_C", "ExportOptions"), "exporting"),
     **dict.fromkeys(("ESTIMATES", "GROUPINGS", "ORDERS", "ORIENTATIONS", "FitOptions",
                      "HoldoutSpec", "MCMCOptions", "ThermalOptions", "TumbleOptions",

@@ -13,7 +13,7 @@ from calibfit.core.options.reading import LogOptions
 from calibfit.core.options.table import Number, opt
 from calibfit.core.options.values import non_negative
 
-__all__ = ["AcceptanceLimits", "ValidateOptions"]
+__all__ = ["AcceptanceLimits", "InspectOptions", "ValidateOptions"]
 
 
 @dataclass(frozen=True)
@@ -99,3 +99,19 @@ class ValidateOptions:
         key="acceptance.temperature_tolerance_c", metavar="DEG_C",
         help="windows within this many °C form one plateau in the per-temperature rows "
         "(default {default:g})"))
+
+
+@dataclass(frozen=True)
+class InspectOptions:
+    """Everything ``calibfit inspect`` can be told.
+
+    Parameters
+    ----------
+    windows : WindowOptions
+        Still periods are found exactly as ``fit`` finds static windows.
+    log : LogOptions
+        Which stream of a flight log is read for the still periods.
+    """
+
+    windows: WindowOptions = field(default_factory=WindowOptions)
+    log: LogOptions = field(default_factory=LogOptions)

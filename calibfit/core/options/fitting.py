@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field, fields
 
 from calibfit.core.errors import CalibfitError
+from calibfit.core.options.reading import LogOptions
 from calibfit.core.options.table import (
     Choice,
     Labels,
@@ -26,7 +27,6 @@ from calibfit.core.options.table import (
     nested,
     opt,
 )
-from calibfit.core.options.reading import LogOptions
 from calibfit.core.options.values import non_negative, positive, whole_at_least
 
 __all__ = [
@@ -357,8 +357,6 @@ class FitOptions:
     ----------
     windows : WindowOptions
         Static-window detection and statistics.
-    log : LogOptions
-        How flight logs are read (instance, topic, the vehicle's calibration).
     tumble : TumbleOptions
         Orientation, outlier handling, covariance scaling.
     thermal : ThermalOptions
@@ -374,6 +372,9 @@ class FitOptions:
         (``--holdout-every``, ``--holdout-labels``, ``--holdout-temperatures``);
         the result goes to the coefficient file's ``fit.holdout``. A spec
         that holds nothing out is None.
+    log : LogOptions
+        How flight logs are read (instance, topic, the vehicle's calibration;
+        recorded last in ``provenance.options``).
 
     Raises
     ------
@@ -382,7 +383,6 @@ class FitOptions:
     """
 
     windows: WindowOptions = field(default_factory=WindowOptions)
-    log: LogOptions = field(default_factory=LogOptions)
     tumble: TumbleOptions = field(default_factory=TumbleOptions)
     thermal: ThermalOptions = field(default_factory=ThermalOptions)
     mcmc: bool = field(default=True, metadata=opt(
@@ -393,6 +393,7 @@ class FitOptions:
         help="seed of every random draw (MCMC), for reproducible output"))
     progress: bool = True
     holdout: HoldoutSpec | None = field(default=None, metadata=nested(HoldoutSpec))
+    log: LogOptions = field(default_factory=LogOptions)
 
     def __post_init__(self) -> None:
         for f in fields(self):
