@@ -139,17 +139,40 @@ AP_PARAMS = {"INS_ACCOFFS_X": 0.2, "INS_ACCOFFS_Y": -0.1, "INS_ACCOFFS_Z": 0.4,
              "INS_TCAL1_ACC3_Z": 2.0}
 
 
-@pytest.mark.parametrize("cal", [px4_cal(PX4_PARAMS, 2490378), ardupilot_cal(AP_PARAMS, 0)])
-def test_undo_inverts_correct_with_thermal_terms(cal):
+@pytest.mark.parametrize("kind", ["px4", "ardupilot"])
+def test_undo_inverts_correct_with_thermal_terms(kind):
+    cal = px4_cal(PX4_PARAMS, 2490378) if kind == "px4" else ardupilot_cal(AP_PARAMS, 0)
     rng = np.random.default_rng(3)
     x = rng.normal(0, 9.8, (200, 3))
-    t = rng.uniform(-20, 70, 200)  # inside and outside the clip range
-    assert cal.thermal is not None and not cal.is_identity
+    t = np.sort(rng.uniform(-20, 70, 200))  # a ramp, inside and outside the clip range
+    assert cal.thermal and not cal.is_identity
     np.testing.assert_allclose(cal.undo(cal.correct(x, t), t), x, rtol=0, atol=1e-12)
-    # the offset rule as documented: at TREF (PX4) / CALTEMP (ArduPilot) only o and s act
-    t0 = np.full(200, cal.t_cal if cal.t_cal is not None else cal.t_ref)
-    expect = (x - cal.offset - (cal._thermal_offset(t0) if cal.t_cal is None else 0)) * cal.scale
-    np.testing.assert_allclose(cal.correct(x, t0) @ cal.rotation, expect, atol=1e-12)
+
+
+def test_correct_is_the_documented_rule_at_the_reference_temperature():
+    """PX4 at TREF: (x − X0 − o)⊙s; ArduPilot at CALTEMP: (x − OFFS)⊙SCAL (float32 values)."""
+    x = np.random.default_rng(4).normal(0, 9.8, (50, 3))
+    f32 = lambda v: float(np.float32(v))  # noqa: E731
+    p = PX4_PARAMS
+    x0 = np.array([f32(p[f"TC_A0_X0_{j}"]) for j in range(3)])
+    o = np.array([f32(p[f"CAL_ACC0_{a}OFF"]) for a in "XYZ"])
+    s = np.array([f32(p[f"CAL_ACC0_{a}SCALE"]) for a in "XYZ"])
+    got = px4_cal(p, 2490378).correct(x, np.full(50, 25.0))
+    np.testing.assert_allclose(got, (x - x0 - o) * s, rtol=0, atol=1e-12)
+    q = AP_PARAMS
+    o = np.array([f32(q[f"INS_ACCOFFS_{a}"]) for a in "XYZ"])
+    s = np.array([f32(q[f"INS_ACCSCAL_{a}"]) for a in "XYZ"])
+    got = ardupilot_cal(q, 0).correct(x, np.full(50, 30.0))
+    np.testing.assert_allclose(got, (x - o) * s, rtol=0, atol=1e-12)
+
+
+def test_px4_small_stored_offsets_are_named_as_not_taken():
+    """PX4's 0.01 change rule at boot: a 1 mg offset is stored but not applied."""
+    small = {**PX4_PARAMS, "TC_A_ENABLE": 0, **{f"CAL_ACC0_{a}OFF": 0.004 for a in "XYZ"}}
+    cal = px4_cal(small, 2490378)
+    assert "CAL_ACC0_*OFF stored but not taken" in cal.describe()
+    x = np.ones((3, 3))
+    np.testing.assert_allclose(cal.correct(x) / np.array([1.01, 0.98, 1.003]), x, rtol=1e-6)
 
 
 def test_px4_device_without_calibration_slot_is_uncalibrated():
@@ -289,7 +312,7 @@ def test_real_sample_ulg(px4_logs):
     with pytest.warns(UserWarning) as seen:
         rec = read_recordings([px4_logs / "sample.ulg"])[0]
     text = " ".join(str(w.message) for w in seen)
-    assert "8 gap(s)" in text and "already corrected" in text and "CAL_ACC0_XOFF" in text
+    assert "8 gap(s)" in text and "already corrected" in text and "CAL_ACC0_* offsets" in text
     assert rec.sample_rate_hz == pytest.approx(250.0) and rec.raw_units == "m/s^2"
     assert rec.g_local == 9.80665 and rec.temperature is None
     assert rec.time[-1] == pytest.approx(68.9, abs=0.2)

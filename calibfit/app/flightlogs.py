@@ -93,7 +93,8 @@ def _still_periods(rec: Any, options: WindowOptions) -> list[dict[str, float]]:
     wins = collect_windows([rec], options, score=tumble_score)
     return [{"start_s": float(w.t_start), "stop_s": float(w.t_stop),
              "duration_s": float(w.t_stop - w.t_start),
-             "temperature_c": float(w.temperature_c),
+             "temperature_c": float(w.temperature_c) if math.isfinite(w.temperature_c)
+             else None,
              "mean_ms2": [float(x) for x in w.mean]} for w in wins]
 
 
@@ -212,7 +213,8 @@ def format_inspection(doc: Mapping[str, Any]) -> str:
 def _still_lines(periods: Sequence[Mapping[str, Any]]) -> list[str]:
     total = sum(p["duration_s"] for p in periods)
     out = [f"still periods: {len(periods)} ({total:.1f} s)"]
-    out += [_row(f"{p['start_s']:.2f}…{p['stop_s']:.2f} s", f"{p['temperature_c']:.1f} °C",
+    out += [_row(f"{p['start_s']:.2f}…{p['stop_s']:.2f} s",
+                 "-" if p["temperature_c"] is None else f"{p['temperature_c']:.1f} °C",
                  "mean [" + ", ".join(f"{x:.3f}" for x in p["mean_ms2"]) + "] m/s²")
             for p in periods[:40]]
     if len(periods) > 40:
