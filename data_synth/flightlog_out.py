@@ -191,6 +191,7 @@ _DF = {  # name: (type id, format, columns), ArduPilot's LogStructure layouts
             "Yaw,U"),
     "IMU": (67, "QBffffffIIfBBHH", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,"
             "AHz"),
+    "ACC": (68, "QBQfff", "TimeUS,I,SampleUS,AccX,AccY,AccZ"),
 }
 
 
@@ -200,7 +201,7 @@ def _df_formats() -> dict[str, object]:
     return {name: DFFormat(tid, name, 0, fmt, cols) for name, (tid, fmt, cols) in _DF.items()}
 
 
-def _df_rows(rec: Recording, params: Mapping[str, float], device_id: int
+def _df_rows(rec: Recording, params: Mapping[str, float], device_id: int, acc: bool
              ) -> list[tuple[str, tuple[object, ...]]]:
     t = _time_us(rec)
     temp = _temperature(rec)
@@ -216,8 +217,13 @@ def _df_rows(rec: Recording, params: Mapping[str, float], device_id: int
     rows.append(("GPS", (t0, 0, 3, 0, 0, 12, 70, round(lat * 1e7), 85000000, round(h * 100), 0.0,
                          0.0, 0.0, 0.0, 1)))
     for i in range(rec.n_samples):
-        rows.append(("IMU", (int(t[i]), 0, 0.0, 0.0, 0.0, float(a[i, 0]), float(a[i, 1]),
-                             float(a[i, 2]), 0, 0, float(np.float32(temp[i])), 1, 1, 400, 400)))
+        if acc:  # each sample, logged a little after it was taken (TimeUS > SampleUS)
+            rows.append(("ACC", (int(t[i]) + 250, 0, int(t[i]), float(a[i, 0]), float(a[i, 1]),
+                                 float(a[i, 2]))))
+        if not acc or i % 4 == 0:  # IMU at a quarter of the rate when ACC is logged
+            rows.append(("IMU", (int(t[i]), 0, 0.0, 0.0, 0.0, float(a[i, 0]), float(a[i, 1]),
+                                 float(a[i, 2]), 0, 0, float(np.float32(temp[i])), 1, 1, 400,
+                                 400)))
     return rows
 
 
@@ -229,7 +235,8 @@ def _default_params(params: Mapping[str, float] | None) -> dict[str, float]:
 
 
 def dataflash_bytes(rec: Recording, *, device_id: int = 3408162,
-                    params: Mapping[str, float] | None = None, text: bool = False) -> bytes:
+                    params: Mapping[str, float] | None = None, text: bool = False,
+                    acc: bool = False) -> bytes:
     """The DataFlash log of ``rec`` as ArduPilot would log it (``IMU`` after its calibration).
 
     Parameters
@@ -242,6 +249,9 @@ def dataflash_bytes(rec: Recording, *, device_id: int = 3408162,
         Stored calibration parameters (default ArduPilot's uncalibrated values).
     text : bool
         The text form (``.log``) instead of binary.
+    acc : bool
+        Also log every sample as ``ACC`` (``INS_RAW_LOG_OPT``), ``IMU`` then at
+        a quarter of the rate.
 
     Returns
     -------
@@ -250,7 +260,7 @@ def dataflash_bytes(rec: Recording, *, device_id: int = 3408162,
     _check(rec)
     p = _default_params(params)
     fmts = _df_formats()
-    rows = _df_rows(rec, p, device_id)
+    rows = _df_rows(rec, p, device_id, acc)
     if text:
         lines = [f"FMT, {tid}, {3 + struct.calcsize(fmts[name].msg_struct)}, {name}, {fmt}, "
                  f"{cols}" for name, (tid, fmt, cols) in _DF.items()]

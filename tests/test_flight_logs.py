@@ -119,6 +119,62 @@ def test_log_rounding_moves_the_fit_by_far_less_than_its_uncertainty(tumble, log
     assert _worst_sigma(a, b) < 1e-3
 
 
+def test_dataflash_acc_messages_with_imu_temperature(tumble, tmp_path):
+    """``ACC`` (every sample, SampleUS) is preferred to ``IMU``; T from the nearest earlier IMU."""
+    path = tmp_path / "acc.bin"
+    path.write_bytes(dataflash_bytes(tumble, acc=True))
+    log = read_flight_log(path)
+    assert {s.label for s in log.streams} == {"ACC[0]", "IMU[0]"}
+    rec = _read(path)
+    assert rec.attrs["log_topic"] == "ACC" and rec.n_samples == tumble.n_samples
+    np.testing.assert_allclose(rec.time, tumble.time, atol=1e-9)  # SampleUS, not TimeUS
+    np.testing.assert_array_equal(rec.raw, tumble.raw.astype(np.float32))
+    imu_t = tumble.temperature.astype(np.float32)[::4]
+    np.testing.assert_array_equal(rec.temperature, np.repeat(imu_t, 4)[:tumble.n_samples])
+    assert _read(path, topic="IMU").n_samples == len(imu_t)
+
+
+def test_several_instances_warn_and_list_them(tumble):
+    from calibfit.io.flightlog import AccelStream, FlightLog, choose_stream
+
+    t = np.arange(10, dtype=np.int64) * 5000
+    streams = tuple(AccelStream("sensor_accel", k, t, np.zeros((10, 3)), None, 100 + k, False)
+                    for k in (1, 0))
+    log = FlightLog(Path("x.ulg"), "ulog", "px4", streams, (), {})
+    with pytest.warns(UserWarning, match=r"instances 0 \(device 100\), 1 \(device 101\); "
+                      r"using instance 0"):
+        assert choose_stream(log).instance == 0
+    assert choose_stream(log, LogOptions(instance=1)).device_id == 101
+    with pytest.raises(CalibfitError, match="no instance 2"):
+        choose_stream(log, LogOptions(instance=2))
+
+
+def test_damaged_logs_are_read_or_refused_in_one_line(logs, cli, tmp_path):
+    """A log cut short (power lost while logging): what is left is read, or exit 2."""
+    for suffix in FORMATS:
+        data = logs[suffix].read_bytes()
+        cut = tmp_path / f"cut{suffix}"
+        cut.write_bytes(data[: len(data) // 2 + 7])  # mid-message
+        status, text, err = cli("inspect", cut, "--json")
+        assert status in (0, 2), err
+        if status == 0:
+            doc = json.loads(text)["files"][0]
+            n = doc["accelerometers"][0]["samples"]
+            assert 0 < n < 15750
+        else:
+            assert err.startswith("calibfit: error:") and err.count("\n") == 1
+
+
+def test_inspect_hdf5_recordings(tumble, cli, tmp_path):
+    h5 = tmp_path / "t.h5"
+    write_hdf5(h5, [tumble])
+    status, text, err = cli("inspect", h5, "--json")
+    assert status == 0, err
+    rec = json.loads(text)["files"][0]["recordings"][0]
+    assert rec["recording"] == "tumble" and rec["pose_labels"] is True
+    assert len(rec["still_periods"]) == 18
+
+
 def test_text_and_binary_dataflash_agree(logs):
     a, b = _read(logs[".bin"]), _read(logs[".log"])
     np.testing.assert_array_equal(a.raw, b.raw)
