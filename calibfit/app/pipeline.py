@@ -21,12 +21,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from calibfit import __version__
+from calibfit.app.flightlogs import check_poses
 from calibfit.checks.holdout import attach_holdout, split_windows
 from calibfit.checks.validate import check_units
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, ExtrapolationWarning, recorded_warnings, reissue
 from calibfit.core.options import FitOptions, as_record
+from calibfit.core.options.reading import LogOptions
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.calibrate import calibration_from_tumble
 from calibfit.fit.calibrate import fit_windows as _fit_windows
@@ -48,6 +50,7 @@ __all__ = [
     "apply_file",
     "calibration_from_tumble",
     "collect_windows",
+    "device_id_of",
     "file_sha256",
     "fit_files",
     "fit_found_windows",
@@ -79,6 +82,20 @@ def _sensor_of(recs: Sequence[RecordingHeader]) -> RecordingHeader:
         if problem is not None:
             raise problem
     return recs[0]
+
+
+def device_id_of(sensors: Sequence[RecordingHeader]) -> int | None:
+    """The device id every recording names (flight logs: ``attrs["device_id"]``), else None.
+
+    None when a recording has none or two recordings disagree: the exporters
+    then take ``--device-id`` from the user (``fit.device_id`` in the
+    coefficient file, docs/flight-logs.md).
+    """
+    ids = {s.attrs.get("device_id") for s in sensors}
+    if len(ids) != 1:
+        return None
+    dev = ids.pop()
+    return None if dev is None else int(dev) & 0xFFFFFFFF
 
 
 def collect_windows(
@@ -205,6 +222,7 @@ def fit_found_windows(
             file=rec0.source,
             recording=rec0.name,
         )
+    check_poses(windows, sensors, opts)  # a flight log on the ground: refused by name
     fit_ws: tuple[StaticWindow, ...] = tuple(windows)
     held: tuple[StaticWindow, ...] = ()
     if opts.holdout is not None:
@@ -220,6 +238,7 @@ def fit_found_windows(
     if early:
         notes = [str(w.message) for w in early] + list(cal.fit.get("warnings", []))
         cal = replace(cal, fit={**cal.fit, "warnings": notes})
+    cal = replace(cal, fit={**cal.fit, "device_id": device_id_of(sensors)})
     if held:
         cal = attach_holdout(cal, held, opts.holdout, recordings=recordings,  # type: ignore[arg-type]
                              n_fit=len(fit_ws))
@@ -291,8 +310,9 @@ def fit_files(
         prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
         return {**prov, "reader": "streaming"} if stream else prov
 
-    sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples)
-    return _fit_sources(sources, options or FitOptions(), provenance,
+    opts = options or FitOptions()
+    sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples, log=opts.log)
+    return _fit_sources(sources, opts, provenance,
                         buffer_samples=buffer_samples)
 
 
@@ -303,6 +323,7 @@ def apply_file(
     *,
     streaming: bool | None = None,
     chunk_samples: int | None = None,
+    log: LogOptions | None = None,
 ) -> None:
     """Write calibrated ``accel`` for every recording of ``input_path``.
 
@@ -321,6 +342,8 @@ def apply_file(
         more than :data:`calibfit.io.readers.STREAM_THRESHOLD` samples.
     chunk_samples : int, optional
         Samples per chunk when streaming (default :data:`APPLY_CHUNK_SAMPLES`).
+    log : LogOptions, optional
+        How a flight log is read (:func:`calibfit.io.readers.open_sources`).
     """
     cal = read_coefficients(coeffs)
     stream = should_stream([input_path], streaming)
@@ -330,7 +353,7 @@ def apply_file(
         fh.attrs["calibfit_coefficients_sha256"] = file_sha256(coeffs)
         root = fh.create_group("recordings")
         sources = open_sources([input_path], streaming=stream,
-                               chunk_samples=chunk_samples or APPLY_CHUNK_SAMPLES)
+                               chunk_samples=chunk_samples or APPLY_CHUNK_SAMPLES, log=log)
         for src in sources:
             try:
                 check_units(cal, src.header)  # other raw units: refused; other unit or B_D: warned

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field, fields
 
 from calibfit.core.errors import CalibfitError
+from calibfit.core.options.reading import LogOptions
 from calibfit.core.options.table import (
     Choice,
     Labels,
@@ -371,6 +372,9 @@ class FitOptions:
         (``--holdout-every``, ``--holdout-labels``, ``--holdout-temperatures``);
         the result goes to the coefficient file's ``fit.holdout``. A spec
         that holds nothing out is None.
+    log : LogOptions
+        How flight logs are read (instance, topic, the vehicle's calibration;
+        recorded last in ``provenance.options``).
 
     Raises
     ------
@@ -389,6 +393,7 @@ class FitOptions:
         help="seed of every random draw (MCMC), for reproducible output"))
     progress: bool = True
     holdout: HoldoutSpec | None = field(default=None, metadata=nested(HoldoutSpec))
+    log: LogOptions = field(default_factory=LogOptions)
 
     def __post_init__(self) -> None:
         for f in fields(self):
