@@ -15,6 +15,9 @@ OPTIONS: Final[dict[str, tuple[Any, str]]] = {
     "shake_ms2": (0.5, "typical linear acceleration while moving (shaking), m/s²"),
     "noise_density_mg": (0.14, "white noise density, mg/√Hz (one-sided; σ = n·√(rate/2))"),
     "bias_rw_mg": (5e-4, "bias random walk, mg/√s (0: none)"),
+    "bias_instability_mg": (0.0, "bias instability B (flicker; ADEV plateau 0.664·B), mg "
+                            "(0: none)"),
+    "bias_instability_tau_s": (1e5, "bias instability: longest flicker time constant, s"),
     "raw_units": ("counts", "'counts' (2048 counts/g) or 'm/s^2' (already scaled, |S| ≈ 1)"),
     "b_d": (0.0, "fixed device offset B_D in raw units (e.g. 32768 for a uint16-like output)"),
     "scale_sign": (-1.0, "sign of S: −1 raw rises with specific force (contract default), +1"),

@@ -24,7 +24,7 @@ from calibfit.core.recording import Recording
 from data_synth import navigation as nav
 from data_synth.options import resolve_options
 from data_synth.schedules import rotate, schedule, tilt
-from data_synth.sensor import RawRenderer, white_sigma_raw
+from data_synth.sensor import RawRenderer, noise_terms_raw, white_sigma_raw
 from data_synth.thermal import ChamberProfile
 from data_synth.timeline import TimelineBuilder
 from data_synth.truth import MG, draw_noise_factors, draw_truth, nominal_scale
@@ -115,7 +115,9 @@ class _Ctx:
 
     def renderer(self) -> RawRenderer:
         return RawRenderer(self.truth, self.noise, self.rate, self.sigma_white,
-                           float(self.opts["bias_rw_mg"]), self.lsb, self.full_scale)
+                           float(self.opts["bias_rw_mg"]), self.lsb, self.full_scale,
+                           float(self.opts["bias_instability_mg"]),
+                           float(self.opts["bias_instability_tau_s"]))
 
     def builder(self, shake: float | None = None) -> TimelineBuilder:
         return TimelineBuilder(self.rate, self.g, self.proc, float(self.opts["transition_s"]),
@@ -469,6 +471,7 @@ def finish_truth(ctx: _Ctx, t_range: tuple[float, float] | None) -> Calibration:
         "noise_density_mg_per_rthz": ctx.noise_density.tolist(), "quantization_step": ctx.lsb,
         "g_local": ctx.g, "recordings": [r.name for r in ctx.recs],
         "n_holds": ctx.hold_count, "full_scale": ctx.full_scale,
+        "noise_terms_raw": noise_terms_raw(ctx.truth, ctx.opts, sigma_raw, ctx.rate),
     }
     return dataclasses.replace(
         ctx.truth, valid_temperature_c=valid, fit=record,

@@ -1,27 +1,33 @@
 """From true specific force to the raw numbers a logger records.
 
     raw = model.inverse(f, truth.terms, T, B_D) + white noise + bias random walk
+          + bias instability (flicker, off by default)
     then quantized to ``lsb`` and clipped at ``B_D ± full_scale``.
 
 Noise is added in raw units: axis j has white noise of standard deviation
 ``σ_j = n_j·√(f_s/2)·|S_j(25 °C)|`` (``n_j`` the noise density in m/s²/√Hz,
 one-sided, over the Nyquist band) and a bias random walk of
-``K·|S_j(25 °C)|`` per √s. :class:`RawRenderer` keeps the random-walk state,
-so a long recording can be rendered chunk by chunk.
+``K·|S_j(25 °C)|`` per √s, and, when asked, a bias instability of ``B·|S_j(25 °C)|``
+(flicker noise, :class:`calibfit.core.noise_model.FlickerProcess`: its ADEV
+plateau is ``0.664·B``). :class:`RawRenderer` keeps the random-walk and
+flicker states, so a long recording can be rendered chunk by chunk.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
+from calibfit.core.noise_model import FlickerProcess
 from data_synth.truth import MG
 
-__all__ = ["RawRenderer", "white_sigma_raw"]
+__all__ = ["RawRenderer", "noise_terms_raw", "white_sigma_raw"]
 
 
 def white_sigma_raw(
@@ -44,6 +50,19 @@ def white_sigma_raw(
     return nd * np.sqrt(rate_hz / 2.0) * np.abs(truth.terms[6:9, 0])
 
 
+def noise_terms_raw(truth: Calibration, opts: Mapping[str, Any], sigma_raw: NDArray[np.float64],
+                    rate_hz: float) -> dict[str, list[float]]:
+    """The true Allan-model terms per axis, raw units, named as ``calibfit noise`` reports them.
+
+    White noise includes the rounding to ``lsb`` (white per sample, in
+    ``sigma_raw``); bias random walk and instability scale with ``|S_j(25 °C)|``.
+    """
+    s = np.abs(truth.terms[6:9, 0]) * MG
+    return {"white_raw_sqrt_s": (np.asarray(sigma_raw) / np.sqrt(rate_hz)).tolist(),
+            "bias_instability_raw": (float(opts["bias_instability_mg"]) * s).tolist(),
+            "random_walk_raw_per_sqrt_s": (float(opts["bias_rw_mg"]) * s).tolist()}
+
+
 @dataclass
 class RawRenderer:
     """Turns specific force into raw samples; holds the bias random-walk state.
@@ -62,6 +81,11 @@ class RawRenderer:
         Quantization step in raw units; None: no quantization.
     full_scale : float or None
         Clip at ``B_D ± full_scale`` (raw units); None: no saturation.
+    bias_instability_mg : float
+        Bias instability ``B``, mg (0: none); its ADEV plateau is ``0.664·B``.
+    bias_instability_tau_s : float
+        Longest time constant of the flicker, s (the plateau holds to a
+        hundredth of it).
     """
 
     truth: Calibration
@@ -71,7 +95,10 @@ class RawRenderer:
     bias_rw_mg: float = 0.0
     lsb: float | None = 1.0
     full_scale: float | None = None
+    bias_instability_mg: float = 0.0
+    bias_instability_tau_s: float = 1e5
     _walk: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    _flicker: FlickerProcess | None = None
 
     @property
     def sigma_raw(self) -> NDArray[np.float64]:
@@ -107,6 +134,12 @@ class RawRenderer:
             walk = self._walk + np.cumsum(self.rng.standard_normal((n, 3)) * step, axis=0)
             self._walk = walk[-1].copy()
             noise += walk
+        if self.bias_instability_mg > 0:
+            if self._flicker is None:
+                b = self.bias_instability_mg * MG * np.abs(self.truth.terms[6:9, 0])
+                self._flicker = FlickerProcess(b, self.rate_hz, self.bias_instability_tau_s,
+                                               self.rng)
+            noise += self._flicker.draw(n)
         raw = clean + noise
         if self.lsb is not None:
             raw = np.round(raw / self.lsb) * self.lsb

@@ -20,6 +20,8 @@ _FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--shake", "shake_ms2", float, "linear acceleration while moving, m/s² (default 0.5)"),
     ("--noise-density", "noise_density_mg", float, "white noise density, mg/√Hz (default 0.14)"),
     ("--bias-rw", "bias_rw_mg", float, "bias random walk, mg/√s (default 5e-4; 0 for none)"),
+    ("--bias-instability", "bias_instability_mg", float,
+     "bias instability B (flicker; ADEV plateau 0.664·B), mg (default 0: none)"),
     ("--raw-units", "raw_units", str, "'counts' (default, 2048 counts/g) or 'm/s^2'"),
     ("--b-d", "b_d", float, "fixed device offset B_D, raw units (e.g. 32768)"),
     ("--scale-sign", "scale_sign", float, "sign of S: -1 (default, raw rises with force) or 1"),

@@ -7,6 +7,7 @@
 - :class:`ValidateOptions` (``calibfit validate``) holds :class:`WindowOptions`
   and :class:`AcceptanceLimits` (``[acceptance]``);
 - :class:`ExportOptions` (``calibfit export``, ``[[outputs.exports]]``);
+- :class:`NoiseOptions` (``calibfit noise``) holds :class:`WindowOptions`;
 - :class:`MCMCOptions`: the sampler (library only).
 
 Each field's command-line flag, recipe key, converter and help text are in its
@@ -26,6 +27,7 @@ _EXPORTS = {
     **dict.fromkeys(("ESTIMATES", "GROUPINGS", "ORDERS", "ORIENTATIONS", "FitOptions",
                      "HoldoutSpec", "MCMCOptions", "ThermalOptions", "TumbleOptions",
                      "WindowOptions"), "fitting"),
+    **dict.fromkeys(("NOISE_SENSORS", "NOISE_STRETCHES", "NoiseOptions"), "noise"),
     **dict.fromkeys(("Leaf", "Opt", "argv_of", "as_record", "build", "leaves"), "table"),
     "OptionValueError": "values",
 }
