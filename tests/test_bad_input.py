@@ -283,9 +283,10 @@ VERBS: dict[str, tuple[bool, bool, Callable[[Path, Path, Path], list[str]]]] = {
     "validate": (True, True, lambda c, r, o: ["validate", c, r, "--json"]),
     "export": (False, True, lambda c, r, o: ["export", c, "--format", "csv", "-o", o]),
     "report": (True, True, lambda c, r, o: ["report", c, "--data", r, "-o", o]),
+    "noise": (True, False, lambda c, r, o: ["noise", r, "-o", o, "--bootstrap", "10"]),
 }
 #: Verbs that write an output file named by -o.
-WRITES = ("apply", "fit", "export", "report")
+WRITES = ("apply", "fit", "export", "report", "noise")
 
 
 def _params() -> list[object]:

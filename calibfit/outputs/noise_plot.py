@@ -22,6 +22,8 @@ from calibfit.windows.soak import RecordingNoise
 __all__ = ["noise_figure", "write_noise_plot"]
 
 AXIS_COLORS = ("#1f6fb4", "#d1495b", "#2e9b5f")
+_LABEL_AT = {"quantization": 5, "white": 25, "bias_instability": 100, "random_walk": 175,
+             "ramp": 190}
 SYMBOL = {"quantization": "Q", "white": "N", "bias_instability": "B", "random_walk": "K",
           "ramp": "R"}
 
@@ -50,7 +52,7 @@ def noise_figure(results: Sequence[RecordingNoise]):  # -> matplotlib.figure.Fig
                 if a.resolved[i]:
                     ax.plot(grid, np.sqrt(basis[:, i]) * values[i], color=col, lw=0.8, ls="--",
                             alpha=0.6)
-                    mid = grid[len(grid) // 2 if i != 0 else 10]
+                    mid = grid[_LABEL_AT[term]]
                     ax.annotate(SYMBOL[term], (mid, np.sqrt(avar_basis([mid])[0, i]) * values[i]),
                                 color=col, fontsize=7)
             if a.optimal_tau_s is not None:

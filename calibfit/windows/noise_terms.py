@@ -3,13 +3,16 @@
 The fit (:func:`fit_avar`). Each overlapping Allan variance ``σ̂²(τᵢ)`` is,
 to the approximation IEEE 1293 and NIST SP 1065 use, ``σ²(τᵢ)·χ²(νᵢ)/νᵢ``
 with ``νᵢ`` the point's equivalent degrees of freedom
-(:mod:`calibfit.windows.allan`). Its logarithm then has mean
-``ln σ²(τᵢ) + ψ(νᵢ/2) + ln(2/νᵢ)`` and variance ``ψ′(νᵢ/2)`` (digamma and
-trigamma), whatever the level, so the five squared coefficients
-``c = [Q², N², B², K², R²] ≥ 0`` of the model
-(:func:`calibfit.core.noise_model.avar_basis`) are fitted by bounded least
-squares on ``(ln σ̂²ᵢ − bias_i − ln(basis_i·c))/√ψ′(νᵢ/2)``, started from
-the non-negative linear least-squares solution. The ν assume, at each τ, the
+(:mod:`calibfit.windows.allan`): unbiased, with a relative standard
+deviation ``√(2/νᵢ)``. To that a model error of :data:`MODEL_FLOOR` (2 % in
+variance, 1 % in ADEV) is added in quadrature: at the shortest τ the ν run
+to tens of thousands, and a real sensor's anti-alias filter (or a flicker
+band's upper edge) departs from the ideal model by more than that. The five
+squared coefficients ``c = [Q², N², B², K², R²] ≥ 0`` of the model
+(:func:`calibfit.core.noise_model.avar_basis`) are fitted by weighted
+non-negative least squares, each point weighted by ``1/(σ²_model(τᵢ)·sdᵢ)``
+with the model of the previous pass (iteratively reweighted: weights from
+the data themselves would pull the fit low). The ν assume, at each τ, the
 noise type of the term that dominates the fitted model there; the fit is
 repeated once with the types of the first fit.
 
@@ -38,6 +41,8 @@ __all__ = ["AxisNoise", "analyse_axis", "bootstrap", "fit_avar", "optimal_tau"]
 #: Relative error of the model itself in each Allan variance (1 % in ADEV): a real
 #: sensor's anti-alias filter or a band-limited flicker is not the ideal model to better.
 MODEL_FLOOR = 0.02
+#: Reweighting passes of the fit at most (it settles in a few).
+_IRLS_PASSES = 30
 #: A term is kept while removing it would raise the weighted sum of squares by this (≈ 2σ).
 DROP_CHI2 = 4.0
 #: The terms fitted by default: all but the ramp, which a random walk over one stretch
@@ -49,33 +54,32 @@ RESOLVED_Z = 2.0
 OPTIMAL_WITHIN = 0.01
 
 
-def _log_stats(edf: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Mean offset and standard deviation of ``ln(χ²(ν)/ν)``."""
-    from scipy import special  # heavy: only when noise is characterised
-
-    half = edf / 2.0
-    return special.digamma(half) - np.log(half), np.sqrt(special.polygamma(1, half))
-
-
 def _fit_active(a: NDArray[np.float64], y: NDArray[np.float64], sd: NDArray[np.float64],
                 p0: NDArray[np.float64], active: NDArray[np.bool_]
                 ) -> tuple[NDArray[np.float64], float]:
-    """Bounded log-residual least squares over the active (scaled) columns; (p, SSR)."""
-    from scipy.optimize import least_squares  # heavy: only when noise is characterised
+    """Weighted non-negative least squares over the active (scaled) columns; (p, SSR).
+
+    Iteratively reweighted: each point's standard deviation is ``model_i·sd_i``
+    with the model of the previous pass (the data's own values would weigh
+    low points up and bias the fit low), until the coefficients settle.
+    """
+    from scipy.optimize import nnls  # heavy: only when noise is characterised
 
     cols = a[:, active]
-
-    def resid(q: NDArray[np.float64]) -> NDArray[np.float64]:
-        return (y - np.log(np.maximum(cols @ q, 1e-300))) / sd
-
-    def jac(q: NDArray[np.float64]) -> NDArray[np.float64]:
-        return -(cols / np.maximum(cols @ q, 1e-300)[:, None]) / sd[:, None]
-
-    sol = least_squares(resid, np.clip(p0[active], 1e-6, None), jac=jac,
-                        bounds=(0.0, np.inf), method="trf", xtol=1e-10, ftol=1e-10)
     p = np.zeros(a.shape[1])
-    p[active] = np.where(sol.x < 1e-9, 0.0, sol.x)
-    return p, float(np.sum(resid(sol.x) ** 2))
+    model = np.maximum(cols @ p0[active], 1e-300) if np.any(p0[active] > 0) else y.copy()
+    q = p0[active]
+    for _ in range(_IRLS_PASSES):
+        w = 1.0 / (np.maximum(model, 1e-300) * sd)
+        q_new, _ = nnls(cols * w[:, None], y * w)
+        model = cols @ q_new
+        done = np.allclose(q_new, q, rtol=1e-6, atol=1e-9 * max(1.0, float(q_new.max())))
+        q = q_new
+        if done:
+            break
+    p[active] = q
+    r = (y - cols @ q) / (np.maximum(cols @ q, 1e-300) * sd)
+    return p, float(np.sum(r**2))
 
 
 def fit_avar(tau: NDArray[np.float64], avar: NDArray[np.float64], edf: NDArray[np.float64],
@@ -108,13 +112,12 @@ def fit_avar(tau: NDArray[np.float64], avar: NDArray[np.float64], edf: NDArray[n
     # each column scaled to the largest value the data allow it alone: a well-conditioned problem
     scale = np.min(avar[ok, None] / basis[ok], axis=0)
     a = basis[ok] * scale
-    bias, sd = _log_stats(edf[ok])
-    sd = np.sqrt(sd**2 + MODEL_FLOOR**2)
-    y = np.log(avar[ok]) - bias
-    w = 1.0 / (avar[ok] * sd)  # linear start: σ(σ̂²) ≈ σ²·sd
+    sd = np.sqrt(2.0 / edf[ok] + MODEL_FLOOR**2)  # relative σ of each σ̂²: χ²(ν)/ν, and the model's
+    y = avar[ok]
+    w = 1.0 / (y * sd)  # the start: weights from the data
     active = np.array([n in terms for n in TERMS])
     p0 = np.zeros(len(TERMS))
-    p0[active], _ = nnls((a * w[:, None])[:, active], avar[ok] * w)
+    p0[active], _ = nnls((a * w[:, None])[:, active], y * w)
     p, ssr = _fit_active(a, y, sd, p0, active)
     while active.sum() > 1:
         trials = []
