@@ -25,6 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import good_calibration
 
 import data_synth as ds
 from calibfit.core.noise_model import (
@@ -34,6 +35,7 @@ from calibfit.core.noise_model import (
     allan_variance,
     simulate,
 )
+from calibfit.io.coefficients import write_coefficients
 from calibfit.io.noise_file import FIGURES, SCHEMA, read_noise_file
 from calibfit.windows.allan import confidence, overlapping_adev
 from calibfit.windows.noise_terms import analyse_axis
@@ -215,6 +217,23 @@ def test_plot_and_table(cli, soak: tuple[Path, dict], tmp_path: Path) -> None:
     assert status == 0, err
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "static" in out and "N [raw·√s]" in out and f"wrote figure {png}" in out
+
+
+def test_report_noise_section(cli, soak_json: dict, tmp_path: Path) -> None:
+    coeffs, noise, html = tmp_path / "c.json", tmp_path / "n.json", tmp_path / "r.html"
+    write_coefficients(good_calibration(), coeffs)
+    noise.write_text(json.dumps(soak_json))
+    status, _, err = cli("report", coeffs, "--noise", noise, "-o", html)
+    assert status == 0, err
+    page = html.read_text()
+    assert 'id="noise"' in page and "Noise (Allan deviation)" in page and "ADEV" in page
+    n = soak_json["recordings"]["static"]["axes"]["x"]["terms"]["white"]["value"]
+    assert f"{n:.4g}" in page
+    status, out, _ = cli("report", coeffs, "--noise", noise)
+    assert status == 0 and "[[Noise (Allan deviation" in out and f"{n:.4g}" in out
+    noise.write_text(json.dumps({"schema": "other/1"}))
+    status, _, err = cli("report", coeffs, "--noise", noise, "-o", html)
+    assert status == 2 and "schema" in err and str(noise) in err
 
 
 def test_gyroscope_dataset(cli, tmp_path: Path) -> None:

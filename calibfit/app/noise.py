@@ -66,5 +66,5 @@ def noise_outputs(results: Sequence[RecordingNoise], options: NoiseOptions, *,
     if plot is not None:
         from calibfit.outputs.noise_plot import write_noise_plot  # matplotlib: only with --plot
 
-        write_noise_plot(results, plot)
+        write_noise_plot(doc, plot)
     return doc

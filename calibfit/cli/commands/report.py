@@ -47,6 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--corner", action="append", default=[], metavar="NAME",
                    help="draw a corner plot of coefficient NAME's terms (repeatable; default: "
                    "the two with the most correlated terms), when posterior samples exist")
+    p.add_argument("--noise", default=None, metavar="NOISE.json",
+                   help="a noise file (calibfit noise -o): adds the noise section "
+                   "(docs/noise.md)")
     p.add_argument("--cross-validate", action="store_true",
                    help="with --data at several temperature plateaus: refit with each plateau "
                    "left out and show how well the others predict it (one fit per plateau)")
@@ -62,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     from calibfit.outputs.report.pdf import write_pdf  # reason: fast --help
 
     inputs = [("COEFFS.json", args.coeffs), *(("--data", p) for p in args.data),
-              *(("--validate", p) for p in args.validate)]
+              *(("--validate", p) for p in args.validate),
+              *([("--noise", args.noise)] if args.noise else [])]
     for name in args.corner:
         if name not in COEFF_NAMES:
             raise CalibfitError(f"--corner {name}: not a coefficient (one of "
@@ -72,6 +76,11 @@ def run(args: argparse.Namespace) -> int:
         if args.pdf is True:
             raise CalibfitError("--pdf without a FILE needs -o to know where to write")
         print(fit_report(cal, min_correl=args.min_correl), end="")
+        if args.noise:
+            from calibfit.io.noise_file import read_noise_file  # reason: fast --help
+            from calibfit.outputs.report.noise_section import noise_text  # reason: fast --help
+
+            print(noise_text(read_noise_file(args.noise).document), end="")
         if args.data or args.validate:
             d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate,
                         cross_validate=args.cross_validate)
@@ -95,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         ("-o", out), ("--pdf", pdf_out if pdf_out is not out else None)])
     with plan.commit():  # the HTML and the PDF appear together
         d = collect(cal, coeffs_path=args.coeffs, data=args.data, heldout=args.validate,
-                    cross_validate=args.cross_validate)
+                    cross_validate=args.cross_validate, noise=args.noise)
         corner = tuple(args.corner)
         if out is not None and out.suffix.lower() != ".pdf":
             from calibfit.io.atomic import atomic_write_text  # reason: fast --help

@@ -20,6 +20,7 @@ from calibfit.core.errors import CalibfitError, recorded_warnings
 from calibfit.core.options import FitOptions
 from calibfit.core.recording import Recording
 from calibfit.fit.sweep import tumble_score
+from calibfit.io.noise_file import read_noise_file
 from calibfit.io.readers import file_sha256, read_recordings
 from calibfit.io.samples import Posterior, load_posterior, samples_path
 from calibfit.outputs.report.tables import WindowResidual, stage1_points, window_residuals
@@ -62,6 +63,8 @@ class ReportData:
         Leave-one-temperature-out cross-validation of the ``--data`` windows
         (:func:`calibfit.checks.holdout.cross_validate_temperatures`, ``to_dict``
         layout), when asked.
+    noise : dict or None
+        The noise file's object (``--noise``, schema ``calibfit-noise/1``).
     """
 
     cal: Calibration
@@ -79,6 +82,7 @@ class ReportData:
     inputs: tuple[tuple[str, str], ...] = ()
     notes: tuple[str, ...] = ()
     cross_validation: Mapping[str, Any] | None = None
+    noise: Mapping[str, Any] | None = None
 
 
 def window_options_of(cal: Calibration) -> Any:
@@ -139,6 +143,7 @@ def collect(
     recordings: Sequence[Recording] = (),
     heldout_recordings: Sequence[Recording] = (),
     cross_validate: bool = False,
+    noise: str | os.PathLike[str] | None = None,
 ) -> ReportData:
     """Read the data a report needs and compute what it shows.
 
@@ -154,6 +159,8 @@ def collect(
     cross_validate : bool
         Also refit the ``data`` windows with each temperature plateau left
         out and predict it (Laplace uncertainty, no MCMC: one fit per plateau).
+    noise : path, optional
+        A noise file (``calibfit noise -o``) for the noise section.
 
     Returns
     -------
@@ -195,7 +202,9 @@ def collect(
     if cal.is_thermal and not stage1:
         notes.append("the fit stored no per-temperature (stage-1) values: the thermal plots show "
                      "the fitted cubics only")  # fmt: skip
-    inputs = tuple((str(p), file_sha256(p)) for p in [*data, *heldout])
+    noise_doc = read_noise_file(noise).document if noise is not None else None
+    extra = [noise] if noise is not None else []
+    inputs = tuple((str(p), file_sha256(p)) for p in [*data, *heldout, *extra])
     return ReportData(
         cal=cal,
         coeffs_path="" if coeffs_path is None else str(coeffs_path),
@@ -212,6 +221,7 @@ def collect(
         inputs=inputs,
         notes=tuple(notes),
         cross_validation=cv,
+        noise=noise_doc,
     )
 
 

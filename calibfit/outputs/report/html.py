@@ -24,6 +24,7 @@ import numpy as np
 from calibfit import __version__
 from calibfit.core.calibration import Calibration
 from calibfit.outputs._html import Html
+from calibfit.outputs.noise_plot import noise_figure
 from calibfit.outputs.report import plots
 from calibfit.outputs.report._format import fmt_num, fmt_pair, fmt_pct, stat_lines
 from calibfit.outputs.report.build import ReportData
@@ -36,6 +37,7 @@ from calibfit.outputs.report.html_tables import (
     residual_table,
     validation_html,
 )
+from calibfit.outputs.report.noise_section import noise_html
 from calibfit.outputs.report.plots import figure_png_base64
 from calibfit.outputs.report.tables import (
     FREE,
@@ -334,6 +336,10 @@ def _sections(d: ReportData, min_correl: float, corner: Iterable[str]
     if d.cross_validation is not None:
         sec.append(("cross-validation", "Cross-validation by temperature",
                     cross_validation_html(d.cross_validation)))
+    if d.noise is not None:
+        sec.append(("noise", "Noise (Allan deviation)", noise_html(d.noise, _figure(
+            noise_figure(d.noise), "Overlapping ADEV with 68 % intervals, the fitted model "
+            "(solid) and its terms (dashed); dotted: the optimal averaging time.", "ADEV"))))
     sec.append(("provenance", "Provenance", provenance_html(d)))
     return sec
 

@@ -6,9 +6,11 @@ import os
 from collections.abc import Iterable
 
 from calibfit.io.atomic import atomic_path
+from calibfit.outputs.noise_plot import noise_figure
 from calibfit.outputs.report import plots
 from calibfit.outputs.report.build import ReportData
 from calibfit.outputs.report.html import default_corner
+from calibfit.outputs.report.noise_section import noise_text
 from calibfit.outputs.report.tables import coefficient_rows
 from calibfit.outputs.report.text import fit_report
 
@@ -37,6 +39,8 @@ def write_pdf(
     from matplotlib.backends.backend_pdf import PdfPages
 
     text = fit_report(d.cal, min_correl=min_correl)
+    if d.noise is not None:
+        text += noise_text(d.noise)
     if d.notes:
         text += "[[Notes on this report]]\n" + "".join(f"    {n}\n" for n in d.notes)
     lines = text.splitlines()
@@ -56,6 +60,8 @@ def write_pdf(
     if d.heldout_residuals:
         figs.append(plots.residual_figure(d.heldout_residuals,
                                           "Held-out data: norm residual per window"))
+    if d.noise is not None:
+        figs.append(noise_figure(d.noise))
     with atomic_path(path) as tmp, PdfPages(tmp) as pdf:
         for start in range(0, len(lines), _LINES_PER_PAGE):
             page = plots.text_page("\n".join(lines[start : start + _LINES_PER_PAGE]))
