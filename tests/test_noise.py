@@ -30,6 +30,7 @@ from conftest import good_calibration
 import data_synth as ds
 from calibfit.core.noise_model import (
     FLICKER_PLATEAU,
+    TERMS,
     FlickerProcess,
     NoiseTerms,
     allan_variance,
@@ -38,7 +39,7 @@ from calibfit.core.noise_model import (
 from calibfit.io.coefficients import write_coefficients
 from calibfit.io.noise_file import FIGURES, SCHEMA, read_noise_file
 from calibfit.windows.allan import confidence, overlapping_adev
-from calibfit.windows.noise_terms import analyse_axis
+from calibfit.windows.noise_terms import analyse_axis, fit_avar
 
 #: The simulated soak: white, bias instability and random walk each dominate a decade.
 SOAK = {"rate_hz": 10.0, "duration_s": 3600.0, "bias_instability_mg": 0.075,
@@ -58,6 +59,24 @@ def test_model_terms_have_the_ieee_slopes() -> None:
     assert np.sqrt(allan_variance(NoiseTerms(random_walk=2.0), [3.0]))[0] == pytest.approx(2.0)
     with pytest.raises(ValueError, match="white"):
         NoiseTerms(white=-1.0)
+
+
+def test_fit_recovers_an_exact_curve_and_drops_absent_terms() -> None:
+    tau = 2.0 ** np.arange(-3, 11)
+    truth = NoiseTerms(quantization=0.05, white=0.3, bias_instability=0.05, random_walk=0.004)
+    edf = np.full(tau.size, 1000.0)
+    c = fit_avar(tau, allan_variance(truth, tau), edf)
+    assert np.sqrt(c) == pytest.approx(truth.as_array(), rel=1e-5, abs=1e-12)
+    # without a ramp in the data, fitting it too leaves it at 0
+    c = fit_avar(tau, allan_variance(truth, tau), edf, TERMS)
+    assert c[4] == 0.0
+    white = NoiseTerms(white=0.3)
+    c = fit_avar(tau, allan_variance(white, tau), edf)
+    assert np.sqrt(c) == pytest.approx(white.as_array(), rel=1e-6, abs=1e-12)
+    # a term far below what the points resolve (2.7 % of σ² at the first τ, ν = 50) is dropped
+    faint = NoiseTerms(quantization=0.01, white=0.3)
+    c = fit_avar(tau, allan_variance(faint, tau), np.full(tau.size, 50.0))
+    assert c[0] == 0.0 and math.sqrt(c[1]) == pytest.approx(0.3, rel=0.01)
 
 
 def test_flicker_plateau_drawn_in_chunks() -> None:
@@ -260,6 +279,10 @@ def test_gyroscope_dataset(cli, tmp_path: Path) -> None:
         c = a["window_check"]  # white noise, one window: the window covariance is N²/T
         assert c["inflation"] == 1.0 and abs(c["ratio"] - 1.0) <= 3 * c["ratio_sd"]
         assert abs(c["model_at_batch"] - 1.0) < 1e-9
+    status, out, err = cli("noise", path, "--stretch", "whole", "--json", "--bootstrap", "10")
+    assert status == 0, err
+    st = json.loads(out)["recordings"]["still"]["stretch"]
+    assert st["how"] == "whole recording" and st["n_samples"] == n - 2 * 20  # 0.2 s trimmed
     status, _, err = cli("noise", path, "--sensor", "magnetometer")
     assert status == 2 and "no recording has a 'mag' dataset" in err and str(path) in err
 

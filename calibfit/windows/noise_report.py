@@ -69,6 +69,7 @@ def recording_dict(rec: RecordingNoise, terms: Sequence[str]) -> dict:
     w = rec.window
     return {
         "sensor": rec.sensor,
+        "sensor_id": rec.sensor_id,
         "source": rec.source,
         "units": rec.units,
         "sample_rate_hz": rec.rate_hz,

@@ -93,6 +93,8 @@ class RecordingNoise:
     ----------
     name, source : str
         The recording and its file.
+    sensor_id : str
+        The unit recorded.
     sensor : str
         'accelerometer', 'gyroscope' or 'magnetometer'.
     units : str
@@ -109,6 +111,7 @@ class RecordingNoise:
 
     name: str
     source: str
+    sensor_id: str
     sensor: str
     units: str
     rate_hz: float
@@ -205,5 +208,5 @@ def characterise(rec: Recording, options: WindowOptions | None = None, *,
     axes = tuple(analyse_axis(x[:, j], rec.sample_rate_hz, n_boot, gen, terms)
                  for j in range(3))
     check = _check(win, x, axes, n_pool, opts.n_batches, rec.sample_rate_hz)
-    return RecordingNoise(rec.name, rec.source, sensor, rec.raw_units, rec.sample_rate_hz, how,
-                          win, axes, check)
+    return RecordingNoise(rec.name, rec.source, rec.sensor_id, sensor, rec.raw_units,
+                          rec.sample_rate_hz, how, win, axes, check)
