@@ -279,10 +279,14 @@ def test_gyroscope_dataset(cli, tmp_path: Path) -> None:
         c = a["window_check"]  # white noise, one window: the window covariance is N²/T
         assert c["inflation"] == 1.0 and abs(c["ratio"] - 1.0) <= 3 * c["ratio_sd"]
         assert abs(c["model_at_batch"] - 1.0) < 1e-9
-    status, out, err = cli("noise", path, "--stretch", "whole", "--json", "--bootstrap", "10")
+    status, out, err = cli("noise", path, "--stretch", "whole", "--ramp", "--json",
+                           "--bootstrap", "10")
     assert status == 0, err
-    st = json.loads(out)["recordings"]["still"]["stretch"]
+    rec = json.loads(out)["recordings"]["still"]
+    st = rec["stretch"]
     assert st["how"] == "whole recording" and st["n_samples"] == n - 2 * 20  # 0.2 s trimmed
+    x = rec["axes"]["x"]
+    assert "ramp" in x["fit"]["terms"] and x["ramp_raw_per_s"] is None  # white noise: no drift
     status, _, err = cli("noise", path, "--sensor", "magnetometer")
     assert status == 2 and "no recording has a 'mag' dataset" in err and str(path) in err
 
