@@ -36,6 +36,7 @@ from calibfit.core.options import (
     InspectOptions,
     LogOptions,
     MCMCOptions,
+    NoiseOptions,
     ThermalOptions,
     ValidateOptions,
     as_record,
@@ -59,7 +60,8 @@ from calibfit.core.options.values import positive
 
 #: The option class behind each verb's generated arguments.
 VERB_OPTIONS = {"fit": FitOptions, "validate": ValidateOptions, "export": ExportOptions,
-                "batch": FitOptions, "inspect": InspectOptions, "apply": LogOptions}
+                "batch": FitOptions, "inspect": InspectOptions, "apply": LogOptions,
+                "noise": NoiseOptions}
 #: Each verb's own arguments (positional inputs, outputs, presentation), not options.
 VERB_OWN = {
     "fit": {"-h", "-o", "--quiet"},
@@ -68,12 +70,14 @@ VERB_OWN = {
     "export": {"-h", "-o", "--format"},
     "inspect": {"-h", "--json", "--params", "--strict"},
     "apply": {"-h", "-o"},
+    "noise": {"-h", "-o", "--json", "--plot"},
     "batch": {"-h", "-o", "--quiet", "--scheduler", "--workers", "--force", "--no-report",
               "--outlier-z"},
 }
 #: Help texts batch rewords (its -o is a folder, its seed a batch seed).
 BATCH_RETITLED = {"--samples", "--no-samples", "--seed"}
-CLASSES = (FitOptions, ValidateOptions, ExportOptions, MCMCOptions, InspectOptions, LogOptions)
+CLASSES = (FitOptions, ValidateOptions, ExportOptions, MCMCOptions, InspectOptions, LogOptions,
+           NoiseOptions)
 
 
 def _spelled(cls: type) -> list[Leaf]:

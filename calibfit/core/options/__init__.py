@@ -11,6 +11,7 @@
 - :class:`LogOptions` (flight logs: instance, topic, the vehicle's calibration;
   held by ``FitOptions`` and ``ValidateOptions``, recipe ``[log]``);
 - :class:`ExportOptions` (``calibfit export``, ``[[outputs.exports]]``);
+- :class:`NoiseOptions` (``calibfit noise``) holds :class:`WindowOptions`;
 - :class:`MCMCOptions`: the sampler (library only).
 
 Each field's command-line flag, recipe key, converter and help text are in its
@@ -30,6 +31,7 @@ _EXPORTS = {
     **dict.fromkeys(("ESTIMATES", "GROUPINGS", "ORDERS", "ORIENTATIONS", "FitOptions",
                      "HoldoutSpec", "MCMCOptions", "ThermalOptions", "TumbleOptions",
                      "WindowOptions"), "fitting"),
+    **dict.fromkeys(("NOISE_SENSORS", "NOISE_STRETCHES", "NoiseOptions"), "noise"),
     **dict.fromkeys(("Leaf", "Opt", "argv_of", "as_record", "build", "leaves"), "table"),
     **dict.fromkeys(("LOG_CALIBRATIONS", "LOG_TOPICS", "LogOptions"), "reading"),
     "OptionValueError": "values",
