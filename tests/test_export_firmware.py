@@ -388,7 +388,7 @@ def test_ardupilot_gyro_file(tmp_path):
     assert p["INS_GYR2_CALTEMP"] == 30.0 and "INS_TCAL2_GYR1_X" in p
     worst = brute(cal, k, lambda x, t: [ap.apply_gyro(x, t, p, instance=2)], 1.0, "deg/s")
     assert_equal_to_printed(text, worst, "deg/s")
-    assert any("INS_GYRO_CAL" in n for n in res.notes)
+    assert any("INS_GYR_CAL" in n for n in res.notes)
     assert any("shared with the accelerometer" in n for n in res.notes)
 
 

@@ -133,8 +133,8 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
         for j, a in enumerate(_AXES):
             lines.append((f"{scal_name}_{a}", c.float32_text(scale[j])))
     else:
-        notes.append("ArduPilot re-measures INS_GYROFFS at every boot while INS_GYRO_CAL is 1 "
-                     "(its default): set INS_GYRO_CAL 0 to keep these offsets; the stated loss "
+        notes.append("ArduPilot re-measures INS_GYROFFS at every boot while INS_GYR_CAL is 1 "
+                     "(its default): set INS_GYR_CAL 0 to keep these offsets; the stated loss "
                      "is that of the offsets kept")
     lines.append((caltemp_name, c.float32_text(t_cal)))
     other = "gyroscope" if sp.key == "ACC" else "accelerometer"
