@@ -64,6 +64,8 @@ SOURCES: Final = {
         "4.1+ (HAL_INS_TEMPERATURE_CAL_ENABLE; _rotate_and_correct_accel/_gyro)",
     "libraries/AP_Compass/AP_Compass_Backend.cpp":
         "4.x (correct_field with Compass::have_scale_factor)",
+    # names and defaults: INS_ACCn_CALTEMP / INS_GYRn_CALTEMP -300, INS_GYR_CAL 1
+    "libraries/AP_InertialSensor/AP_InertialSensor.cpp": "4.x (var_info)",
 }
 
 #: ``TEMP_REFERENCE`` of ``AP_InertialSensor_tempcal.cpp``, °C.

@@ -79,6 +79,11 @@ SOURCES: Final = {
         "09f282b28201d5817080f4840211aaebb63b13b8",
     "src/modules/temperature_compensation/TemperatureCompensationModule.cpp":
         "1e944a5a8cc08b2bd95dc978ce006eb5a1980128",
+    # defaults: TC_A_ENABLE 0 (reboot required); TC_A0_ID 0, X* 0, TREF 25, TMIN 0, TMAX 100
+    "src/modules/temperature_compensation/temp_comp_params_accel.yaml":
+        "f781c2885af81a59073eef47a0479e567eee83eb",
+    "src/modules/temperature_compensation/temp_comp_params_accel_0.yaml":
+        "354b7a4d2903fdcc40977d9750792a9266fde692",
 }
 
 #: ``set_offset``/``set_scale``/``set_offdiagonal``: ``longerThan(0.01f)``.
