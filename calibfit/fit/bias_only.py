@@ -30,7 +30,7 @@ from calibfit.core import model
 from calibfit.core.errors import FitQualityWarning, IdentifiabilityError
 from calibfit.core.options import ThermalOptions, TumbleOptions
 from calibfit.core.sensor import ACCELEROMETER, Sensor
-from calibfit.fit.grouping import make_group, plateaus, temperatures
+from calibfit.fit.grouping import make_group, plateaus, soak_grouping, temperatures
 from calibfit.fit.mcmc import sample_linear, wls
 from calibfit.fit.polynomial import (
     band,
@@ -286,7 +286,8 @@ def fit_biases(
                     progress=progress, notes=notes)  # fmt: skip
     return ThermalFit(
         terms=fit[0], std=np.sqrt(np.clip(np.diag(fit[1]), 0, None)).reshape(_NC, _NT),
-        covariance=fit[1], frame=base.frame, grouping="plateaus", groups=(make_group(base_ws),),
+        covariance=fit[1], frame=base.frame, grouping=soak_grouping(soak, settings),
+        groups=(make_group(base_ws),),
         stage1=(base,), orders=fit[2], estimate="two-stage",
         uncertainty_method="mcmc" if mcmc else "laplace", posteriors=fit[3], joint=None,
         band=band(grid, fit[4]), warnings=tuple(notes), windows_used=(*base.windows, *soak),

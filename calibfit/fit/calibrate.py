@@ -9,6 +9,8 @@ pipeline, the held-out options and the cross-validation all call it.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,8 +20,9 @@ from calibfit.core.calibration import Calibration
 from calibfit.core.errors import IdentifiabilityError, recorded_warnings
 from calibfit.core.options import FitOptions
 from calibfit.core.rules import RecordingHeader
-from calibfit.fit import thermal
+from calibfit.fit import soak, thermal
 from calibfit.fit.tumble import TumbleFit, fit_tumble
+from calibfit.io.coefficients import read_coefficients
 from calibfit.windows.static import StaticWindow
 
 __all__ = ["SCALE_SIGMAS", "calibration_from_tumble", "fit_windows"]
@@ -104,7 +107,12 @@ def fit_windows(
     Calibration
     """
     prov = dict(provenance or {})
-    if thermal.wants_thermal(windows, options.thermal):
+    way = soak.route(windows, options.thermal, sensor.raw_units)
+    if way == "soak":
+        return _soak_calibration(windows, sensor, options, prov)
+    if way == "bias-only" or thermal.wants_thermal(windows, options.thermal):
+        # --bias-only with a soak and a base tumble is a thermal fit even when the soak's
+        # windows form a single plateau group (a ramp the plain grouping cannot bin)
         return _scale_determined(thermal.calibration_from_windows(
             windows, sensor, options, provenance=prov), windows)  # type: ignore[arg-type]
     with recorded_warnings() as caught:
@@ -119,6 +127,20 @@ def fit_windows(
     }
     return _scale_determined(calibration_from_tumble(fit, sensor, fit_info=info,
                                                      provenance=prov), windows)
+
+
+def _soak_calibration(windows: Sequence[StaticWindow], sensor: RecordingHeader,
+                      options: FitOptions, provenance: dict[str, Any]) -> Calibration:
+    """The soak-only calibration (:mod:`calibfit.fit.soak`), against ``--base`` or nominal."""
+    base = None
+    path = options.thermal.base
+    if path is not None:
+        base = soak.base_from_file(read_coefficients(path), Path(path).name, windows,
+                                   sensor.raw_units)
+    fitter = partial(soak.fit_soak, base=base, raw_units=sensor.raw_units)
+    return thermal.calibration_from_windows(windows, sensor, options,  # type: ignore[arg-type]
+                                            provenance=provenance, fitter=fitter,
+                                            mode="soak-only")
 
 
 #: A scale factor whose standard deviation exceeds ``|S|`` divided by this is not determined.

@@ -29,6 +29,7 @@ __all__ = [
     "make_group",
     "plateaus",
     "reference_known",
+    "soak_grouping",
     "temperatures",
 ]
 
@@ -157,3 +158,16 @@ def has_temperature_groups(windows: Sequence[StaticWindow], rule: ThermalOptions
         return False
     return len(bins(tuple(windows), rule.temperature_bin_c, reference_known(windows, "auto"),
                     enough=2)) >= 2
+
+
+def soak_grouping(ws: Sequence[StaticWindow], rule: ThermalOptions) -> str:
+    """How a single-orientation soak's windows are grouped: 'plateaus' or 'bins'.
+
+    A soak needs no tumble per group, so its bins are never merged: 'auto'
+    bins it when some plateau spans more than ``plateau_span_c``.
+    """
+    if rule.grouping != "auto":
+        return rule.grouping
+    parts = plateaus(ws, rule.plateau_gap_c)
+    return "bins" if max(np.ptp(temperatures(p)) for p in parts) > rule.plateau_span_c \
+        else "plateaus"

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
-
 from calibfit.core.errors import IdentifiabilityError
 from calibfit.core.options import TumbleOptions
 from calibfit.core.sensor import ACCELEROMETER, Sensor
 from calibfit.fit.grouping import TemperatureGroup
+from calibfit.fit.orientation import one_g_raw, single_orientation
 from calibfit.fit.polynomial import location
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.windows.static import StaticWindow
@@ -17,19 +16,8 @@ from calibfit.windows.static import StaticWindow
 __all__ = ["field_raw", "fit_stage1", "single_orientation"]
 
 
-def single_orientation(ws: Sequence[StaticWindow], scale: float) -> bool:
-    """Whether the windows hold one orientation: one reference row, or raw means within scale/4."""
-    refs = [w.reference for w in ws]
-    if all(r is not None for r in refs):
-        return len({tuple(np.round(r, 3)) for r in refs}) == 1
-    m = np.array([w.mean for w in ws])
-    return bool(np.max(np.linalg.norm(m - m.mean(axis=0), axis=1)) < 0.25 * scale)
-
-
-def field_raw(windows: Sequence[StaticWindow]) -> float:
-    """Raw units of the reference field's magnitude (one g), from the spread of the window means."""
-    m = np.array([w.mean for w in windows])
-    return float(np.median(np.ptp(m, axis=0)) / 2.0) or 1.0
+#: The raw size of 1 g (kept under its old name for the callers of stage 1).
+field_raw = one_g_raw
 
 
 def _single_orientation_error(g: TemperatureGroup) -> IdentifiabilityError:
@@ -53,7 +41,7 @@ def fit_stage1(groups: Sequence[TemperatureGroup], tumble: TumbleOptions,
     groups : sequence of TemperatureGroup
     tumble : TumbleOptions
     all_windows : sequence of StaticWindow
-        Every window (their spread sets the raw scale of one field magnitude).
+        Every window (their raw magnitude sets the raw size of 1 g, :func:`one_g_raw`).
     sensor : Sensor
 
     Returns

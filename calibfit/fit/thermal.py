@@ -30,7 +30,8 @@ soak gives cubic biases, with M and S constant from the base tumble (see
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,7 @@ from calibfit.fit.grouping import (
     reference_known,
     temperatures,
 )
+from calibfit.fit.headline import soak_warnings
 from calibfit.fit.joint import JointFit, fit_joint
 from calibfit.fit.polynomial import band as band_of
 from calibfit.fit.polynomial import laplace_draws, location, powers, resolve_order
@@ -133,14 +135,26 @@ def wants_thermal(windows: Sequence[StaticWindow], thermal_options: ThermalOptio
 # ----------------------------------------------------------------------------- the fit
 def _stage1(groups: tuple[TemperatureGroup, ...], grouping: str, estimate: str,
             tumble: TumbleOptions, windows: tuple[StaticWindow, ...], sensor: Sensor,
-            notes: list[str]) -> tuple[TumbleFit, ...]:
-    """Stage 1; the per-bin fits of a joint ramp fit only start it, so their warnings are off."""
+            notes: list[str], quiet: list[str]) -> tuple[TumbleFit, ...]:
+    """Stage 1; the per-bin fits of a joint ramp fit only start it.
+
+    Windows of one bin sit at different temperatures, so those per-bin tumble
+    fits misfit by design: their χ² warnings would blame the data for what the
+    joint model fixes, and their outlier tests would drop windows the joint
+    model fits well. For a joint fit on bins they keep every window and their
+    warnings go to ``quiet`` (``fit.stage1_warnings``), not to the user.
+    """
     if grouping == "bins" and estimate == "joint":
-        # windows of one bin sit at different temperatures, so the per-bin tumble fits
-        # misfit by design; they only start the joint fit, and their χ² warnings would mislead
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FitQualityWarning)
-            return fit_stage1(groups, tumble, windows, sensor=sensor)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", FitQualityWarning)
+            out = fit_stage1(groups, replace(tumble, drop_outliers=False), windows,
+                             sensor=sensor)
+        for w in caught:
+            if issubclass(w.category, FitQualityWarning):
+                quiet.append(str(w.message))
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return out
     stage1 = fit_stage1(groups, tumble, windows, sensor=sensor)
     if grouping == "bins":
         msg = ("two-stage fit on temperature bins: every window of a bin is treated as at "
@@ -219,7 +233,8 @@ def fit_thermal(
     if estimate == "auto":
         estimate = "two-stage" if grouping == "plateaus" else "joint"
     notes: list[str] = []
-    stage1 = _stage1(groups, grouping, estimate, tumble, windows, sensor, notes)
+    quiet: list[str] = []
+    stage1 = _stage1(groups, grouping, estimate, tumble, windows, sensor, notes, quiet)
     order = resolve_order(opts.order, len(groups), windows, notes)
     dt = np.array([f.temperature_c for f in stage1]) - model.REFERENCE_TEMPERATURE_C
     orders = coefficient_orders(dt, stage1, order, min(3, len(groups) - 1))
@@ -244,13 +259,15 @@ def fit_thermal(
         uncertainty_method="mcmc" if use_mcmc else "laplace",
         posteriors=s2.posteriors, joint=joint_fit, band=band_of(grid, draws),
         warnings=tuple(notes), windows_used=tuple(w for f in stage1 for w in f.windows),
+        extra={"stage1_warnings": quiet} if quiet else {},
     )
 
 
 # ----------------------------------------------------------------------------- output
 def calibration_from_windows(
     windows: Sequence[StaticWindow], rec0: Recording, opts: FitOptions, *,
-    provenance: dict[str, Any],
+    provenance: dict[str, Any], fitter: Callable[..., ThermalFit] | None = None,
+    mode: str | None = None,
 ) -> Calibration:
     """The thermal :class:`Calibration` of static windows at several temperatures.
 
@@ -264,6 +281,11 @@ def calibration_from_windows(
     opts : FitOptions
         Uses ``thermal``, ``tumble``, ``mcmc``, ``seed``, ``progress``.
     provenance : dict
+    fitter : callable, optional
+        The thermal fit, called as :func:`fit_thermal` is (default:
+        :func:`fit_bias_only` with ``--bias-only``, else :func:`fit_thermal`).
+    mode : str, optional
+        ``fit.mode`` (default 'bias-only' or 'full', as the fitter).
 
     Returns
     -------
@@ -271,12 +293,17 @@ def calibration_from_windows(
     """
     topts = opts.thermal
     rng = np.random.default_rng(opts.seed)
-    fit_of = fit_bias_only if topts.bias_only else fit_thermal
+    fit_of = fitter or (fit_bias_only if topts.bias_only else fit_thermal)
+    mode = mode or ("bias-only" if topts.bias_only else "full")
     with recorded_warnings() as caught:
         fit = fit_of(windows, topts, tumble=opts.tumble, mcmc=opts.mcmc, rng=rng,
                      progress=opts.progress)
+        if mode != "full":  # the soak windows have no tumble fit to check them: check here
+            soak = fit.windows_used[sum(len(f.windows) for f in fit.stage1):]
+            for msg in soak_warnings(fit.final_residuals(), soak, opts.tumble.chi2_p_warn):
+                warnings.warn(msg, FitQualityWarning, stacklevel=2)
     info = fit.diagnostics(
-        mode="bias-only" if topts.bias_only else "full",
+        mode=mode,
         n_recordings=len({(w.source, w.recording) for w in windows}),
         warnings=[str(w.message) for w in caught],
         mcmc_rules={"tau_factor": topts.tau_factor, "max_steps": topts.max_steps,

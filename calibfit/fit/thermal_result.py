@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from calibfit.core import model
 from calibfit.fit.grouping import TemperatureGroup, temperatures
+from calibfit.fit.headline import FinalResiduals, final_residuals
 from calibfit.fit.joint import JointFit
 from calibfit.fit.tumble import TumbleFit
 from calibfit.io.samples import CoefficientPosterior, Posterior
@@ -121,10 +122,19 @@ class ThermalFit:
             info["mcmc_rules"] = dict(mcmc_rules)
         if self.joint is not None:
             info["joint"] = self.joint.diagnostics()
-        norm = np.concatenate([f.norm_residual_mg for f in self.stage1])
-        info["norm_residual_mg_rms"] = float(np.sqrt(np.mean(norm**2)))
+        final = self.final_residuals()
+        info["norm_residual_mg_rms"] = final.rms_mg  # the headline: the final model
+        info["residuals"] = final.to_dict()
+        if self.stage1:
+            norm = np.concatenate([f.norm_residual_mg for f in self.stage1])
+            info["stage1_norm_residual_mg_rms"] = float(np.sqrt(np.mean(norm**2)))
         info.update(self.extra)
         return info
+
+    def final_residuals(self) -> FinalResiduals:
+        """Norm residuals of the final terms on every window used (:mod:`calibfit.fit.headline`)."""
+        relative = bool(self.extra.get("soak", {}).get("relative", False))
+        return final_residuals(self.terms, self.windows_used, relative=relative)
 
     def posterior(self, sensor_id: str = "") -> Posterior:
         """The stage-2 posterior as the samples file holds it (with the stage-1 values)."""

@@ -197,6 +197,10 @@ class ThermalOptions:
         Add an extra scatter term per coefficient to the stage-2 likelihood.
     bias_only : bool
         Base tumble plus single-orientation soak: thermal biases only.
+    base : str or None
+        Coefficient file whose M and S (and bias at the reference
+        temperature) a single-orientation soak is fitted against
+        (:mod:`calibfit.fit.soak`); None: a base tumble among the inputs, or nominal.
     samples : str or None
         HDF5 file for the posterior samples (written when MCMC runs). None
         here; ``calibfit fit`` and recipes default to one beside the output.
@@ -251,6 +255,10 @@ class ThermalOptions:
     bias_only: bool = field(default=False, metadata=opt(
         conv=Switch(on=True), flag="--bias-only", key="model.bias_only",
         help="base tumble + single-orientation soak: cubic biases, M and S constant"))
+    base: str | None = field(default=None, metadata=opt(
+        conv=Text(path=True), flag="--base", key="model.base", metavar="COEFFS.json",
+        help="coefficient file giving M, S and the offset at the reference temperature for "
+        "a single-orientation soak (default: a base tumble among the inputs, else nominal)"))
     samples: str | None = field(default=None, metadata=opt(
         conv=Text(path=True), flag="--samples", key="mcmc.samples", metavar="FILE.h5",
         help="HDF5 file for the MCMC samples (default: <output stem>.samples.h5)",
