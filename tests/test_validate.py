@@ -298,7 +298,7 @@ def test_format_validation_lists_windows() -> None:
     cal = exact_cal(good_calibration())
     res = validate_windows(cal, collect_windows([tumble(cal, poses=POSES[:6])]))
     text = format_validation(res, windows=True)
-    assert text.count("tumble[") == 6 and "overall: 6 poses" in text
+    assert text.count("tumble[") == 6 and "overall: 6 windows, 6 distinct poses" in text
 
 
 # ---------------------------------------------------------------- held out

@@ -33,12 +33,24 @@ from calibfit.windows.static import StaticWindow
 from calibfit.windows.summary import BUFFER_SAMPLES, LONG_BLOCK
 
 __all__ = [
+    "RAMP_BIN_C",
     "align_to_reference",
+    "distinct_poses",
     "group_temperatures",
+    "relative_to_level",
     "summarise",
+    "temperature_groups",
     "window_accel",
     "window_residual",
 ]
+
+
+#: A plateau wider than this is a ramp: its rows are split into bins of :data:`RAMP_BIN_C`.
+RAMP_SPAN_C = 5.0
+#: Width of the temperature bins of a ramp's rows, °C (the fit's default ``--temperature-bin``).
+RAMP_BIN_C = 10.0
+#: Unit directions closer than this are one pose (a quarter of 1 g, about 14°).
+_SAME_POSE = 0.25
 
 
 def _jacobian_terms(
@@ -193,14 +205,94 @@ def group_temperatures(
     return out
 
 
+def temperature_groups(
+    temperatures: Sequence[float] | NDArray[np.float64], tolerance_c: float = 2.0,
+    *, span_c: float = RAMP_SPAN_C, bin_c: float = RAMP_BIN_C,
+) -> NDArray[np.int64]:
+    """Plateaus (:func:`group_temperatures`), with every plateau wider than ``span_c`` binned.
+
+    On a ramp neighbouring windows are always within the tolerance, so the
+    plateau rule makes the whole ramp one row; such a group is split into
+    bins of ``bin_c`` °C from its coldest window, as the fit bins a ramp.
+
+    Returns
+    -------
+    ndarray of int
+        Group index of each value, by increasing temperature (NaN group last).
+    """
+    t = np.asarray(temperatures, dtype=float)
+    plat = group_temperatures(t, tolerance_c)
+    keys = np.zeros(t.shape, dtype=np.int64)
+    for gid in np.unique(plat):
+        sel = plat == gid
+        tt = t[sel]
+        if np.all(np.isfinite(tt)) and np.ptp(tt) > span_c:
+            keys[sel] = np.floor((tt - tt.min()) / bin_c).astype(np.int64)
+    pairs = sorted(set(zip(plat.tolist(), keys.tolist(), strict=True)))
+    index = {p: i for i, p in enumerate(pairs)}
+    return np.array([index[p] for p in zip(plat.tolist(), keys.tolist(), strict=True)],
+                    dtype=np.int64)
+
+
+def distinct_poses(rows: Sequence[WindowResidual],
+                   references: Sequence[NDArray[np.float64] | None] | None = None) -> int:
+    """Distinct orientations among the windows of ``rows``.
+
+    By their reference rows when every window has one; otherwise by the
+    direction of ``Ā``: a window whose direction lies within a quarter of
+    1 g (about 14°) of a pose already counted is that pose.
+    """
+    if references is not None and references and all(r is not None for r in references):
+        return len({tuple(np.round(np.asarray(r), 3)) for r in references})
+    poses: list[NDArray[np.float64]] = []
+    for r in rows:
+        n = float(np.linalg.norm(r.accel))
+        if n == 0:
+            continue
+        u = r.accel / n
+        if not any(np.linalg.norm(u - p) < _SAME_POSE for p in poses):
+            poses.append(u)
+    return len(poses)
+
+
+def relative_to_level(rows: Sequence[WindowResidual]) -> list[WindowResidual]:
+    """Norm residuals about each recording's mean ``|Ā|``, for a relative calibration.
+
+    A soak-only calibration with nominal M and S (``fit.soak.relative``)
+    calibrates the offset curve, not the absolute level: its windows are
+    judged by how far ``|Ā|`` moves from the recording's own mean. The
+    expected residual shrinks by ``√(1 − 1/W)`` for the fitted mean; the
+    reference residual (which would count the nominal level) is not formed.
+    """
+    out = list(rows)
+    recs: dict[tuple[str, str], list[int]] = {}
+    for i, r in enumerate(rows):
+        recs.setdefault((r.source, r.recording), []).append(i)
+    for idx in recs.values():
+        level = float(np.mean([rows[i].norm_mg for i in idx]))
+        shrink = math.sqrt(max(1.0 - 1.0 / len(idx), 0.0))
+        for i in idx:
+            out[i] = replace(rows[i], norm_mg=rows[i].norm_mg - level,
+                             expected_norm_mg=rows[i].expected_norm_mg * shrink,
+                             reference_mg=float("nan"), expected_reference_mg=float("nan"))
+    return out
+
+
 def summarise(
     cal: Calibration, rows: Sequence[WindowResidual], limits: AcceptanceLimits,
-    tolerance_c: float,
+    tolerance_c: float, windows: Sequence[StaticWindow] = (),
 ) -> tuple[tuple[RecordingSummary, ...], tuple[TemperatureSummary, ...]]:
-    """The rows per recording (against ``limits``) and per temperature plateau."""
+    """The rows per recording (against ``limits``) and per temperature plateau or ramp bin.
+
+    ``windows`` (the rows' windows, in order) lets poses be counted by their
+    reference rows; without them they are counted by direction.
+    """
     recs: dict[tuple[str, str], list[WindowResidual]] = {}
-    for r in rows:
+    refs: dict[tuple[str, str], list[NDArray[np.float64] | None]] = {}
+    for i, r in enumerate(rows):
         recs.setdefault((r.source, r.recording), []).append(r)
+        if windows:
+            refs.setdefault((r.source, r.recording), []).append(windows[i].reference)
     out_r = []
     for (source, name), rs in recs.items():
         temps = np.array([r.temperature_c for r in rs])
@@ -216,13 +308,14 @@ def summarise(
         lim_r = limits.reference_limit(e_ref) if math.isfinite(e_ref) else float("nan")
         passed = norm <= lim_n and (math.isnan(ref) or ref <= lim_r)
         out_r.append(RecordingSummary(
-            name=name, source=source, poses=len(rs),
+            name=name, source=source, poses=distinct_poses(rs, refs.get((source, name))),
+            windows=len(rs),
             labels=len({r.label for r in rs if r.label >= 0}), temperature_c=trange,
             extrapolated=any(r.extrapolated for r in rs), norm_rms_mg=norm,
             reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
             norm_limit_mg=lim_n, reference_limit_mg=lim_r, passed=bool(passed),
         ))
-    groups = group_temperatures([r.temperature_c for r in rows], tolerance_c)
+    groups = temperature_groups([r.temperature_c for r in rows], tolerance_c)
     out_t = []
     for gid in np.unique(groups):
         rs = [r for r, g in zip(rows, groups, strict=True) if g == gid]

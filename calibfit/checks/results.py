@@ -107,7 +107,8 @@ class RecordingSummary:
     ----------
     name, source : str
     poses : int
-        Static windows validated.
+        Distinct orientations among the windows (by reference row, else by
+        the direction of ``Ā``: one pose within about 14°).
     labels : int
         Distinct pose labels among them (detected windows count as none).
     temperature_c : (float, float) or None
@@ -120,6 +121,8 @@ class RecordingSummary:
     norm_limit_mg, reference_limit_mg : float
         Limits used (see :class:`AcceptanceLimits`).
     passed : bool
+    windows : int
+        Static windows validated.
     """
 
     name: str
@@ -135,11 +138,13 @@ class RecordingSummary:
     norm_limit_mg: float
     reference_limit_mg: float
     passed: bool
+    windows: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, with the contract's keys first."""
         return {
             "poses": self.poses,
+            "windows": self.windows,
             "temperature_c": None if self.temperature_c is None else list(self.temperature_c),
             "extrapolated": self.extrapolated,
             "norm_residual_mg_rms": self.norm_rms_mg,
@@ -212,6 +217,8 @@ class ValidationResult:
     reference_alignment : str or None
         How the reference residuals were formed for a calibration in the
         ``sensor-x-xy`` frame (None: directly, the frames are the same).
+    poses : int
+        Distinct orientations among all the windows (see :class:`RecordingSummary`).
     """
 
     windows: tuple[WindowResidual, ...]
@@ -227,6 +234,7 @@ class ValidationResult:
     passed: bool
     warnings: tuple[str, ...] = field(default=())
     reference_alignment: str | None = None
+    poses: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """The ``validate --json`` object (contract section 3, plus extra keys)."""
@@ -240,7 +248,8 @@ class ValidationResult:
                 "norm_residual_mg_rms": self.norm_rms_mg,
                 "reference_residual_mg_rms": num(self.reference_rms_mg),
                 "pass": self.passed,
-                "poses": len(self.windows),
+                "poses": self.poses,
+                "windows": len(self.windows),
                 "expected_norm_residual_mg_rms": self.expected_norm_rms_mg,
                 "expected_reference_residual_mg_rms": num(self.expected_reference_rms_mg),
                 "norm_limit_mg": self.norm_limit_mg,

@@ -37,7 +37,9 @@ import numpy as np
 
 from calibfit.checks.residuals import (
     align_to_reference,
+    distinct_poses,
     group_temperatures,
+    relative_to_level,
     summarise,
     window_accel,
     window_residual,
@@ -131,7 +133,12 @@ def validate_windows(
         notes.append(msg)
         warnings.warn(msg, cat, stacklevel=3)
 
-    rec_rows, temp_rows = summarise(cal, rows, limits, temperature_tolerance_c)
+    if (cal.fit.get("soak") or {}).get("relative"):
+        rows = relative_to_level(rows)
+        warn("the calibration is relative (a soak-only fit with nominal M and S): norm "
+             "residuals are taken about each recording's mean |A|, which tests the offset "
+             "curve; no reference residual is formed", CalibfitWarning)
+    rec_rows, temp_rows = summarise(cal, rows, limits, temperature_tolerance_c, windows)
     for r in rec_rows:
         label = f"{r.source}: recording '{r.name}'" if r.source else f"recording '{r.name}'"
         if r.extrapolated and r.temperature_c is not None and cal.valid_temperature_c:
@@ -158,6 +165,7 @@ def validate_windows(
         reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
         norm_limit_mg=lim_n, reference_limit_mg=lim_r, limits=limits, passed=bool(passed),
         warnings=tuple(notes), reference_alignment=alignment,
+        poses=distinct_poses(rows, [w.reference for w in windows]),
     )
 
 
@@ -357,22 +365,23 @@ def format_validation(result: ValidationResult, *, windows: bool = False) -> str
         f"{lim.max_reference_mg:g} mg RMS (or {lim.noise_factor:g}× the expected RMS "
         "from noise and calibration uncertainty, when larger)",
         "",
-        f"{'recording':<24} {'poses':>5} {'temperature °C':>16} {'norm mg':>9} "
+        f"{'recording':<24} {'windows':>7} {'poses':>5} {'temperature °C':>16} {'norm mg':>9} "
         f"{'ref mg':>9} {'expect mg':>9} {'limit mg':>9}  result",
     ]
     for r in result.recordings:
         t = "-" if r.temperature_c is None else f"{r.temperature_c[0]:.1f}…{r.temperature_c[1]:.1f}"
         t += " (extrap.)" if r.extrapolated else ""
         lines.append(
-            f"{r.name:<24} {r.poses:>5} {t:>16} {_f(r.norm_rms_mg):>9} "
+            f"{r.name:<24} {r.windows:>7} {r.poses:>5} {t:>16} {_f(r.norm_rms_mg):>9} "
             f"{_f(r.reference_rms_mg):>9} {_f(r.expected_norm_rms_mg):>9} "
             f"{_f(r.norm_limit_mg, '.2f'):>9}  {'pass' if r.passed else 'FAIL'}")
     if len(result.temperatures) > 1 or not math.isnan(result.temperatures[0].temperature_c):
-        lines += ["", f"{'temperature °C':>16} {'windows':>7} {'norm mg':>9} {'ref mg':>9} "
-                  f"{'expect mg':>9}"]
+        lines += ["", f"{'temperature °C':>16} {'range °C':>13} {'windows':>7} {'norm mg':>9} "
+                  f"{'ref mg':>9} {'expect mg':>9}"]
         for t in result.temperatures:
             tt = _f(t.temperature_c, ".1f") + (" (extrap.)" if t.extrapolated else "")
-            lines.append(f"{tt:>16} {t.windows:>7} {_f(t.norm_rms_mg):>9} "
+            span = "-" if math.isnan(t.temperature_c) else f"{t.low_c:.1f}…{t.high_c:.1f}"
+            lines.append(f"{tt:>16} {span:>13} {t.windows:>7} {_f(t.norm_rms_mg):>9} "
                          f"{_f(t.reference_rms_mg):>9} {_f(t.expected_norm_rms_mg):>9}")
     if windows:
         lines += ["", f"{'window':<32} {'label':>5} {'T °C':>7} {'norm mg':>9} {'ref mg':>9} "
@@ -384,7 +393,8 @@ def format_validation(result: ValidationResult, *, windows: bool = False) -> str
     ref = ("" if math.isnan(result.reference_rms_mg) else
            f", reference {_f(result.reference_rms_mg)} mg RMS "
            f"(limit {_f(result.reference_limit_mg, '.2f')})")
-    lines += ["", f"overall: {len(result.windows)} poses, norm {_f(result.norm_rms_mg)} mg RMS "
+    lines += ["", f"overall: {len(result.windows)} windows, {result.poses} distinct poses, "
+              f"norm {_f(result.norm_rms_mg)} mg RMS "
               f"(limit {_f(result.norm_limit_mg, '.2f')}){ref}: "
               f"{'PASS' if result.passed else 'FAIL'}"]
     return "\n".join(lines)

@@ -120,27 +120,35 @@ def final_residuals(terms: NDArray[np.float64], windows: Sequence[StaticWindow],
     return FinalResiduals(ws, norm, noise, relative)
 
 
-def soak_warnings(res: FinalResiduals, soak: Sequence[StaticWindow], p_warn: float) -> list[str]:
-    """A warning per soak recording whose windows sit far above their noise under the final model.
+def soak_warnings(res: FinalResiduals, soak: Sequence[StaticWindow], n_terms: int,
+                  p_warn: float) -> list[str]:
+    """A warning per soak recording whose windows scatter about one curve beyond their noise.
 
-    The χ² test takes one degree of freedom per window (the polynomial's few
-    terms are shared by all of a recording's windows, so it errs slightly on
-    the side of warning); it fails below ``p_warn``.
+    A soak's corrected output should be the same at every temperature: its
+    windows' norm residuals, taken about their recording's mean (the common
+    part is the base calibration's error at the soak orientation, which the
+    soak cannot test), should scatter by the window noise alone. The χ² of
+    those deviations has ``W − n_terms`` degrees of freedom (``n_terms`` the
+    polynomial's terms, fitted through the same windows); the test fails
+    below ``p_warn``.
     """
-    rows = res.by_recording()
+    idx = {id(w): i for i, w in enumerate(res.windows)}
     out = []
-    for src, name in by_recording(soak):
-        row = rows.get(name)
-        if row is None:
+    for (src, name), ws in by_recording(soak).items():
+        i = np.array([idx[id(w)] for w in ws if id(w) in idx], dtype=int)
+        dof = len(i) - n_terms
+        if dof < 1:
             continue
-        n = row["windows"]
-        if chi2_sf(row["chi2_per_window"] * n, n) >= p_warn:
+        r = res.norm_mg[i] - res.norm_mg[i].mean()
+        s = res.noise_mg[i]
+        chi2 = float(np.sum((r / s) ** 2))
+        if chi2_sf(chi2, dof) >= p_warn:
             continue
         label = f"{src}: recording '{name}'" if src else f"recording '{name}'"
         out.append(
-            f"{label}: the soak windows sit far above their noise under the final model: "
-            f"RMS norm residual {row['norm_residual_mg_rms']:.3g} mg against ≈ "
-            f"{row['noise_mg_rms']:.2g} mg noise (χ² per window {row['chi2_per_window']:.3g}); "
+            f"{label}: the soak's corrected output is not the same at every temperature: "
+            f"its windows scatter by {np.sqrt(np.mean(r**2)):.3g} mg RMS about their mean "
+            f"against ≈ {np.sqrt(np.mean(s**2)):.2g} mg noise (χ²/dof = {chi2 / dof:.3g}); "
             "the offsets do not follow one curve in temperature: thermal hysteresis (heating "
             "and cooling differ), the sensor not settled at each temperature, or the board "
             "moved; the stated uncertainty is too small unless --extra-scatter is given")

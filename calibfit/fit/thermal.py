@@ -300,7 +300,9 @@ def calibration_from_windows(
                      progress=opts.progress)
         if mode != "full":  # the soak windows have no tumble fit to check them: check here
             soak = fit.windows_used[sum(len(f.windows) for f in fit.stage1):]
-            for msg in soak_warnings(fit.final_residuals(), soak, opts.tumble.chi2_p_warn):
+            n_terms = max(fit.orders[9:12]) + 1
+            for msg in soak_warnings(fit.final_residuals(), soak, n_terms,
+                                     opts.tumble.chi2_p_warn):
                 warnings.warn(msg, FitQualityWarning, stacklevel=2)
     info = fit.diagnostics(
         mode=mode,

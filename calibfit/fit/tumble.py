@@ -244,9 +244,20 @@ def _chi2_note(where: str, sol: Solution, chi2: float, norm_mg: NDArray[np.float
     return (
         f"{where}: residuals sit far above the noise: χ²/dof = {chi2 / design.dof:.3g} "
         f"(RMS norm residual {np.sqrt(np.mean(norm_mg**2)):.3g} {unit} against window noise "
-        f"≈ {noise:.2g} {unit}); poses placed by hand but trusted as exact orientations, "
-        "a moving rig, a drifting bias, or a sensor outside the linear model?"
+        f"≈ {noise:.2g} {unit}); {_chi2_causes(design.known, design.drift.n > 0)}"
     )
+
+
+def _chi2_causes(known: bool, drift_fitted: bool) -> str:
+    """The causes of a failed χ² test that apply (only a trusted orientation can be wrong)."""
+    drift = "a bias drift that is not linear in time" if drift_fitted else \
+        "a bias drifting during the recording (thermal drift within or between holds)"
+    if known:
+        return ("poses placed by hand but trusted as exact orientations, a moving rig, "
+                f"{drift}, or a sensor outside the linear model?")
+    return ("holds that were bumped or still moving, noise correlated in time beyond what "
+            f"the window covariance captures (colored noise), {drift}, or a sensor outside "
+            "the linear model (scale nonlinearity)?")
 
 
 def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> TumbleFit:
