@@ -43,6 +43,8 @@ OPTIONS: Final[dict[str, tuple[Any, str]]] = {
     "ramp_rate_c_per_min": (None, "thermal-ramp rate, °C/min (default: ramp spans n_tumbles)"),
     "n_tumbles": (6, "thermal-ramp: tumbles repeated during the ramp (when no rate is given)"),
     "soak_window_s": (20.0, "bias-soak: labelled window at the end of each plateau, s"),
+    "soak_ramp_window_s": (None, "bias-soak/soak: label windows of this many s (1 s apart) "
+                                 "all along the soak, ramps included (a ramp soak)"),
     "duration_s": (60.0, "static-soak / trajectory duration, s"),
     "static_s": (5.0, "trajectory: still period at the start and at the end, s"),
     "tilt_deg": (0.5, "static-soak: RMS level error, degrees"),

@@ -274,6 +274,22 @@ def _build_ramp(ctx: _Ctx) -> None:
 
 def _build_bias_soak(ctx: _Ctx) -> None:
     _build_tumble(ctx, hand=False)
+    _build_soak(ctx, float(ctx.recs[-1].time[-1]) + 10.0)  # after the tumble
+
+
+def _soak_labels(rel: NDArray[np.float64], windows: list[tuple[float, float]],
+                 every: Any) -> NDArray[np.int64]:
+    """Pose 0 on the settled plateau windows, or (``every`` s) on windows all along the soak."""
+    pose = np.full(rel.size, -1, dtype=np.int64)
+    if every is None:
+        for lo, hi in windows:
+            pose[(rel >= lo) & (rel < hi)] = 0
+    else:  # windows of `every` s separated by 1 s, through the ramps too
+        pose[(rel % (float(every) + 1.0)) < float(every)] = 0
+    return pose
+
+
+def _build_soak(ctx: _Ctx, start: float = 0.0) -> None:
     temps = [float(t) for t in ctx.opts["temperatures"]]
     rate = ctx.opts["chamber_rate_c_per_min"]
     soak, tau, win = _soak_s(ctx), float(ctx.opts["tau_s"]), float(ctx.opts["soak_window_s"])
@@ -289,11 +305,9 @@ def _build_bias_soak(ctx: _Ctx) -> None:
         vals.append(temp)
     profile = ChamberProfile(np.array(times), np.array(vals))
     n = round(t * ctx.rate)
-    tt = ctx.recs[-1].time[-1] + 10.0 + np.arange(n) / ctx.rate  # after the tumble
+    tt = start + np.arange(n) / ctx.rate
     rel = tt - tt[0]
-    pose = np.full(n, -1, dtype=np.int64)
-    for lo, hi in windows:
-        pose[(rel >= lo) & (rel < hi)] = 0
+    pose = _soak_labels(rel, windows, ctx.opts["soak_ramp_window_s"])
     ref = np.array([[0.0, 0.0, -1.0]])
     u = _rig_true(ctx, ref)[0]
     f = np.broadcast_to(ctx.g * u, (n, 3)).copy()
@@ -360,6 +374,9 @@ SCENARIOS: Mapping[str, _Spec] = MappingProxyType({
         "six-face rig tumble at room temperature plus a level soak through the plateaus",
         "reference", _build_bias_soak,
         {"schedule": "faces6", "soak_s": 60.0, "chamber_rate_c_per_min": 10.0}),
+    "soak": _Spec(
+        "level single-orientation soak through the plateaus alone (no tumble)", "reference",
+        _build_soak, {"soak_s": 60.0, "chamber_rate_c_per_min": 10.0}),
     "static-soak": _Spec(
         "sensor held still near level for a long time, with attitude (navigation check)",
         "reference", _build_static_soak),

@@ -41,6 +41,8 @@ SMALL = {
                          "synth.plateaus.hold_s=1.5"],
     "thermal_ramp": ["synth.ramp.n_tumbles=4"],
     "bias_soak": ["synth.soak.soak_s=20.0", "synth.soak.soak_window_s=8.0"],
+    "soak_only": ["synth.soak.soak_s=20.0", "synth.soak.soak_window_s=8.0",
+                  "synth.check.soak_s=20.0", "synth.check.soak_window_s=8.0"],
 }
 Z_MAX = 5.0
 
@@ -73,6 +75,32 @@ def _z_scores(cal, truth) -> np.ndarray:
     return np.array(rows)
 
 
+def _soak_z_scores(cal, truth, a: np.ndarray) -> np.ndarray:
+    """Relative offset curve against the truth: (ΔB_fit − Δv)/σ at the soak's temperatures.
+
+    A soak at specific force ``a`` reads ``v(T) = B(T) − S(T)∘(M(T)⁻¹·a)`` (B_D = 0), so a
+    soak-only fit's ``B(T) − B(T_ref)`` estimates ``v(T) − v(T_ref)``; σ from its covariance.
+    """
+    t_ref = cal.fit["soak"]["reference_temperature_c"]
+
+    def v(t):
+        M, S, B = model.unpack(truth.values_at(t))
+        return B - S * np.linalg.solve(M, a)
+
+    rows = []
+    for g in cal.fit["soak"]["soak_groups"]:
+        t = g["temperature_c"]
+        if abs(t - t_ref) < 1.0:
+            continue
+        x = (np.array([t, t_ref]) - model.REFERENCE_TEMPERATURE_C)[:, None] ** np.arange(4)
+        dx = x[0] - x[1]
+        d = cal.values_at(t)[9:12] - cal.values_at(t_ref)[9:12] - (v(t) - v(t_ref))
+        sig = [np.sqrt(dx @ cal.covariance[c * 4:c * 4 + 4, c * 4:c * 4 + 4] @ dx)
+               for c in range(9, 12)]
+        rows.append(d / np.array(sig))
+    return np.array(rows)
+
+
 @pytest.mark.parametrize("name", sorted(p.stem for p in RECIPES.glob("*.toml")))
 def test_recipe_end_to_end(name: str, tmp_path: Path) -> None:
     path = RECIPES / f"{name}.toml"
@@ -99,7 +127,14 @@ def test_recipe_end_to_end(name: str, tmp_path: Path) -> None:
     # fit agrees with the simulated unit within the fit's own uncertainty
     first = next(iter(recipe.section("synth").values()))
     truth = read_coefficients(tmp_path / Path(first["output"]).with_suffix(".truth.json"))
-    z = _z_scores(cal, truth)
+    if cal.fit.get("mode") == "soak-only":  # nominal M, S: only the offset curve is fitted
+        import h5py  # reason: only this recipe needs the recording's g_local
+
+        with h5py.File(tmp_path / first["output"], "r") as fh:
+            g_local = float(fh["recordings/soak"].attrs["g_local"])
+        z = _soak_z_scores(cal, truth, g_local * np.array([0.0, 0.0, -1.0]))
+    else:
+        z = _z_scores(cal, truth)
     if cal.fit.get("mode") == "bias-only":  # M, S constant from the room tumble by design
         z = z[:, 9:]
     assert np.abs(z).max() < Z_MAX, (name, np.round(z, 1))

@@ -150,6 +150,7 @@ def soak_warnings(res: FinalResiduals, soak: Sequence[StaticWindow], n_terms: in
             f"its windows scatter by {np.sqrt(np.mean(r**2)):.3g} mg RMS about their mean "
             f"against ≈ {np.sqrt(np.mean(s**2)):.2g} mg noise (χ²/dof = {chi2 / dof:.3g}); "
             "the offsets do not follow one curve in temperature: thermal hysteresis (heating "
-            "and cooling differ), the sensor not settled at each temperature, or the board "
-            "moved; the stated uncertainty is too small unless --extra-scatter is given")
+            "and cooling differ), the sensor not settled at each temperature, a bias that "
+            "wanders in time, or the board moved; the stated uncertainty is too small unless "
+            "--extra-scatter is given")
     return out
