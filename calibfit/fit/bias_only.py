@@ -128,15 +128,16 @@ def _base_windows(base_all: list[StaticWindow], gap: float, notes: list[str]) ->
 
 
 def _soak_groups(ws: Sequence[StaticWindow], rule: ThermalOptions) -> list[SoakGroup]:
-    """Soak windows grouped by temperature: inverse-variance means per axis."""
+    """Soak windows grouped by temperature: inverse-variance means per axis.
+
+    Plateaus are averaged. A ramp (grouping 'bins') is fitted window by window,
+    each at its own temperature: a bin's mean output is not the output at its
+    mean temperature when its windows are unevenly spread (plateau windows
+    crowd one end), which biased the curve by about 2σ of the window noise.
+    """
     parts = plateaus(ws, rule.plateau_gap_c)
-    if rule.grouping == "bins" or (
-        rule.grouping == "auto"
-        and max(np.ptp(temperatures(p)) for p in parts) > rule.plateau_span_c
-    ):
-        t = temperatures(ws)
-        idx = np.floor((t - t.min()) / rule.temperature_bin_c).astype(int)
-        parts = [[ws[i] for i in np.flatnonzero(idx == b)] for b in np.unique(idx)]
+    if soak_grouping(ws, rule) == "bins":
+        parts = [[w] for w in ws]
     out = []
     for p in parts:
         m = np.array([w.mean for w in p])

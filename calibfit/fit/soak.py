@@ -115,6 +115,8 @@ def route(windows: Sequence[StaticWindow], thermal: ThermalOptions,
         'soak' (every window one orientation, at two or more temperature
         groups: :func:`fit_soak`), 'bias-only' (``--bias-only`` with a soak and
         a base tumble, whatever the soak's grouping) or 'default'.
+        A soak through two or more temperature groups beside a tumble, without
+        ``--bias-only``, is refused (it cannot be part of a full thermal model).
 
     Raises
     ------
@@ -139,7 +141,19 @@ def route(windows: Sequence[StaticWindow], thermal: ThermalOptions,
                 f"soak, but recording '{tumble[0].recording}' holds several orientations: "
                 "give the soak alone with --base, or drop --base to use the tumble as the "
                 "base (--bias-only)", field="--base")
-        return "bias-only" if soaks and thermal.bias_only else "default"
+        if soaks and thermal.bias_only:
+            return "bias-only"
+        for ws in soaks:  # a soak through temperatures beside a tumble, without --bias-only
+            if thermal.enabled and np.all(np.isfinite(temperatures(ws))) \
+                    and len(_soak_groups(ws, thermal)) >= 2:
+                t = temperatures(ws)
+                raise IdentifiabilityError(
+                    f"the static windows hold a single orientation through {t.min():.1f}…"
+                    f"{t.max():.1f} °C: a full thermal model (M, S and B at every "
+                    "temperature) needs a tumble at each temperature. Use --bias-only with a "
+                    "base tumble (M and S from it, the offsets' drift from the soak)",
+                    field="temperature", **location(ws))
+        return "default"
     if not single_orientation(windows, one_g):
         return "default"  # several soaks in different orientations: not one soak
     t = temperatures(windows)
