@@ -41,6 +41,7 @@ from calibfit.outputs.report.tables import (
     FREE,
     GAUGE,
     NO_STD,
+    NOMINAL,
     NOT_FITTED,
     coefficient_rows,
     correlations,
@@ -54,6 +55,7 @@ _NOTES = {
     GAUGE: "fixed by the sensor-x-xy gauge",
     NOT_FITTED: "not fitted (above the order)",
     NO_STD: "uncertainty could not be estimated",
+    NOMINAL: "nominal, not calibrated (soak-only fit)",
 }
 
 CSS = Html("""

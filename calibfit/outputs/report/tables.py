@@ -38,6 +38,8 @@ Z95: Final = 1.959963984540054
 
 #: Status of a term in the coefficient table.
 FREE, GAUGE, NOT_FITTED, NO_STD = "free", "gauge", "not-fitted", "no-std"
+#: A term a soak-only fit left nominal (``fit.soak.base == 'nominal'``): not calibrated.
+NOMINAL = "nominal"
 
 
 @dataclass(frozen=True)
@@ -151,6 +153,7 @@ def coefficient_rows(cal: Calibration) -> tuple[CoefficientRow, ...]:
     tuple of CoefficientRow
     """
     stored = _mcmc_intervals(cal.fit)
+    nominal = (cal.fit.get("soak") or {}).get("base") == "nominal"
     rows = []
     for i, name in enumerate(model.COEFF_NAMES):
         for k in range(model.N_TERMS):
@@ -159,6 +162,8 @@ def coefficient_rows(cal: Calibration) -> tuple[CoefficientRow, ...]:
                 status = GAUGE
             elif k > 0 and v == 0.0 and s == 0.0:
                 status = NOT_FITTED
+            elif s == 0.0 and nominal:
+                status = NOMINAL
             elif s == 0.0:
                 status = NO_STD
             else:

@@ -7,6 +7,7 @@ from calibfit.outputs.report._format import fmt_pair, fmt_pct, stat_lines
 from calibfit.outputs.report.tables import (
     GAUGE,
     NO_STD,
+    NOMINAL,
     NOT_FITTED,
     coefficient_rows,
     correlations,
@@ -76,6 +77,8 @@ def fit_report(cal: Calibration, *, min_correl: float = 0.5, show_not_fitted: bo
         unit = f" {r.unit}" if r.unit else ""
         if r.status == NOT_FITTED:
             lines.append(f"    {label} = 0 (not fitted: above the polynomial order)")
+        elif r.status == NOMINAL:
+            lines.append(f"    {label} = {v}{unit} (nominal, not calibrated: soak-only fit)")
         elif r.status == NO_STD:
             lines.append(f"    {label} = {v}{unit} +/- 0 (uncertainty could not be estimated)")
         else:
