@@ -247,6 +247,19 @@ def test_relative_calibration_is_validated_about_its_own_level(nominal) -> None:
     assert abs(sum(w.norm_mg for w in res.windows)) < 1e-9  # about the recording's level
 
 
+def test_held_out_windows_of_a_relative_fit_are_judged_against_its_level(soak_sc) -> None:
+    from calibfit.core.options import HoldoutSpec
+
+    opts = FitOptions(mcmc=False, holdout=HoldoutSpec(temperatures=(45.0,)))
+    with pytest.warns(Warning, match="the calibration is relative"):
+        cal = fit_recordings(_no_reference(soak_sc.recordings), opts)
+    val = cal.fit["holdout"]["validation"]["overall"]
+    assert val["windows"] == 1 and val["reference_alignment"] is None
+    # one window is still a test: against the level of the fitted windows, not its own
+    assert 0 < val["norm_residual_mg_rms"] < 3 * val["expected_norm_residual_mg_rms"]
+    assert val["pass"]
+
+
 def test_unknown_orientation_chi2_names_only_its_causes() -> None:
     sc = make_scenario("hand18", seed=4, bumped_hold=5, bump_mg=20.0)
     with pytest.warns(FitQualityWarning) as rec:

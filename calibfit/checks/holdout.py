@@ -136,7 +136,7 @@ def attach_holdout(
     if not held:
         return cal
     result = validate_windows(cal, held, recordings=recordings, limits=limits,
-                              temperature_tolerance_c=spec.tolerance_c)
+                              temperature_tolerance_c=spec.tolerance_c, fitted_levels=True)
     fit = dict(cal.fit)
     fit["holdout"] = {
         "spec": spec.to_dict(),
@@ -292,7 +292,7 @@ def cross_validate_temperatures(
             try:
                 cal = fit_windows(rest, sensor, opts, provenance={"cross_validation": t_mean})
                 val = validate_windows(cal, held, recordings=recordings, limits=limits,
-                                       temperature_tolerance_c=tolerance_c)
+                                       temperature_tolerance_c=tolerance_c, fitted_levels=True)
                 folds.append(CrossValidationFold(t_mean, len(held), len(rest),
                                                  str(cal.fit.get("estimate")), val))
             except CalibfitError as exc:

@@ -255,22 +255,27 @@ def distinct_poses(rows: Sequence[WindowResidual],
     return len(poses)
 
 
-def relative_to_level(rows: Sequence[WindowResidual]) -> list[WindowResidual]:
-    """Norm residuals about each recording's mean ``|Ā|``, for a relative calibration.
+def relative_to_level(rows: Sequence[WindowResidual],
+                      levels: dict[tuple[str, str], float] | None = None) -> list[WindowResidual]:
+    """Norm residuals about each recording's level ``|Ā|``, for a relative calibration.
 
     A soak-only calibration with nominal M and S (``fit.soak.relative``)
     calibrates the offset curve, not the absolute level: its windows are
-    judged by how far ``|Ā|`` moves from the recording's own mean. The
-    expected residual shrinks by ``√(1 − 1/W)`` for the fitted mean; the
-    reference residual (which would count the nominal level) is not formed.
+    judged by how far ``|Ā|`` moves from the recording's level. That is the
+    level the fit saw for a recording it was fitted on (``levels``, by source
+    and name: held-out windows of the fit's own soak); otherwise the mean of
+    the recording's rows, the expected residual then shrinking by
+    ``√(1 − 1/W)`` (a single window tests nothing: 0 ± 0). The reference
+    residual (which would count the nominal level) is not formed.
     """
     out = list(rows)
     recs: dict[tuple[str, str], list[int]] = {}
     for i, r in enumerate(rows):
         recs.setdefault((r.source, r.recording), []).append(i)
-    for idx in recs.values():
-        level = float(np.mean([rows[i].norm_mg for i in idx]))
-        shrink = math.sqrt(max(1.0 - 1.0 / len(idx), 0.0))
+    for key, idx in recs.items():
+        known = (levels or {}).get(key)
+        level = known if known is not None else float(np.mean([rows[i].norm_mg for i in idx]))
+        shrink = 1.0 if known is not None else math.sqrt(max(1.0 - 1.0 / len(idx), 0.0))
         for i in idx:
             out[i] = replace(rows[i], norm_mg=rows[i].norm_mg - level,
                              expected_norm_mg=rows[i].expected_norm_mg * shrink,

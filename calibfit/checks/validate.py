@@ -85,6 +85,7 @@ def validate_windows(
     recordings: Sequence[Recording | RecordingSource] = (),
     limits: AcceptanceLimits | None = None,
     temperature_tolerance_c: float = 2.0,
+    fitted_levels: bool = False,
 ) -> ValidationResult:
     """Residuals of held-out static windows under a calibration.
 
@@ -100,6 +101,11 @@ def validate_windows(
     limits : AcceptanceLimits, optional
     temperature_tolerance_c : float
         Plateau grouping of the per-temperature rows (:func:`group_temperatures`).
+    fitted_levels : bool
+        The windows were held out of this calibration's own fit (``fit``'s
+        held-out options, cross-validation): a relative calibration's windows
+        are judged against the level ``|A|`` of the fitted windows of their
+        recording (``fit.residuals``) rather than their own mean.
 
     Returns
     -------
@@ -121,7 +127,8 @@ def validate_windows(
     rows = [window_residual(cal, w, by_key.get((w.source, w.recording))) for w in windows]
     notes: list[str] = []
     alignment = None
-    if cal.frame == "sensor-x-xy" and any(r.has_reference for r in rows):
+    relative = bool((cal.fit.get("soak") or {}).get("relative"))
+    if cal.frame == "sensor-x-xy" and any(r.has_reference for r in rows) and not relative:
         rows = align_to_reference(rows, windows)
         alignment = (
             "the calibration's sensor-x-xy frame is not the rig's: reference residuals are "
@@ -133,11 +140,16 @@ def validate_windows(
         notes.append(msg)
         warnings.warn(msg, cat, stacklevel=3)
 
-    if (cal.fit.get("soak") or {}).get("relative"):
-        rows = relative_to_level(rows)
+    if relative:
+        fitted = (cal.fit.get("residuals") or {}).get("recordings") or {}
+        levels = {(str(v.get("source", "")), name): float(v["level_mg"])
+                  for name, v in fitted.items()
+                  if fitted_levels and v.get("level_mg") is not None}
+        rows = relative_to_level(rows, levels)
         warn("the calibration is relative (a soak-only fit with nominal M and S): norm "
-             "residuals are taken about each recording's mean |A|, which tests the offset "
-             "curve; no reference residual is formed", CalibfitWarning)
+             "residuals are taken about each recording's level |A| (the fit's, for its own "
+             "recordings; else their mean), which tests the offset curve; no reference "
+             "residual is formed", CalibfitWarning)
     rec_rows, temp_rows = summarise(cal, rows, limits, temperature_tolerance_c, windows)
     for r in rec_rows:
         label = f"{r.source}: recording '{r.name}'" if r.source else f"recording '{r.name}'"

@@ -48,12 +48,16 @@ class FinalResiduals:
     noise_mg : ndarray, shape (W,)
         Its standard deviation from the window's noise alone, mg.
     relative : bool
+    levels_mg : tuple of float
+        When ``relative``: the level ``|A| − g_local`` subtracted, per recording
+        (in :func:`calibfit.fit.orientation.by_recording` order), mg.
     """
 
     windows: tuple[StaticWindow, ...]
     norm_mg: NDArray[np.float64]
     noise_mg: NDArray[np.float64]
     relative: bool
+    levels_mg: tuple[float, ...] = ()
 
     @property
     def rms_mg(self) -> float:
@@ -64,13 +68,15 @@ class FinalResiduals:
         """JSON-ready rows per recording: windows, RMS residual, RMS noise, χ² per window."""
         out: dict[str, dict[str, Any]] = {}
         idx = {id(w): i for i, w in enumerate(self.windows)}
-        for (_src, name), ws in by_recording(self.windows).items():
+        for k, ((src, name), ws) in enumerate(by_recording(self.windows).items()):
             i = np.array([idx[id(w)] for w in ws])
             r, s = self.norm_mg[i], self.noise_mg[i]
-            out[name] = {"windows": len(ws),
+            out[name] = {"source": src, "windows": len(ws),
                          "norm_residual_mg_rms": float(np.sqrt(np.mean(r**2))),
                          "noise_mg_rms": float(np.sqrt(np.mean(s**2))),
                          "chi2_per_window": float(np.mean((r / s) ** 2))}  # fmt: skip
+            if self.relative:
+                out[name]["level_mg"] = self.levels_mg[k]
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -111,13 +117,15 @@ def final_residuals(terms: NDArray[np.float64], windows: Sequence[StaticWindow],
         K = model.k_from_ms(*model.unpack(model.coefficients_at(terms, t))[:2])
         u = a / np.linalg.norm(a)
         noise[i] = np.sqrt(max(float(u @ K @ w.cov_mean @ K.T @ u), 0.0)) / MG
-        norm[i] = (np.linalg.norm(a) - (0.0 if relative else w.g_local)) / MG
+        norm[i] = (np.linalg.norm(a) - w.g_local) / MG
+    levels: list[float] = []
     if relative:
         idx = {id(w): j for j, w in enumerate(ws)}
         for grp in by_recording(ws).values():
             i = np.array([idx[id(w)] for w in grp])
-            norm[i] -= norm[i].mean()
-    return FinalResiduals(ws, norm, noise, relative)
+            levels.append(float(norm[i].mean()))
+            norm[i] -= levels[-1]
+    return FinalResiduals(ws, norm, noise, relative, tuple(levels))
 
 
 def soak_warnings(res: FinalResiduals, soak: Sequence[StaticWindow], n_terms: int,
