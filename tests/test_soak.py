@@ -288,3 +288,12 @@ def test_soak_only_fit_exports_to_px4_and_ardupilot(nominal) -> None:
     a = ardupilot.parse(text)
     assert a["INS_TCAL1_ENABLE"] == 1 and a["INS_ACCOFFS_X"] == 0
     assert loss.reference_mg < 1e-3  # exact inside ArduPilot's range; clipped above 80 °C
+
+
+def test_report_marks_nominal_terms_and_shows_the_final_residual(nominal) -> None:
+    from calibfit.outputs.report import fit_report
+
+    text = fit_report(nominal)
+    assert "S_Z.0   = " in text and "(nominal, not calibrated: soak-only fit)" in text
+    assert "uncertainty could not be estimated" not in text
+    assert f"RMS norm residual (mg) = {nominal.fit['norm_residual_mg_rms']:.4g}" in text
