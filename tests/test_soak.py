@@ -20,12 +20,12 @@ from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
 from calibfit.checks.validate import format_validation, validate_recordings, validate_windows
 from calibfit.core import model
 from calibfit.core.errors import CalibfitError, FitQualityWarning, IdentifiabilityError
-from calibfit.core.options import ExportOptions, ThermalOptions, TumbleOptions
+from calibfit.core.options import ExportOptions, HoldoutSpec, ThermalOptions, TumbleOptions
 from calibfit.fit.orientation import one_g_raw, single_orientation
 from calibfit.io.coefficients import write_coefficients
 from calibfit.io.hdf5 import write_hdf5
-from calibfit.outputs.export import render_checked
-from calibfit.outputs.export import ardupilot, px4
+from calibfit.outputs.export import ardupilot, px4, render_checked
+from calibfit.outputs.report import fit_report
 from data_synth.scenarios import make_scenario
 
 G_LOCAL = 9.8012
@@ -248,8 +248,6 @@ def test_relative_calibration_is_validated_about_its_own_level(nominal) -> None:
 
 
 def test_held_out_windows_of_a_relative_fit_are_judged_against_its_level(soak_sc) -> None:
-    from calibfit.core.options import HoldoutSpec
-
     opts = FitOptions(mcmc=False, holdout=HoldoutSpec(temperatures=(45.0,)))
     with pytest.warns(Warning, match="the calibration is relative"):
         cal = fit_recordings(_no_reference(soak_sc.recordings), opts)
@@ -291,8 +289,6 @@ def test_soak_only_fit_exports_to_px4_and_ardupilot(nominal) -> None:
 
 
 def test_report_marks_nominal_terms_and_shows_the_final_residual(nominal) -> None:
-    from calibfit.outputs.report import fit_report
-
     text = fit_report(nominal)
     assert "S_Z.0   = " in text and "(nominal, not calibrated: soak-only fit)" in text
     assert "uncertainty could not be estimated" not in text
