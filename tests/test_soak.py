@@ -161,6 +161,10 @@ def test_base_file_of_other_units_and_a_base_beside_a_tumble_are_refused(
     assert status == 2 and err.count("\n") == 1
     assert "--base" in err and "recording 'tumble' holds several orientations" in err
     assert not (tmp_path / "c.json").exists()
+    status, _, err = cli("fit", h5, "--base", tmp_path / "nope.json", "-o", tmp_path / "c.json")
+    assert status == 2 and "nope.json: no such file" in err  # checked before any work
+    status, _, err = cli("fit", h5, "--base", good, "-o", good)
+    assert status == 2 and "would overwrite an input" in err
 
 
 def test_one_orientation_at_one_temperature_is_refused_with_advice() -> None:

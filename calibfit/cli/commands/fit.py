@@ -122,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
     samples = options.thermal.samples if options.mcmc else None
     named = ("--samples" if getattr(args, "samples", None)
              else "--samples (default OUT.samples.h5; set --samples FILE or --no-samples)")
-    plan = plan_outputs(inputs=[("INPUT", p) for p in args.inputs],
+    base = [("--base", options.thermal.base)] if options.thermal.base is not None else []
+    plan = plan_outputs(inputs=[("INPUT", p) for p in args.inputs] + base,
                         outputs=[("-o", out), (named, samples)])
     with plan.commit():  # the coefficient and samples files appear together
         cal = fit_files(args.inputs, options)
