@@ -115,7 +115,10 @@ def run(args: argparse.Namespace) -> int:
     """Fit and write the coefficient file; see :func:`calibfit.app.pipeline.fit_files`."""
     from calibfit.app.jobs import fit_summary  # reason: fast --help
     from calibfit.app.pipeline import fit_files  # reason: fast --help
-    from calibfit.io.coefficients import write_coefficients  # reason: fast --help
+    from calibfit.io.coefficients import (  # reason: fast --help
+        read_coefficients,
+        write_coefficients,
+    )
 
     out = Path(args.output)
     options = build_options(args)
@@ -123,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
     named = ("--samples" if getattr(args, "samples", None)
              else "--samples (default OUT.samples.h5; set --samples FILE or --no-samples)")
     base = [("--base", options.thermal.base)] if options.thermal.base is not None else []
+    if base:
+        read_coefficients(options.thermal.base)  # a bad base file is refused before any work
     plan = plan_outputs(inputs=[("INPUT", p) for p in args.inputs] + base,
                         outputs=[("-o", out), (named, samples)])
     with plan.commit():  # the coefficient and samples files appear together
