@@ -123,7 +123,7 @@ def test_provenance_record_keeps_its_layout() -> None:
                          "log"]  # flight logs (issue 15): appended, the rest unchanged
     assert list(rec["thermal"]) == [
         "enabled", "grouping", "temperature_bin_c", "plateau_gap_c", "plateau_span_c", "order",
-        "estimate", "extra_scatter", "bias_only", "samples", "n_walkers", "max_steps"]
+        "estimate", "extra_scatter", "bias_only", "base", "samples", "n_walkers", "max_steps"]
     full = dataclasses.asdict(FitOptions())
     assert set(full["thermal"]) - set(rec["thermal"]) == {"tau_factor", "band_points"}
 

@@ -37,7 +37,9 @@ import numpy as np
 
 from calibfit.checks.residuals import (
     align_to_reference,
+    distinct_poses,
     group_temperatures,
+    relative_to_level,
     summarise,
     window_accel,
     window_residual,
@@ -84,6 +86,7 @@ def validate_windows(
     recordings: Sequence[Recording | RecordingSource] = (),
     limits: AcceptanceLimits | None = None,
     temperature_tolerance_c: float = 2.0,
+    fitted_levels: bool = False,
 ) -> ValidationResult:
     """Residuals of held-out static windows under a calibration.
 
@@ -99,6 +102,11 @@ def validate_windows(
     limits : AcceptanceLimits, optional
     temperature_tolerance_c : float
         Plateau grouping of the per-temperature rows (:func:`group_temperatures`).
+    fitted_levels : bool
+        The windows were held out of this calibration's own fit (``fit``'s
+        held-out options, cross-validation): a relative calibration's windows
+        are judged against the level ``|A|`` of the fitted windows of their
+        recording (``fit.residuals``) rather than their own mean.
 
     Returns
     -------
@@ -120,7 +128,8 @@ def validate_windows(
     rows = [window_residual(cal, w, by_key.get((w.source, w.recording))) for w in windows]
     notes: list[str] = []
     alignment = None
-    if cal.frame == "sensor-x-xy" and any(r.has_reference for r in rows):
+    relative = bool((cal.fit.get("soak") or {}).get("relative"))
+    if cal.frame == "sensor-x-xy" and any(r.has_reference for r in rows) and not relative:
         rows = align_to_reference(rows, windows)
         alignment = (
             "the calibration's sensor-x-xy frame is not the rig's: reference residuals are "
@@ -132,7 +141,17 @@ def validate_windows(
         notes.append(msg)
         warnings.warn(msg, cat, stacklevel=3)
 
-    rec_rows, temp_rows = summarise(cal, rows, limits, temperature_tolerance_c)
+    if relative:
+        fitted = (cal.fit.get("residuals") or {}).get("recordings") or {}
+        levels = {(str(v.get("source", "")), name): float(v["level_mg"])
+                  for name, v in fitted.items()
+                  if fitted_levels and v.get("level_mg") is not None}
+        rows = relative_to_level(rows, levels)
+        warn("the calibration is relative (a soak-only fit with nominal M and S): norm "
+             "residuals are taken about each recording's level |A| (the fit's, for its own "
+             "recordings; else their mean), which tests the offset curve; no reference "
+             "residual is formed", CalibfitWarning)
+    rec_rows, temp_rows = summarise(cal, rows, limits, temperature_tolerance_c, windows)
     for r in rec_rows:
         label = f"{r.source}: recording '{r.name}'" if r.source else f"recording '{r.name}'"
         if r.extrapolated and r.temperature_c is not None and cal.valid_temperature_c:
@@ -159,6 +178,7 @@ def validate_windows(
         reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
         norm_limit_mg=lim_n, reference_limit_mg=lim_r, limits=limits, passed=bool(passed),
         warnings=tuple(notes), reference_alignment=alignment,
+        poses=distinct_poses(rows, [w.reference for w in windows]),
     )
 
 
@@ -361,22 +381,23 @@ def format_validation(result: ValidationResult, *, windows: bool = False) -> str
         f"{lim.max_reference_mg:g} mg RMS (or {lim.noise_factor:g}× the expected RMS "
         "from noise and calibration uncertainty, when larger)",
         "",
-        f"{'recording':<24} {'poses':>5} {'temperature °C':>16} {'norm mg':>9} "
+        f"{'recording':<24} {'windows':>7} {'poses':>5} {'temperature °C':>16} {'norm mg':>9} "
         f"{'ref mg':>9} {'expect mg':>9} {'limit mg':>9}  result",
     ]
     for r in result.recordings:
         t = "-" if r.temperature_c is None else f"{r.temperature_c[0]:.1f}…{r.temperature_c[1]:.1f}"
         t += " (extrap.)" if r.extrapolated else ""
         lines.append(
-            f"{r.name:<24} {r.poses:>5} {t:>16} {_f(r.norm_rms_mg):>9} "
+            f"{r.name:<24} {r.windows:>7} {r.poses:>5} {t:>16} {_f(r.norm_rms_mg):>9} "
             f"{_f(r.reference_rms_mg):>9} {_f(r.expected_norm_rms_mg):>9} "
             f"{_f(r.norm_limit_mg, '.2f'):>9}  {'pass' if r.passed else 'FAIL'}")
     if len(result.temperatures) > 1 or not math.isnan(result.temperatures[0].temperature_c):
-        lines += ["", f"{'temperature °C':>16} {'windows':>7} {'norm mg':>9} {'ref mg':>9} "
-                  f"{'expect mg':>9}"]
+        lines += ["", f"{'temperature °C':>16} {'range °C':>13} {'windows':>7} {'norm mg':>9} "
+                  f"{'ref mg':>9} {'expect mg':>9}"]
         for t in result.temperatures:
             tt = _f(t.temperature_c, ".1f") + (" (extrap.)" if t.extrapolated else "")
-            lines.append(f"{tt:>16} {t.windows:>7} {_f(t.norm_rms_mg):>9} "
+            span = "-" if math.isnan(t.temperature_c) else f"{t.low_c:.1f}…{t.high_c:.1f}"
+            lines.append(f"{tt:>16} {span:>13} {t.windows:>7} {_f(t.norm_rms_mg):>9} "
                          f"{_f(t.reference_rms_mg):>9} {_f(t.expected_norm_rms_mg):>9}")
     if windows:
         lines += ["", f"{'window':<32} {'label':>5} {'T °C':>7} {'norm mg':>9} {'ref mg':>9} "
@@ -388,7 +409,8 @@ def format_validation(result: ValidationResult, *, windows: bool = False) -> str
     ref = ("" if math.isnan(result.reference_rms_mg) else
            f", reference {_f(result.reference_rms_mg)} mg RMS "
            f"(limit {_f(result.reference_limit_mg, '.2f')})")
-    lines += ["", f"overall: {len(result.windows)} poses, norm {_f(result.norm_rms_mg)} mg RMS "
+    lines += ["", f"overall: {len(result.windows)} windows, {result.poses} distinct poses, "
+              f"norm {_f(result.norm_rms_mg)} mg RMS "
               f"(limit {_f(result.norm_limit_mg, '.2f')}){ref}: "
               f"{'PASS' if result.passed else 'FAIL'}"]
     return "\n".join(lines)
