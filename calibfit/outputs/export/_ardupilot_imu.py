@@ -37,10 +37,17 @@ from calibfit.core.errors import CalibfitError
 from calibfit.core.firmware import ardupilot as fw
 from calibfit.outputs.export import _common as c
 from calibfit.outputs.export._loss import (
+    Correct,
     Loss,
     compute_loss,
     offset_only_dropped,
     offset_scale_dropped,
+)
+from calibfit.outputs.export._relative import (
+    is_relative,
+    reference_temperature,
+    relative_probe,
+    thermal_reference,
 )
 
 __all__ = ["ADVISORY_RANGE", "instance", "loss", "render", "shifted_terms"]
@@ -89,6 +96,8 @@ def _names(sp: _Spec, n: int) -> tuple[str, str | None, str]:
 
 def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tuple[str, ...]]:
     """The ``.parm`` text, notes for the user, and the dropped terms."""
+    if is_relative(cal):
+        return _render_relative(cal, opts)
     sp = _SPECS[c.sensor_of(cal)]
     k = c.nominal_scale(cal, opts, "ardupilot")
     n = instance(opts)
@@ -101,14 +110,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     t_cal = float(opts.temperature_c)
     lines: list[tuple[str, str]] = []
     if thermal:
-        (lo, hi), range_notes = c.declared_range(cal, opts, _DEFAULT_RANGE)
-        notes.extend(range_notes)
-        if lo < ADVISORY_RANGE[0] or hi > ADVISORY_RANGE[1]:
-            info.append(
-                f"{tcal}_TMIN/TMAX {lo:g}/{hi:g} °C lie outside the parameters' advisory @Range "
-                f"{ADVISORY_RANGE[0]:g} to {ADVISORY_RANGE[1]:g} °C: the firmware uses them as "
-                "stored (AP_InertialSensor_tempcal.cpp clips T, not TMAX); a ground station may "
-                "warn when loading")
+        lo, hi = _range(cal, opts, tcal, notes, info)
         if not lo <= t_cal <= hi:
             notes.append(f"{caltemp_name} {t_cal:g} °C lies outside {lo:g} to {hi:g} °C; "
                          f"clipped to {min(max(t_cal, lo), hi):g} °C as the firmware would")
@@ -140,12 +142,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     other = "gyroscope" if sp.key == "ACC" else "accelerometer"
     e = shifted_terms(off, fw.TEMP_REFERENCE - 25.0) if thermal else np.zeros((3, 4))
     if thermal:
-        lines.append((f"{tcal}_ENABLE", "1"))
-        lines.append((f"{tcal}_TMIN", c.float32_text(lo)))
-        lines.append((f"{tcal}_TMAX", c.float32_text(hi)))
-        notes.append(f"{tcal}_ENABLE, TMIN and TMAX are shared with the {other} terms of IMU {n}: "
-                     f"ENABLE 1 also runs the {other} terms the vehicle holds, and this range "
-                     "clips them too; reboot after loading")
+        lines.extend(_enable_rows(tcal, other, n, (lo, hi), notes))
     else:
         info.append(f"no bias temperature terms: {tcal}_{sp.key}* written 0; {tcal}_ENABLE and "
                     "the range are left as they are")
@@ -165,6 +162,8 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
 
 def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> Loss:
     """The worst difference of the parsed file through ArduPilot's path from calibfit's model."""
+    if is_relative(cal):
+        return _loss_relative(cal, opts, params)
     sp = _SPECS[c.sensor_of(cal)]
     k = c.nominal_scale(cal, opts, "ardupilot")
     n = instance(opts)
@@ -175,3 +174,93 @@ def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> L
 
     dropped = offset_scale_dropped(cal) if sp.key == "ACC" else offset_only_dropped(cal, k)
     return compute_loss(cal, correct, dropped)
+
+
+def _range(cal: Calibration, opts: c.ExportOptions, tcal: str, notes: list[str],
+           info: list[str]) -> tuple[float, float]:
+    """The declared ``TMIN``/``TMAX``, with its notes (outside the advisory ``@Range``)."""
+    (lo, hi), range_notes = c.declared_range(cal, opts, _DEFAULT_RANGE)
+    notes.extend(range_notes)
+    if lo < ADVISORY_RANGE[0] or hi > ADVISORY_RANGE[1]:
+        info.append(
+            f"{tcal}_TMIN/TMAX {lo:g}/{hi:g} °C lie outside the parameters' advisory @Range "
+            f"{ADVISORY_RANGE[0]:g} to {ADVISORY_RANGE[1]:g} °C: the firmware uses them as "
+            "stored (AP_InertialSensor_tempcal.cpp clips T, not TMAX); a ground station may "
+            "warn when loading")
+    return lo, hi
+
+
+def _enable_rows(tcal: str, other: str, n: int, declared: tuple[float, float],
+                 notes: list[str]) -> list[tuple[str, str]]:
+    """``INS_TCALn_ENABLE`` 1, ``TMIN``, ``TMAX``, with the note that they are shared."""
+    notes.append(f"{tcal}_ENABLE, TMIN and TMAX are shared with the {other} terms of IMU {n}: "
+                 f"ENABLE 1 also runs the {other} terms the vehicle holds, and this range "
+                 "clips them too; reboot after loading")
+    return [(f"{tcal}_ENABLE", "1"), (f"{tcal}_TMIN", c.float32_text(declared[0])),
+            (f"{tcal}_TMAX", c.float32_text(declared[1]))]
+
+
+def _render_relative(cal: Calibration, opts: c.ExportOptions
+                     ) -> tuple[str, list[str], tuple[str, ...]]:
+    """``INS_TCALn`` alone, of a relative soak-only fit (:mod:`._relative`)."""
+    sp = _SPECS[c.sensor_of(cal)]
+    k = c.nominal_scale(cal, opts, "ardupilot")
+    n = instance(opts)
+    offs_name, scal_name, caltemp_name = _names(sp, n)
+    tcal = f"INS_TCAL{n}"
+    ref = thermal_reference(cal, k, "ardupilot")
+    t_ref = reference_temperature(cal)
+    own = offs_name + (f"/{scal_name}" if scal_name else "")
+    notes = [
+        f"relative soak-only fit (fit.soak.relative): only {tcal}_ENABLE, TMIN, TMAX and "
+        f"{tcal}_{sp.key}1…3 are written, not {own} nor {caltemp_name}: the vehicle keeps its "
+        f"own {sp.label} offsets{', scales' if scal_name else ''} and the temperature they "
+        f"were taken at ({caltemp_name}, recorded by its {sp.label} calibration), and the "
+        f"curve adds its change from that temperature. A vehicle whose {caltemp_name} is "
+        f"-300 (never calibrated) takes it as TMIN: calibrate the {sp.label} after loading"]
+    info: list[str] = []
+    lo, hi = _range(cal, opts, tcal, notes, info)
+    other = "gyroscope" if sp.key == "ACC" else "accelerometer"
+    lines = _enable_rows(tcal, other, n, (lo, hi), notes)
+    e = shifted_terms(c.driver_offset_terms(ref, k), fw.TEMP_REFERENCE - 25.0)
+    for p in range(1, 4):
+        for j, a in enumerate(_AXES):
+            lines.append((f"{tcal}_{sp.key}{p}_{a}", c.float32_text(e[j, p] * fw.SCALE_FACTOR)))
+    info.append(f"the stated loss is that of the thermal correction alone: the vehicle's own "
+                f"{own} as the base it adds to, taken at {caltemp_name} = T_ref = {t_ref:g} °C "
+                "(offsets 0 and scales 1 here; on a vehicle with scales s the difference is s "
+                "times it)")
+    equation = ("a = (x - [p(T-35) - p(CALTEMP-35)] - OFFS) * SCAL" if sp.key == "ACC"
+                else "w = x - [p(T-35) - p(CALTEMP-35)] - GYROFFS")
+    head = c.comment_block(
+        cal, f"calibfit export --format ardupilot ({sp.label} thermal block; MAVProxy/Mission "
+        "Planner .parm)",
+        [f"equation: {equation}; OFFS, SCAL and CALTEMP are the vehicle's own",
+         f"x = (raw - B_D)/k in {sp.unit}; p(T-35) - p(T_ref-35) = (B(T) - B(T_ref))/k, "
+         f"T_ref = {t_ref:g} C",
+         f"nominal scale k = {k:.17g} {cal.raw_units} per {sp.unit}", *notes, *info])
+    return head + "".join(f"{name} {val}\n" for name, val in lines), notes, ()
+
+
+def _loss_relative(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> Loss:
+    """``INS_TCALn``'s loss against ``x − (B(T) − B(T_ref))/k``, ``CALTEMP`` = ``T_ref``."""
+    sp = _SPECS[c.sensor_of(cal)]
+    k = c.nominal_scale(cal, opts, "ardupilot")
+    n = instance(opts)
+    offs_name, scal_name, caltemp_name = _names(sp, n)
+    ref = thermal_reference(cal, k, "ardupilot")
+    t_ref = reference_temperature(cal)
+    apply = fw.apply_accel if sp.key == "ACC" else fw.apply_gyro
+
+    def path(p: dict[str, float]) -> Correct:
+        def correct(raw: NDArray[np.float64], t: float) -> NDArray[np.float64]:
+            return apply(c.driver_input(raw, ref, k), t, p, instance=n)
+        return correct
+
+    vehicle = {**params, caltemp_name: t_ref}
+    own = offs_name + (f"/{scal_name}" if scal_name else "")
+    probe = relative_probe(cal, f"the vehicle's own {own} taken at {caltemp_name} = "
+                                f"{t_ref:g} °C")
+    never = (f"{caltemp_name} is at its default -300 (never calibrated; ArduPilot uses TMIN)",
+             path(dict(params)))
+    return compute_loss(ref, path(vehicle), (), probe=probe, scenarios=[never])

@@ -27,10 +27,16 @@ stated in the notes and in the loss:
   ``TC_x_ENABLE`` 0 (its default), and the enabled case is stated beside it.
 - **Republishing.** Thermal offsets are republished only after a change of
   more than 1 °C: the loss takes the worst offset held anywhere within 1 °C.
+
+A relative soak-only fit (``fit.soak.relative``,
+:mod:`calibfit.outputs.export._relative`) writes the ``TC_xn`` block alone,
+``Xp`` the terms of ``(B(T) − B(T_ref))/k``: no ``CAL_xn_*`` (offsets,
+scales, id, priority), so the vehicle keeps its own calibration.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final
 
@@ -52,9 +58,16 @@ from calibfit.outputs.export._px4_common import (
     INT32,
     REAL32,
     UNKNOWN_DEVICE,
+    DeviceId,
     device_id,
     instance,
     text_of,
+)
+from calibfit.outputs.export._relative import (
+    is_relative,
+    reference_temperature,
+    relative_probe,
+    thermal_reference,
 )
 
 __all__ = ["HELD_C", "loss", "render"]
@@ -87,6 +100,8 @@ def _vec(v: NDArray[np.float64]) -> str:
 
 def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tuple[str, ...]]:
     """The ``.params`` text, notes for the user, and the dropped terms."""
+    if is_relative(cal):
+        return _render_relative(cal, opts)
     sp = _SPECS[c.sensor_of(cal)]
     k = c.nominal_scale(cal, opts, "px4")
     n = instance(opts, f"CAL_{sp.sensor}")
@@ -149,27 +164,9 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     if write_tc:
         (lo, hi), range_notes = c.declared_range(cal, opts, _DEFAULT_RANGE)
         notes.extend(range_notes)
-        if opts.tc_enable:
-            rows.append((enable, "1", INT32))
-            notes.append(f"{enable} = 1 is GLOBAL: it switches thermal compensation on for every "
-                         f"{sp.label} of the vehicle that has a TC_{sp.tc}0…3 block with its id, "
-                         "not only this one; check the others' blocks; reboot after loading")
-        else:
-            notes.append(f"{enable} not written (global; add --tc-enable to write it): the "
-                         f"{tcn} terms run only if the vehicle already has {enable} = 1; the "
-                         "stated loss is that of its default 0")
-        if dev is not None:
-            rows.append((f"{tcn}_ID", str(dev.signed), INT32))
-        else:
-            notes.append(f"{tcn}_ID not written: the thermal terms never run unless {tcn}_ID "
-                         "already holds this device's id (its default 0 matches no device)")
-        for p in range(4):
-            for j in range(3):
-                val = (o[j] if fold else 0.0) if p == 0 else off[j, p]
-                rows.append((f"{tcn}_X{p}_{j}", c.float32_text(val), REAL32))
-        rows.append((f"{tcn}_TREF", c.float32_text(25.0), REAL32))
-        rows.append((f"{tcn}_TMIN", c.float32_text(lo), REAL32))
-        rows.append((f"{tcn}_TMAX", c.float32_text(hi), REAL32))
+        x0 = o if fold else np.zeros(3)
+        rows.extend(_tc_block(sp, tcn, dev, opts, np.column_stack([x0, off[:, 1:]]), (lo, hi),
+                              notes))
         if thermal:
             info.append("PX4 republishes thermal offsets after a change of more than 1 °C: the "
                         "loss holds them anywhere within 1 °C")
@@ -191,13 +188,78 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     return text, notes, dropped
 
 
-def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> Loss:
-    """The worst difference of the parsed file through PX4's path from calibfit's model."""
+def _tc_block(sp: _Spec, tcn: str, dev: DeviceId | None, opts: c.ExportOptions,
+              x: NDArray[np.float64], declared: tuple[float, float],
+              notes: list[str]) -> list[tuple[str, str, int]]:
+    """The ``TC_xn`` rows (``TC_x_ENABLE`` with ``--tc-enable``) of terms ``x`` (3, 4)."""
+    enable = f"TC_{sp.tc}_ENABLE"
+    rows: list[tuple[str, str, int]] = []
+    if opts.tc_enable:
+        rows.append((enable, "1", INT32))
+        notes.append(f"{enable} = 1 is GLOBAL: it switches thermal compensation on for every "
+                     f"{sp.label} of the vehicle that has a TC_{sp.tc}0…3 block with its id, "
+                     "not only this one; check the others' blocks; reboot after loading")
+    else:
+        notes.append(f"{enable} not written (global; add --tc-enable to write it): the "
+                     f"{tcn} terms run only if the vehicle already has {enable} = 1; the "
+                     "stated loss is that of its default 0")
+    if dev is not None:
+        rows.append((f"{tcn}_ID", str(dev.signed), INT32))
+    else:
+        notes.append(f"{tcn}_ID not written: the thermal terms never run unless {tcn}_ID "
+                     "already holds this device's id (its default 0 matches no device)")
+    for p in range(4):
+        for j in range(3):
+            rows.append((f"{tcn}_X{p}_{j}", c.float32_text(x[j, p]), REAL32))
+    rows.append((f"{tcn}_TREF", c.float32_text(25.0), REAL32))
+    rows.append((f"{tcn}_TMIN", c.float32_text(declared[0]), REAL32))
+    rows.append((f"{tcn}_TMAX", c.float32_text(declared[1]), REAL32))
+    return rows
+
+
+def _render_relative(cal: Calibration, opts: c.ExportOptions
+                     ) -> tuple[str, list[str], tuple[str, ...]]:
+    """The ``TC_xn`` block alone, of a relative soak-only fit (:mod:`._relative`)."""
     sp = _SPECS[c.sensor_of(cal)]
     k = c.nominal_scale(cal, opts, "px4")
-    n = instance(opts, f"CAL_{sp.sensor}")
+    n = instance(opts, f"TC_{sp.tc}")
     dev = device_id(cal, opts)
-    phys = dev.unsigned if dev is not None else UNKNOWN_DEVICE
+    tcn = f"TC_{sp.tc}{n}"
+    ref = thermal_reference(cal, k, "px4")
+    t_ref = reference_temperature(cal)
+    off = c.driver_offset_terms(ref, k)
+    notes = [
+        f"relative soak-only fit (fit.soak.relative): only the {tcn} thermal block is written, "
+        f"no CAL_{sp.sensor}* parameter: the vehicle keeps its own {sp.label} offsets, scales "
+        f"and ids, and the thermal offsets (0 at T_ref = {t_ref:g} °C) add to them. After "
+        f"loading, recalibrate the {sp.label} with TC_{sp.tc}_ENABLE = 1 (PX4's thermal "
+        f"procedure) so CAL_{sp.sensor}*OFF is taken with the curve applied; else those "
+        f"offsets count as taken at {t_ref:g} °C"]
+    (lo, hi), range_notes = c.declared_range(cal, opts, _DEFAULT_RANGE)
+    notes.extend(range_notes)
+    rows = _tc_block(sp, tcn, dev, opts, off, (lo, hi), notes)
+    info = ["the stated loss is that of the thermal correction alone: the vehicle's own "
+            f"CAL_{sp.sensor}* as the base it adds to (PX4's defaults here, offset 0 and scale 1; "
+            "on a vehicle with scales s the difference is s times it)",
+            "PX4 republishes thermal offsets after a change of more than 1 °C: the loss holds "
+            "them anywhere within 1 °C"]
+    if dev is not None:
+        info.append(f"device id {dev.unsigned} (from {dev.source}) written as {dev.signed}")
+    equation = ("a = (x - TC_offset(T) - CAL_OFF) * CAL_SCALE" if sp.sensor == "ACC"
+                else "w = x - TC_offset(T) - CAL_OFF")
+    text = text_of(cal, f"calibfit export --format px4 ({sp.label} thermal block; "
+                   "QGroundControl parameter file)", [
+        f"equation: {equation}, x = (raw - B_D)/k in {sp.unit}; CAL_* are the vehicle's own",
+        f"nominal scale k = {k:.17g} {cal.raw_units} per {sp.unit}",
+        f"TC_offset(T) = (B(T) - B(T_ref))/k, T_ref = {t_ref:g} C",
+        *notes, *info,
+    ], rows)
+    return text, notes, ()
+
+
+def _path(cal: Calibration, sp: _Spec, k: float,
+          phys: int) -> Callable[[dict[str, float]], Correct]:
+    """PX4's correction of parameters ``p``, offsets held anywhere within 1 °C when thermal."""
     apply = fw.apply_accel if sp.sensor == "ACC" else fw.apply_gyro
 
     def path(p: dict[str, float]) -> Correct:
@@ -210,7 +272,41 @@ def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> L
             return np.stack([apply(x, t + d, p, device_id=phys, republish=False)
                              for d in HELD_C])
         return correct
+    return path
 
+
+def _loss_relative(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> Loss:
+    """The thermal block's loss against ``x − (B(T) − B(T_ref))/k`` (:mod:`._relative`)."""
+    sp = _SPECS[c.sensor_of(cal)]
+    k = c.nominal_scale(cal, opts, "px4")
+    n = instance(opts, f"TC_{sp.tc}")
+    dev = device_id(cal, opts)
+    phys = dev.unsigned if dev is not None else UNKNOWN_DEVICE
+    ref = thermal_reference(cal, k, "px4")
+    path = _path(ref, sp, k, phys)
+    conds: list[str] = []
+    alt = dict(params)
+    if f"TC_{sp.tc}{n}_ID" not in params:
+        conds.append(f"TC_{sp.tc}{n}_ID already holds this device's id")
+        alt[f"TC_{sp.tc}{n}_ID"] = fw.device_id_param(phys)
+    if f"TC_{sp.tc}_ENABLE" not in params:
+        conds.append(f"TC_{sp.tc}_ENABLE is already 1")
+        alt[f"TC_{sp.tc}_ENABLE"] = 1
+    scenarios = [(" and ".join(conds), path(alt))] if conds else []
+    probe = relative_probe(cal, f"the vehicle's own CAL_{sp.sensor}*")
+    return compute_loss(ref, path(params), (), probe=probe, scenarios=scenarios)
+
+
+def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> Loss:
+    """The worst difference of the parsed file through PX4's path from calibfit's model."""
+    if is_relative(cal):
+        return _loss_relative(cal, opts, params)
+    sp = _SPECS[c.sensor_of(cal)]
+    k = c.nominal_scale(cal, opts, "px4")
+    n = instance(opts, f"CAL_{sp.sensor}")
+    dev = device_id(cal, opts)
+    phys = dev.unsigned if dev is not None else UNKNOWN_DEVICE
+    path = _path(cal, sp, k, phys)
     conds: list[str] = []
     alt = dict(params)
     tc_written = f"TC_{sp.tc}{n}_TREF" in params
