@@ -276,20 +276,28 @@ def test_unknown_orientation_chi2_names_only_its_causes() -> None:
 
 # ----------------------------------------------------------------------------- exports
 def test_soak_only_fit_exports_to_px4_and_ardupilot(nominal) -> None:
+    """A relative fit writes the thermal block alone: the vehicle's own CAL_ACC*/INS_ACC* stay."""
     k = 2048 / 9.80665
-    opts = ExportOptions(nominal_scale=k)
-    text, _notes, loss = render_checked(nominal, "px4", opts)
+    opts = ExportOptions(nominal_scale=k, tc_enable=True, device_id=2490378)
+    text, notes, loss = render_checked(nominal, "px4", opts)
     p = px4.parse(text)
-    assert p["TC_A_ENABLE"] == 1 and p["CAL_ACC0_XOFF"] == 0 and p["TC_A0_TREF"] == 25
+    assert not [n for n in p if n.startswith("CAL_")]
+    assert p["TC_A_ENABLE"] == 1 and p["TC_A0_TREF"] == 25 and p["TC_A0_ID"] == 2490378
     for j in range(3):
+        assert p[f"TC_A0_X0_{j}"] == 0  # B(T_ref) = 0 at T_ref = 25 °C
         for pw in (1, 2, 3):
             assert p[f"TC_A0_X{pw}_{j}"] == pytest.approx(nominal.terms[9 + j, pw] / k,
                                                           rel=1e-6)
-    assert loss.worst_mg < 1e-3  # the offset cubic goes over whole
-    text, _notes, loss = render_checked(nominal, "ardupilot", opts)
+    assert any("vehicle keeps its own accelerometer" in n for n in notes)
+    # only PX4's 1 °C republish band is lost: at most the drift over 1 °C at the range's ends
+    t = np.linspace(*nominal.valid_temperature_c, 200)
+    slope = max(np.linalg.norm(nominal.values_at(x + 1)[9:12] - nominal.values_at(x)[9:12])
+                for x in t[:-1]) / k / 9.80665e-3
+    assert 0 < loss.worst_mg <= slope * 1.001
+    text, notes, loss = render_checked(nominal, "ardupilot", ExportOptions(nominal_scale=k))
     a = ardupilot.parse(text)
-    assert a["INS_TCAL1_ENABLE"] == 1 and a["INS_ACCOFFS_X"] == 0
-    assert loss.reference_mg < 1e-3  # exact inside ArduPilot's range; clipped above 80 °C
+    assert a["INS_TCAL1_ENABLE"] == 1 and not [n for n in a if n.startswith("INS_ACC")]
+    assert loss.worst_mg < 1e-3  # the cubic goes over whole (float32 rounding only)
 
 
 def test_report_marks_nominal_terms_and_shows_the_final_residual(nominal) -> None:
