@@ -211,3 +211,9 @@ def test_cli_relative_export_says_the_vehicle_calibration_is_kept(tmp_path, caps
     assert "vehicle keeps its own accelerometer offsets" in err
     assert "for the thermal correction alone (relative to 25 °C" in err
     _no_calibration_lines(qgc_load(out.read_text()), "CAL_")
+    write_coefficients(relative_cal(thermal=False), coeffs)
+    assert main(["export", str(coeffs), "--format", "ardupilot", "--nominal-scale",
+                 str(K_NOMINAL), "-o", str(tmp_path / "x.parm")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "fit.soak.relative" in err and "nothing to export" in err
+    assert not (tmp_path / "x.parm").exists()
