@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -38,14 +39,21 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
     from dask.distributed import Client, LocalCluster  # heavy (~1 s): only a batch needs it
 
     if scheduler is not None:
+        problem: CalibfitError | None = None
         try:
             client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError) as exc:
-            raise CalibfitError(f"cannot connect to the Dask scheduler ({exc})",
-                                field="--scheduler") from None  # fmt: skip
+            problem = CalibfitError(f"cannot connect to the Dask scheduler ({exc})",
+                                    field="--scheduler")
         except (ValueError, TypeError) as exc:  # 'not a url', http://…: not a Dask address
-            raise CalibfitError(f"{scheduler!r} is not a Dask scheduler address, e.g. "
-                                f"tcp://host:8786 ({exc})", field="--scheduler") from None
+            problem = CalibfitError(f"{scheduler!r} is not a Dask scheduler address, e.g. "
+                                    f"tcp://host:8786 ({exc})", field="--scheduler")
+        if problem is not None:
+            # The half-built Client is freed with the traceback: collect it now. Left to a
+            # later collection, its __del__ can run inside the next Client() and deadlock
+            # stopping the event loop that Client is starting (seen in the test suite).
+            gc.collect()
+            raise problem
         try:
             yield client
         finally:
