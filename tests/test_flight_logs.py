@@ -285,6 +285,17 @@ def test_every_verb_takes_a_log(logs, cli, tmp_path):
     assert status == 2 and "has no IMU" in err
 
 
+def test_validate_usage_errors(logs, cli, tmp_path):
+    out = tmp_path / "unit.json"
+    assert cli("fit", logs[".ulg"], "-o", out, "--no-mcmc", "--quiet")[0] == 0
+    status, _, err = cli("validate", out)
+    assert status == 2 and "needs at least one INPUT" in err
+    status, _, err = cli("validate", out, logs[".bin"], "--params", tmp_path / "p.params")
+    assert status == 2 and "--params is used with --as-logged" in err
+    status, _, err = cli("validate", "--as-logged", out)
+    assert status == 2 and "not one" in err and err.count("\n") == 1
+
+
 def test_not_a_log_is_refused_in_one_line(cli, tmp_path):
     bad = tmp_path / "flight.ulg"
     bad.write_bytes(b"not a log at all")

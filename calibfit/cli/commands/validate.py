@@ -86,9 +86,9 @@ def run(args: argparse.Namespace) -> int:
     opts = options_from_args(ValidateOptions, args)
     recs = read_recordings(args.inputs, log=opts.log) if args.attitude is not None else ()
     kw = {"window_options": opts.windows, "limits": opts.limits, "coeffs_file": args.coeffs,
-          "temperature_tolerance_c": opts.temperature_tolerance_c, "log": opts.log}
+          "temperature_tolerance_c": opts.temperature_tolerance_c}
     result = (validate_recordings(cal, recs, **kw) if args.attitude is not None
-              else validate_files(cal, args.inputs, **kw))
+              else validate_files(cal, args.inputs, log=opts.log, **kw))
     drifts = {}
     if args.attitude is not None:
         for rec in recs:
