@@ -30,6 +30,7 @@ from calibfit.core.options import FitOptions, as_record
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.calibrate import calibration_from_tumble
 from calibfit.fit.calibrate import fit_windows as _fit_windows
+from calibfit.fit.rate_table import check_sensor_plan
 from calibfit.fit.sweep import tumble_score
 from calibfit.io.atomic import atomic_hdf5
 from calibfit.io.chunks import MemorySource, RecordingSource, drain, with_progress
@@ -61,6 +62,10 @@ APPLY_CHUNK_SAMPLES = 1 << 18
 
 def _sensor_problem(first: RecordingHeader, rec: RecordingHeader) -> CalibfitError | None:
     """Why ``rec`` is not the same sensor as ``first`` (None when it is)."""
+    if rec.sensor != first.sensor:
+        return CalibfitError(f"holds a {rec.sensor} but {first.label} a {first.sensor}; fit "
+                             "one triad at a time", file=rec.source, recording=rec.name,
+                             field="sensor")
     for key in ("sensor_id", "raw_units"):
         if getattr(rec, key) != getattr(first, key):
             return CalibfitError(
@@ -205,6 +210,7 @@ def fit_found_windows(
             file=rec0.source,
             recording=rec0.name,
         )
+    check_sensor_plan(windows, rec0)
     fit_ws: tuple[StaticWindow, ...] = tuple(windows)
     held: tuple[StaticWindow, ...] = ()
     if opts.holdout is not None:
@@ -291,9 +297,10 @@ def fit_files(
         prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
         return {**prov, "reader": "streaming"} if stream else prov
 
-    sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples)
-    return _fit_sources(sources, options or FitOptions(), provenance,
-                        buffer_samples=buffer_samples)
+    opts = options or FitOptions()
+    sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples,
+                           sensor=opts.sensor)
+    return _fit_sources(sources, opts, provenance, buffer_samples=buffer_samples)
 
 
 def apply_file(

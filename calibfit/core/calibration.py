@@ -17,12 +17,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from calibfit.core import model
 from calibfit.core.errors import ExtrapolationWarning
+from calibfit.core.sensor import SENSORS
 
 __all__ = ["FRAMES", "Calibration"]
 
-Frame = Literal["reference", "sensor-x-xy"]
-#: The two orientation frames of the contract.
-FRAMES: Final = ("reference", "sensor-x-xy")
+Frame = Literal["reference", "sensor-x-xy", "accelerometer"]
+#: The orientation frames of the contract: ``accelerometer`` (section 5) only for a
+#: gyroscope or a magnetometer aligned to an accelerometer calibration.
+FRAMES: Final = ("reference", "sensor-x-xy", "accelerometer")
 
 
 def _frozen(a: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
@@ -35,7 +37,7 @@ def _frozen(a: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float
 
 @dataclass(frozen=True)
 class Calibration:
-    """Calibration coefficients of one accelerometer, with their uncertainty.
+    """Calibration coefficients of one triad (accelerometer, gyroscope, magnetometer).
 
     Parameters
     ----------
@@ -43,8 +45,9 @@ class Calibration:
         The unit.
     raw_units : str
         Units of the raw output ``V``.
-    frame : {'reference', 'sensor-x-xy'}
-        Where the orientation came from (see the contract).
+    frame : {'reference', 'sensor-x-xy', 'accelerometer'}
+        Where the orientation came from (see the contract); ``'accelerometer'``:
+        the platform frame of the accelerometer calibration named in ``fit``.
     b_d : array_like, shape (3,)
         The fixed device offset ``B_D``.
     terms : array_like, shape (12, 4)
@@ -62,6 +65,9 @@ class Calibration:
         Diagnostics (JSON-serialisable).
     provenance : mapping
         calibfit version, inputs and their hashes, options, seed.
+    sensor_type : str
+        ``'accelerometer'`` (output m/s²), ``'gyroscope'`` (rad/s) or
+        ``'magnetometer'`` (µT).
     """
 
     sensor_id: str
@@ -75,9 +81,8 @@ class Calibration:
     valid_temperature_c: tuple[float, float] | None = None
     fit: Mapping[str, Any] = field(default_factory=dict)
     provenance: Mapping[str, Any] = field(default_factory=dict)
+    sensor_type: str = "accelerometer"
 
-    sensor_type: ClassVar[str] = "accelerometer"
-    units_out: ClassVar[str] = "m/s^2"
     model_name: ClassVar[str] = "linear-misalignment-scale-bias"
     reference_temperature_c: ClassVar[float] = model.REFERENCE_TEMPERATURE_C
 
@@ -93,6 +98,11 @@ class Calibration:
             set_(self, "covariance", _frozen(self.covariance, (k, k), "covariance"))
         if self.frame not in FRAMES:
             raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
+        if self.sensor_type not in SENSORS:
+            raise ValueError(f"sensor_type must be one of {tuple(SENSORS)}, got "
+                             f"{self.sensor_type!r}")
+        if self.frame == "accelerometer" and self.sensor_type == "accelerometer":
+            raise ValueError("frame 'accelerometer' is for a gyroscope or a magnetometer")
         if self.valid_temperature_c is not None:
             lo, hi = (float(x) for x in self.valid_temperature_c)
             if not lo <= hi:
@@ -106,6 +116,11 @@ class Calibration:
         set_(self, "provenance", MappingProxyType(dict(self.provenance)))
 
     # ------------------------------------------------------------------ queries
+    @property
+    def units_out(self) -> str:
+        """Units of the calibrated output: ``'m/s^2'``, ``'rad/s'`` or ``'uT'``."""
+        return SENSORS[self.sensor_type].field.units
+
     @property
     def is_thermal(self) -> bool:
         """True when any coefficient has a non-zero temperature term."""

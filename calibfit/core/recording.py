@@ -114,6 +114,12 @@ class Recording(RecordingIdentity):
         that values at an integer type's extremes count as saturated.
     attrs : mapping
         Any other attributes, kept for provenance.
+    sensor : str
+        Which triad ``raw`` holds: ``'accelerometer'`` (the file's ``raw``),
+        ``'gyroscope'`` (``gyro``; ``reference`` then holds the table rates
+        in rad/s and ``g_local`` is 1) or ``'magnetometer'`` (``mag``;
+        ``g_local`` is the field's magnitude in µT). See
+        :mod:`calibfit.core.sensor`.
     """
 
     name: str
@@ -133,6 +139,7 @@ class Recording(RecordingIdentity):
     full_scale: float | None = None
     attrs: Mapping[str, Any] = field(default_factory=dict)
     raw_dtype: str | None = None
+    sensor: str = "accelerometer"
 
     def __post_init__(self) -> None:
         arrays = {k: None if getattr(self, k) is None else np.asarray(getattr(self, k))
@@ -156,7 +163,7 @@ class Recording(RecordingIdentity):
             raw=ArraySpec.of(arrays["raw"]), temperature=spec_of("temperature"),
             pose=spec_of("pose"), reference=self.reference, b_d=self.b_d, g_local=self.g_local,
             scale_sign=self.scale_sign, attitude=spec_of("attitude"), full_scale=self.full_scale,
-            raw_dtype=self.raw_dtype, attrs=self.attrs, source=self.source)
+            raw_dtype=self.raw_dtype, attrs=self.attrs, source=self.source, sensor=self.sensor)
 
     def _keep(self, header: RecordingHeader, arrays: Mapping[str, NDArray[Any] | None]) -> None:
         """Store the checked values: float64 (int64 labels) read-only copies."""
@@ -185,7 +192,8 @@ class Recording(RecordingIdentity):
             b_d=self.b_d, g_local=self.g_local, scale_sign=self.scale_sign,
             full_scale=self.full_scale, raw_dtype=self.raw_dtype, attrs=self.attrs,
             source=self.source, has_temperature=self.temperature is not None,
-            has_pose=self.pose is not None, has_attitude=self.attitude is not None)
+            has_pose=self.pose is not None, has_attitude=self.attitude is not None,
+            sensor=self.sensor)
 
     @property
     def n_samples(self) -> int:

@@ -29,8 +29,10 @@ from numpy.typing import NDArray
 from calibfit.core.errors import RecordingError
 from calibfit.core.gravity import STANDARD_GRAVITY
 from calibfit.core.sample_stats import MAX_POSE_LABEL, MAX_TEMPERATURE_C, SampleStats
+from calibfit.core.sensor import SENSORS, Sensor
 
 __all__ = [
+    "FIELD_UT_RANGE",
     "NAME_PATTERN",
     "RAW_DTYPES",
     "UNIT_TOLERANCE",
@@ -47,6 +49,9 @@ __all__ = [
 NAME_PATTERN = re.compile(r"\A[A-Za-z0-9_.\-]+\Z")  # \Z: no trailing newline
 #: How far a reference row may be from unit length (relative).
 UNIT_TOLERANCE = 1e-3
+#: Magnetic-field magnitudes (µT) a magnetometer recording may give: Earth's field is
+#: 22–67 µT; a coil or a shielded room may give more or less, but not outside this.
+FIELD_UT_RANGE = (0.1, 1000.0)
 #: Storage types of ``raw`` that a file may declare (``raw_dtype``).
 RAW_DTYPES = ("int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64",
               "float16", "float32", "float64")  # fmt: skip
@@ -97,6 +102,7 @@ class RecordingSpec:
     raw_dtype: object = None
     attrs: Mapping[str, Any] = field(default_factory=dict)
     source: str = ""
+    sensor: str = "accelerometer"
 
     def integer_raw_dtype(self) -> np.dtype[Any] | None:
         """The declared ``raw_dtype`` when it is a known integer type (its range is a rule)."""
@@ -109,12 +115,18 @@ class RecordingSpec:
 class RecordingIdentity:
     """What a recording and its header both say of themselves: the name in messages.
 
-    Needs ``name``, ``source`` and ``reference`` attributes.
+    Needs ``name``, ``source``, ``reference`` and ``sensor`` attributes.
     """
 
     name: str
     source: str
     reference: NDArray[np.float64] | None
+    sensor: str
+
+    @property
+    def kind(self) -> Sensor:
+        """The :class:`~calibfit.core.sensor.Sensor` of ``sensor``."""
+        return SENSORS[self.sensor]
 
     @property
     def has_reference(self) -> bool:
@@ -145,6 +157,12 @@ class RecordingHeader(RecordingIdentity):
     attrs : mapping
     has_temperature, has_pose, has_attitude : bool
         Which optional sample arrays the recording has.
+    sensor : str
+        Which triad ``raw`` holds (``'accelerometer'``, ``'gyroscope'``,
+        ``'magnetometer'``: the recording's ``raw``, ``gyro`` or ``mag``).
+        For a gyroscope ``reference`` holds the table rates (rad/s) and
+        ``g_local`` is 1; for a magnetometer ``g_local`` is the field's
+        magnitude in µT (see :mod:`calibfit.core.sensor`).
     """
 
     name: str
@@ -163,6 +181,7 @@ class RecordingHeader(RecordingIdentity):
     has_temperature: bool
     has_pose: bool
     has_attitude: bool
+    sensor: str = "accelerometer"
 
 
 
@@ -209,6 +228,8 @@ class _Walk:
         self.g_local = STANDARD_GRAVITY
         self.full_scale: float | None = None
         self.raw_dtype: str | None = None
+        self.kind = SENSORS.get(str(spec.sensor), SENSORS["accelerometer"])
+        self.raw_name = self.kind.dataset  # 'raw', 'gyro' or 'mag', for messages
 
     def fail(self, fld: str, msg: str) -> RecordingError:
         return RecordingError(msg, file=self.spec.source or None, recording=str(self.spec.name),
@@ -230,7 +251,7 @@ class _Walk:
             g_local=self.g_local, scale_sign=self.sign, full_scale=self.full_scale,
             raw_dtype=self.raw_dtype, attrs=MappingProxyType(dict(s.attrs)), source=s.source,
             has_temperature=s.temperature is not None, has_pose=s.pose is not None,
-            has_attitude=s.attitude is not None)
+            has_attitude=s.attitude is not None, sensor=self.kind.name)
 
     def _identity(self) -> None:
         s = self.spec
@@ -238,9 +259,11 @@ class _Walk:
             raise RecordingError("must be letters, digits, '_', '-' or '.'",
                                  file=s.source or None, recording=ascii(s.name)[1:-1]
                                  if isinstance(s.name, str) else repr(s.name), field="name")
-        for key in ("sensor_id", "raw_units"):
+        if str(s.sensor) not in SENSORS:
+            raise self.fail("sensor", f"must be one of {', '.join(SENSORS)}, got {s.sensor!r}")
+        for key, shown in (("sensor_id", "sensor_id"), ("raw_units", self.kind.units_attr)):
             if not isinstance(getattr(s, key), str) or not getattr(s, key):
-                raise self.fail(key, "must be a non-empty string")
+                raise self.fail(shown, "must be a non-empty string")
         rate = _scalar(s.sample_rate_hz, self.fail, "sample_rate_hz")
         if not np.isfinite(rate) or rate <= 0:
             raise self.fail("sample_rate_hz", f"must be a positive number, got {s.sample_rate_hz}")
@@ -263,15 +286,15 @@ class _Walk:
                             f"{a!r})")
 
     def _raw(self) -> None:
-        spec, n = self.spec.raw, self.n
-        _numeric(spec, self.fail, "raw")
+        spec, n, raw = self.spec.raw, self.n, self.raw_name
+        _numeric(spec, self.fail, raw)
         if spec.shape != (n, 3):
-            raise self.fail("raw", f"must have shape [{n}, 3], got {list(spec.shape)}")
+            raise self.fail(raw, f"must have shape [{n}, 3], got {list(spec.shape)}")
         st = self.samples()
         if st is not None and st.raw_nonfinite:
-            raise self.fail("raw", f"has {st.raw_nonfinite} NaN or infinite value(s)")
+            raise self.fail(raw, f"has {st.raw_nonfinite} NaN or infinite value(s)")
         if st is not None and st.raw_inexact:
-            raise self.fail("raw", "has integers beyond ±2^53, which float64 (the fit's "
+            raise self.fail(raw, "has integers beyond ±2^53, which float64 (the fit's "
                             "arithmetic) cannot hold exactly; B_D is subtracted in float64 "
                             "too, so it does not help: store V − B_D (with B_D = 0) or a "
                             "narrower type")
@@ -292,14 +315,25 @@ class _Walk:
             raise self.fail("temperature", f"is above {MAX_TEMPERATURE_C:g} °C: not a "
                             "temperature a sensor is calibrated at (is it in °C?)")
 
+    @property
+    def ref_name(self) -> str:
+        """The reference dataset's name: ``rate_reference`` for a gyroscope."""
+        return "rate_reference" if self.kind.name == "gyroscope" else "reference"
+
     def _reference(self) -> None:
         if self.spec.reference is None:
             return
-        ref = _float_array(self.spec.reference, self.fail, "reference")
+        name = self.ref_name
+        ref = _float_array(self.spec.reference, self.fail, name)
         if ref.ndim != 2 or ref.shape[1] != 3 or ref.shape[0] == 0:
-            raise self.fail("reference", f"must have shape [P, 3], got {list(ref.shape)}")
+            raise self.fail(name, f"must have shape [P, 3], got {list(ref.shape)}")
         if not np.all(np.isfinite(ref)):
-            raise self.fail("reference", "has NaN or infinite values")
+            raise self.fail(name, "has NaN or infinite values")
+        if self.kind.name == "gyroscope":  # table rates in rad/s, any magnitude (0 included)
+            if np.any(np.abs(ref) > 1e3):
+                raise self.fail(name, "has rates above 1000 rad/s: is it in rad/s?")
+            self.ref = _ro(ref)
+            return
         norms = np.linalg.norm(ref, axis=1)
         bad = np.flatnonzero(np.abs(norms - 1.0) > UNIT_TOLERANCE)
         if bad.size:
@@ -311,7 +345,7 @@ class _Walk:
         spec, n, ref = self.spec.pose, self.n, self.ref
         if spec is None:
             if ref is not None:
-                raise self.fail("reference",
+                raise self.fail(self.ref_name,
                                 "needs a pose dataset to say which samples belong to which row")
             return
         if spec.shape != (n,):
@@ -329,23 +363,38 @@ class _Walk:
         if st.pose_below:
             raise self.fail("pose", "labels must be ≥ 0, or −1 while moving")
         if ref is not None and st.pose_max >= ref.shape[0]:
-            raise self.fail("pose", f"label {st.pose_max} has no reference row (reference has "
-                            f"{ref.shape[0]} rows)")
+            raise self.fail("pose", f"label {st.pose_max} has no {self.ref_name} row "
+                            f"({self.ref_name} has {ref.shape[0]} rows)")
+
+    def _field(self) -> float:
+        """The field's magnitude (``g_local``), checked for the sensor."""
+        kind = self.kind.name
+        name = {"accelerometer": "g_local", "magnetometer": "field_ut"}.get(kind, "g_local")
+        g = _scalar(self.spec.g_local, self.fail, name)
+        if kind == "accelerometer" and (not np.isfinite(g) or not 9.7 < g < 9.9):
+            raise self.fail(name, f"must be local gravity in m/s² (9.7 … 9.9), got {g}")
+        lo, hi = FIELD_UT_RANGE
+        if kind == "magnetometer" and (not np.isfinite(g) or not lo <= g <= hi):
+            raise self.fail(name, f"must be the local field's magnitude in µT ({lo:g} … {hi:g}; "
+                            f"Earth's is 22 … 67), got {g}")
+        if kind == "gyroscope" and g != 1.0:
+            raise self.fail(name, f"must be 1 for a gyroscope (the rates are in "
+                            f"rate_reference), got {g}")
+        return g
 
     def _offsets(self) -> None:
-        bd = _float_array(self.spec.b_d, self.fail, "B_D")
+        k = self.kind
+        bd = _float_array(self.spec.b_d, self.fail, k.attr("B_D"))
         if bd.ndim == 0:
             bd = np.full(3, float(bd))
         if bd.shape != (3,) or not np.all(np.isfinite(bd)):
-            raise self.fail("B_D", "must be a finite number or 3 finite numbers")
-        g = _scalar(self.spec.g_local, self.fail, "g_local")
-        if not np.isfinite(g) or not 9.7 < g < 9.9:
-            raise self.fail("g_local", f"must be local gravity in m/s² (9.7 … 9.9), got {g}")
-        sign = _float_array(self.spec.scale_sign, self.fail, "scale_sign")
+            raise self.fail(k.attr("B_D"), "must be a finite number or 3 finite numbers")
+        g = self._field()
+        sign = _float_array(self.spec.scale_sign, self.fail, k.attr("scale_sign"))
         if sign.ndim == 0:
             sign = np.full(3, float(sign))
         if sign.shape != (3,) or not np.all(np.isin(sign, (-1.0, 1.0))):
-            raise self.fail("scale_sign", "must be ±1, one value or three")
+            raise self.fail(k.attr("scale_sign"), "must be ±1, one value or three")
         self.b_d, self.g_local, self.sign = _ro(bd), g, _ro(sign)
 
     def _attitude(self) -> None:
@@ -360,9 +409,10 @@ class _Walk:
     def _limits(self) -> None:
         s = self.spec
         if s.full_scale is not None:
-            fs = _scalar(s.full_scale, self.fail, "full_scale")
+            name = self.kind.attr("full_scale")
+            fs = _scalar(s.full_scale, self.fail, name)
             if not np.isfinite(fs) or fs <= 0:
-                raise self.fail("full_scale", f"must be a positive number, got {s.full_scale!r}")
+                raise self.fail(name, f"must be a positive number, got {s.full_scale!r}")
             self.full_scale = fs
         if s.raw_dtype is not None:
             if str(s.raw_dtype) not in RAW_DTYPES:
@@ -372,7 +422,7 @@ class _Walk:
             st = self.samples() if dt.kind in "iu" else None
             if st is not None and st.raw_out_of_range():
                 info = np.iinfo(dt)
-                raise self.fail("raw", f"has values that are not {dt} integers "
+                raise self.fail(self.raw_name, f"has values that are not {dt} integers "
                                 f"({info.min} … {info.max})")
             self.raw_dtype = str(s.raw_dtype)
 

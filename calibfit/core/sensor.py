@@ -17,12 +17,24 @@ one place (:func:`calibfit.fit.design.stack`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
 
 from calibfit.core.gravity import MG, STANDARD_GRAVITY
 
-__all__ = ["ACCELEROMETER", "GRAVITY", "FieldReference", "Sensor"]
+__all__ = [
+    "ACCELEROMETER",
+    "GRAVITY",
+    "GYROSCOPE",
+    "MAGNETIC_FIELD",
+    "MAGNETOMETER",
+    "RATE",
+    "SENSORS",
+    "FieldReference",
+    "Sensor",
+    "sensor_named",
+]
 
 
 @dataclass(frozen=True)
@@ -61,14 +73,73 @@ class Sensor:
         The coefficient file's ``sensor_type`` (``'accelerometer'``).
     field : FieldReference
         What its static windows present.
+    dataset : str
+        The recording's dataset of its raw output (``'raw'``, ``'gyro'``, ``'mag'``).
+    prefix : str
+        Prefix of its attributes (``''``: ``raw_units``, ``B_D``, ``scale_sign``;
+        ``'gyro_'``: ``gyro_units``, ``gyro_B_D``, ``gyro_scale_sign``).
+    output : str
+        The dataset ``calibfit apply`` writes (``'accel'``, ``'gyro'``, ``'mag'``).
     """
 
     name: str
     field: FieldReference
+    dataset: str = "raw"
+    prefix: str = ""
+    output: str = "accel"
+
+    @property
+    def units_attr(self) -> str:
+        """The attribute naming the raw units (``raw_units``, ``gyro_units``, ``mag_units``)."""
+        return "raw_units" if not self.prefix else f"{self.prefix}units"
+
+    def attr(self, name: str) -> str:
+        """The attribute ``name`` of this sensor (``B_D`` → ``gyro_B_D``)."""
+        return f"{self.prefix}{name}"
 
 
 #: Gravity: magnitude ``g_local`` (m/s²), residuals in mg.
 GRAVITY: Final = FieldReference(name="gravity", units="m/s^2", nominal=STANDARD_GRAVITY,
                                 residual_unit="mg", residual_scale=MG)
-#: The accelerometer, calibrated against gravity (the only sensor of this release).
+#: Angular rate, rad/s, residuals in °/s. A window's field is its table rate
+#: (``rate_reference``), carried as ``g_local = 1`` times a direction that is
+#: the rate itself: the field of a window is ``g_local · reference`` for
+#: every sensor, and a rate table's rates differ in magnitude (0 included).
+RATE: Final = FieldReference(name="angular rate", units="rad/s", nominal=1.0,
+                             residual_unit="dps", residual_scale=math.pi / 180.0)
+#: The local magnetic field, µT (magnitude ``field_ut`` or a geomagnetic model).
+MAGNETIC_FIELD: Final = FieldReference(name="magnetic field", units="uT", nominal=50.0,
+                                       residual_unit="uT", residual_scale=1.0)
+#: The accelerometer, calibrated against gravity.
 ACCELEROMETER: Final = Sensor(name="accelerometer", field=GRAVITY)
+#: The gyroscope: dataset ``gyro``, calibrated on a rate table (``rate_reference``).
+GYROSCOPE: Final = Sensor(name="gyroscope", field=RATE, dataset="gyro", prefix="gyro_",
+                          output="gyro")
+#: The magnetometer: dataset ``mag``, calibrated against the local field's magnitude.
+MAGNETOMETER: Final = Sensor(name="magnetometer", field=MAGNETIC_FIELD, dataset="mag",
+                             prefix="mag_", output="mag")
+#: Every sensor by its ``sensor_type``.
+SENSORS: Final = {s.name: s for s in (ACCELEROMETER, GYROSCOPE, MAGNETOMETER)}
+
+
+def sensor_named(name: str) -> Sensor:
+    """The :class:`Sensor` whose ``sensor_type`` is ``name``.
+
+    Parameters
+    ----------
+    name : str
+        ``'accelerometer'``, ``'gyroscope'`` or ``'magnetometer'``.
+
+    Returns
+    -------
+    Sensor
+
+    Raises
+    ------
+    ValueError
+        Another name.
+    """
+    try:
+        return SENSORS[name]
+    except KeyError:
+        raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, got {name!r}") from None

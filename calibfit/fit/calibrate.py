@@ -71,6 +71,7 @@ def calibration_from_tumble(
         valid_temperature_c=_temperature_range(fit.windows),
         fit=fit_info,
         provenance=provenance,
+        sensor_type=sensor.sensor,
     )
 
 
@@ -108,7 +109,7 @@ def fit_windows(
         return _scale_determined(thermal.calibration_from_windows(
             windows, sensor, options, provenance=prov), windows)  # type: ignore[arg-type]
     with recorded_warnings() as caught:
-        fit = fit_tumble(windows, options.tumble)
+        fit = fit_tumble(windows, options.tumble, sensor=sensor.kind)
     info = {
         "estimate": "tumble",
         "n_recordings": n_recordings,

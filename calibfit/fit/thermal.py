@@ -274,7 +274,7 @@ def calibration_from_windows(
     fit_of = fit_bias_only if topts.bias_only else fit_thermal
     with recorded_warnings() as caught:
         fit = fit_of(windows, topts, tumble=opts.tumble, mcmc=opts.mcmc, rng=rng,
-                     progress=opts.progress)
+                     progress=opts.progress, sensor=rec0.kind)
     info = fit.diagnostics(
         mode="bias-only" if topts.bias_only else "full",
         n_recordings=len({(w.source, w.recording) for w in windows}),
@@ -298,6 +298,7 @@ def calibration_from_windows(
         valid_temperature_c=fit.temperature_range(),
         fit=info,
         provenance=provenance,
+        sensor_type=rec0.sensor,
     )
 
 

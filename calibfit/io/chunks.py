@@ -217,7 +217,8 @@ class Hdf5Source:
         self.file_chunk, self.default_chunk = datasets.file_chunk, default_chunk
 
     @classmethod
-    def open(cls, path: Path, name: str, *, default_chunk: int | None = None) -> Hdf5Source:
+    def open(cls, path: Path, name: str, *, default_chunk: int | None = None,
+             sensor: str = "accelerometer") -> Hdf5Source:
         """Check a recording's metadata (reading its samples only to report a problem).
 
         Parameters
@@ -226,6 +227,8 @@ class Hdf5Source:
         name : str
         default_chunk : int, optional
             Samples per chunk (default :data:`DEFAULT_CHUNK_SAMPLES`).
+        sensor : str
+            Which triad to read as ``raw`` (:func:`calibfit.io.hdf5.read_group_meta`).
 
         Returns
         -------
@@ -237,7 +240,7 @@ class Hdf5Source:
             The group breaks a rule: the first in the rules' order, as a whole read reports.
         """
         with open_file(path, **_CACHE) as fh:
-            meta = read_group_meta(path, name, group_of(fh, path, name))
+            meta = read_group_meta(path, name, group_of(fh, path, name), sensor)
             spec = meta.spec()
             data = _Datasets(meta)
             header, error, samples_first = check_metadata(spec)

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from calibfit.core import model
 from calibfit.core.calibration import FRAMES, Calibration
 from calibfit.core.errors import CoefficientFileError
+from calibfit.core.sensor import SENSORS
 from calibfit.io.atomic import atomic_write_text
 from calibfit.io.input_files import MAX_DOCUMENT_BYTES, check_input_file
 
@@ -261,6 +262,7 @@ def calibration_from_dict(doc: Any, file: object = None) -> Calibration:
         valid_temperature_c=valid,
         fit=fit,
         provenance=prov,
+        sensor_type=str(doc.get("sensor_type", "accelerometer")),
     )
 
 
@@ -278,13 +280,17 @@ def _checked_header(doc: Mapping[str, Any], file: object) -> str:
             "format_version",
             f"is {ver}, newer than this calibfit reads ({FORMAT_VERSION}); upgrade calibfit",
         )
+    kind = doc.get("sensor_type", "accelerometer")
+    if kind not in SENSORS:
+        raise _fail(file, "sensor_type", f"is {kind!r}; this calibfit reads "
+                    f"{', '.join(repr(k) for k in SENSORS)}")
     for key, expected in (
-        ("sensor_type", "accelerometer"),
         ("model", "linear-misalignment-scale-bias"),
-        ("units_out", "m/s^2"),
+        ("units_out", SENSORS[kind].field.units),
     ):
         if key in doc and doc[key] != expected:
-            raise _fail(file, key, f"is {doc[key]!r}; this calibfit reads only {expected!r}")
+            raise _fail(file, key, f"is {doc[key]!r}; this calibfit reads only {expected!r}"
+                        + (f" for a {kind}" if key == "units_out" else ""))
     for key in ("sensor_id", "raw_units"):
         if not isinstance(doc.get(key), str):
             raise _fail(file, key, "must be a string")
@@ -293,6 +299,9 @@ def _checked_header(doc: Mapping[str, Any], file: object) -> str:
     frame = doc.get("frame")
     if frame not in FRAMES:
         raise _fail(file, "frame", f"must be one of {', '.join(FRAMES)}, got {frame!r}")
+    if frame == "accelerometer" and kind == "accelerometer":
+        raise _fail(file, "frame", "is 'accelerometer', which only a gyroscope or a "
+                    "magnetometer file may be (aligned to an accelerometer calibration)")
     ref_t = doc.get("reference_temperature_c", model.REFERENCE_TEMPERATURE_C)
     if ref_t != model.REFERENCE_TEMPERATURE_C:
         raise _fail(

@@ -8,7 +8,7 @@ the recording and the field.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -17,8 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.errors import RecordingError
+from calibfit.core.geomagnetic import field_magnitude_ut
 from calibfit.core.recording import Recording, resolve_g_local
 from calibfit.core.rules import (
+    FIELD_UT_RANGE,
     NAME_PATTERN,
     RAW_DTYPES,
     ArraySpec,
@@ -27,8 +29,9 @@ from calibfit.core.rules import (
     check_metadata,
     check_recording,
 )
-from calibfit.io.atomic import atomic_hdf5
+from calibfit.core.sensor import ACCELEROMETER, SENSORS, Sensor
 from calibfit.io.hdf5_guard import check_dataset, member, open_file
+from calibfit.io.hdf5_write import write_hdf5
 
 if TYPE_CHECKING:  # pragma: no cover
     import h5py
@@ -52,8 +55,6 @@ __all__ = [
 
 #: Samples reduced at a time when a broken file's samples are checked.
 _REDUCE_STEP = 1 << 20
-_REQUIRED_ATTRS = ("sensor_id", "sample_rate_hz", "raw_units")
-_REQUIRED_DATA = ("time", "raw")
 #: The most rows (poses) a ``reference`` dataset may have; it is read whole.
 MAX_REFERENCE_ROWS = 100_000
 #: The per-sample datasets the contract's rules concern, with the dtype kinds each may have.
@@ -177,6 +178,7 @@ class GroupMeta:
     full_scale: float | None
     raw_dtype: str | None
     attrs: Mapping[str, Any]
+    sensor: str = "accelerometer"
 
     def fail(self, fld: str, msg: str) -> RecordingError:
         """An error naming the file, this recording and ``fld``."""
@@ -188,7 +190,8 @@ class GroupMeta:
                 "sample_rate_hz": self.sample_rate_hz, "raw_units": self.raw_units,
                 "reference": self.reference, "b_d": self.b_d, "g_local": self.g_local,
                 "scale_sign": self.scale_sign, "full_scale": self.full_scale,
-                "raw_dtype": self.raw_dtype, "attrs": self.attrs, "source": str(self.path)}
+                "raw_dtype": self.raw_dtype, "attrs": self.attrs, "source": str(self.path),
+                "sensor": self.sensor}
 
     def spec(self) -> RecordingSpec:
         """What the contract's rules check (:mod:`calibfit.core.rules`), from the datasets."""
@@ -230,7 +233,8 @@ class GroupMeta:
         return Recording(**arrays, **self._metadata())
 
 
-def read_group_meta(path: Path, name: str, group: h5py.Group) -> GroupMeta:
+def read_group_meta(path: Path, name: str, group: h5py.Group,
+                    sensor: str | Sensor = ACCELEROMETER) -> GroupMeta:
     """The HDF5 reader's checks of a group's attributes and dataset types (no samples read).
 
     Parameters
@@ -238,6 +242,12 @@ def read_group_meta(path: Path, name: str, group: h5py.Group) -> GroupMeta:
     path : Path
     name : str
     group : h5py.Group
+    sensor : Sensor or str
+        Which triad to read as ``raw`` (contract section 5): the accelerometer's
+        ``raw`` (with ``raw_units``, ``B_D``, ``scale_sign``, ``reference``), the
+        gyroscope's ``gyro`` (``gyro_units``, ``gyro_B_D``, ``gyro_scale_sign``,
+        ``rate_reference``) or the magnetometer's ``mag`` (``mag_units``, …, and
+        the field's magnitude from ``field_ut`` or the geomagnetic model).
 
     Returns
     -------
@@ -248,6 +258,8 @@ def read_group_meta(path: Path, name: str, group: h5py.Group) -> GroupMeta:
     RecordingError
         A missing or malformed attribute or dataset.
     """
+    kind = SENSORS[sensor] if isinstance(sensor, str) else sensor
+
     def fail(fld: str, msg: str) -> RecordingError:
         return RecordingError(msg, file=path, recording=name, field=fld)
 
@@ -255,61 +267,117 @@ def read_group_meta(path: Path, name: str, group: h5py.Group) -> GroupMeta:
         raise RecordingError("must be letters, digits, '_', '-' or '.'", file=path,
                              recording=_printable(name), field="name")
     attrs = dict(group.attrs)
-    for key in _REQUIRED_ATTRS:
+    for key in ("sensor_id", "sample_rate_hz", kind.units_attr):
         if key not in attrs:
             raise fail(key, "required attribute is missing")
-    for key in _REQUIRED_DATA:
-        if key not in group:
+    for key in ("time", kind.dataset):
+        if key in group:
+            continue
+        if key in ("time", "raw"):
             raise fail(key, "required dataset is missing")
+        raise fail(key, f"dataset is missing: a {kind.name} fit reads the raw {kind.name} "
+                   f"output from '{key}' [N, 3] (contract section 5)")
     sensor_id = _attr_str(attrs["sensor_id"])
-    raw_units = _attr_str(attrs["raw_units"])
+    raw_units = _attr_str(attrs[kind.units_attr])
     if sensor_id is None:
         raise fail("sensor_id", "must be a string")
     if raw_units is None:
-        raise fail("raw_units", "must be a string")
+        raise fail(kind.units_attr, "must be a string")
     rate = float(_attr_float(attrs["sample_rate_hz"], fail, "sample_rate_hz"))
-    datasets: dict[str, h5py.Dataset] = {}
-    temp_c, reference = None, None
-    for key in ("time", "raw", "temperature", "pose", "reference", "attitude"):
-        if key == "temperature" and key not in group and "temperature_c" in attrs:
-            temp_c = float(_attr_float(attrs["temperature_c"], fail, "temperature_c"))
-        if key not in group:
-            continue
-        if key == "reference":
-            ref = _checked_dataset(group, key, fail, "fiu")
-            if ref.ndim and ref.shape[0] > MAX_REFERENCE_ROWS:
-                raise fail(key, f"must have shape [P, 3] with P ≤ {MAX_REFERENCE_ROWS}, got "
-                           f"{list(ref.shape)}")
-            reference = read_dataset(ref, fail, key)
-        else:
-            datasets[key] = _checked_dataset(group, key, fail, SAMPLE_DATASETS[key])
-    b_d, sign, g_local, full_scale = _offsets(attrs, fail)
+    datasets, temp_c, reference = _sensor_datasets(group, attrs, kind, fail)
+    b_d, sign, g_local, full_scale = _offsets(attrs, fail, kind)
     raw = datasets["raw"]
     if raw.dtype.kind == "b":
-        raise fail("raw", "must be numeric, found booleans")
+        raise fail(kind.dataset, "must be numeric, found booleans")
+    own = {"sensor_id", "sample_rate_hz", kind.units_attr, "temperature_c",
+           *(kind.attr(k) for k in ("B_D", "scale_sign"))}
     extra = {
         k: (_attr_str(v) if _attr_str(v) is not None else np.asarray(v).tolist())
-        for k, v in attrs.items()
-        if k not in (*_REQUIRED_ATTRS, "B_D", "scale_sign", "temperature_c")
+        for k, v in attrs.items() if k not in own
     }
     return GroupMeta(path, name, datasets, temp_c, sensor_id, rate, raw_units, reference, b_d,
                      sign, g_local, full_scale,
-                     raw.dtype.name if raw.dtype.name in RAW_DTYPES else None, extra)
+                     raw.dtype.name if raw.dtype.name in RAW_DTYPES else None, extra,
+                     sensor=kind.name)
 
 
-def _offsets(attrs: Mapping[str, Any], fail: Fail) -> tuple[
+def _sensor_datasets(group: h5py.Group, attrs: Mapping[str, Any], kind: Sensor, fail: Fail
+                     ) -> tuple[dict[str, h5py.Dataset], float | None, NDArray[Any] | None]:
+    """The sample datasets (the sensor's as ``raw``), ``temperature_c`` and the reference rows.
+
+    The accelerometer's rows are ``reference`` (directions, in g), the
+    gyroscope's ``rate_reference`` (rad/s); a magnetometer has none.
+    """
+    datasets: dict[str, h5py.Dataset] = {}
+    temp_c, reference = None, None
+    ref_key = {"accelerometer": "reference", "gyroscope": "rate_reference"}.get(kind.name)
+    if "temperature" not in group and "temperature_c" in attrs:
+        temp_c = float(_attr_float(attrs["temperature_c"], fail, "temperature_c"))
+    for key in ("time", "raw", "temperature", "pose", "reference", "attitude"):
+        stored = {"raw": kind.dataset, "reference": ref_key}.get(key, key)
+        if stored is None or stored not in group:
+            continue
+        if key != "reference":
+            datasets[key] = _checked_dataset(group, stored, fail, SAMPLE_DATASETS[key])
+            continue
+        ref = _checked_dataset(group, stored, fail, "fiu")
+        if ref.ndim and ref.shape[0] > MAX_REFERENCE_ROWS:
+            raise fail(stored, f"must have shape [P, 3] with P ≤ {MAX_REFERENCE_ROWS}, got "
+                       f"{list(ref.shape)}")
+        reference = read_dataset(ref, fail, stored)
+    return datasets, temp_c, reference
+
+
+def _offsets(attrs: Mapping[str, Any], fail: Fail, kind: Sensor = ACCELEROMETER) -> tuple[
         float | NDArray[np.float64], float | NDArray[np.float64], float, float | None]:
-    """B_D, scale_sign, local gravity (attribute, else the site) and full_scale."""
-    b_d = _attr_float(attrs.get("B_D", 0.0), fail, "B_D", allow_vector=True)
-    sign = _attr_float(attrs.get("scale_sign", -1.0), fail, "scale_sign", allow_vector=True)
+    """B_D, scale_sign, the field's magnitude and full_scale of the sensor ``kind``.
+
+    The field's magnitude is local gravity for the accelerometer (attribute,
+    else the site), 1 for the gyroscope (its rates are in ``rate_reference``),
+    and the local magnetic field in µT for the magnetometer (``field_ut``,
+    else the geomagnetic model at the site and ``date``).
+    """
+    b_d = _attr_float(attrs.get(kind.attr("B_D"), 0.0), fail, kind.attr("B_D"),
+                      allow_vector=True)
+    sign = _attr_float(attrs.get(kind.attr("scale_sign"), -1.0), fail, kind.attr("scale_sign"),
+                       allow_vector=True)
     opt: dict[str, float] = {}
-    for key in ("g_local", "latitude_deg", "height_m", "full_scale"):
+    for key in ("g_local", "latitude_deg", "longitude_deg", "height_m", "field_ut"):
         if key in attrs:
             opt[key] = float(_attr_float(attrs[key], fail, key))
+    fs_key = kind.attr("full_scale")
+    full_scale = float(_attr_float(attrs[fs_key], fail, fs_key)) if fs_key in attrs else None
     if "latitude_deg" in opt and not -90 <= opt["latitude_deg"] <= 90:
         raise fail("latitude_deg", f"must lie in [-90, 90], got {opt['latitude_deg']}")
+    if kind.name == "gyroscope":
+        return b_d, sign, 1.0, full_scale
+    if kind.name == "magnetometer":
+        return b_d, sign, _field_ut(attrs, opt, fail), full_scale
     g_local = resolve_g_local(opt.get("g_local"), opt.get("latitude_deg"), opt.get("height_m"))
-    return b_d, sign, g_local, opt.get("full_scale")
+    return b_d, sign, g_local, full_scale
+
+
+def _field_ut(attrs: Mapping[str, Any], opt: Mapping[str, float], fail: Fail) -> float:
+    """The local field's magnitude: ``field_ut``, else the geomagnetic model at the site."""
+    if "field_ut" in opt:
+        return opt["field_ut"]
+    missing = [k for k in ("latitude_deg", "longitude_deg") if k not in opt]
+    date = _attr_str(attrs["date"]) if "date" in attrs else None
+    if missing or date is None:
+        raise fail("field_ut", "is missing: a magnetometer fit needs the local field's "
+                   "magnitude in µT (field_ut), or latitude_deg, longitude_deg and date for "
+                   "the geomagnetic model")
+    if not -180 <= opt["longitude_deg"] <= 360:
+        raise fail("longitude_deg", f"must lie in [-180, 360], got {opt['longitude_deg']}")
+    try:
+        value = field_magnitude_ut(opt["latitude_deg"], opt["longitude_deg"],
+                                   opt.get("height_m", 0.0), date)
+    except ValueError:
+        raise fail("date", f"must be an ISO 8601 date (2026-12-16), got {date!r}") from None
+    lo, hi = FIELD_UT_RANGE
+    if not lo <= value <= hi:  # pragma: no cover - the model stays within Earth's range
+        raise fail("field_ut", f"the geomagnetic model gives {value:.4g} µT")
+    return value
 
 
 def recording_names(fh: h5py.File, path: Path) -> list[str]:
@@ -366,12 +434,15 @@ def group_of(fh: h5py.File, path: Path, name: str) -> h5py.Group:
     return group
 
 
-def iter_hdf5(path: str | os.PathLike[str]) -> Iterator[Recording]:
+def iter_hdf5(path: str | os.PathLike[str],
+              sensor: str | Sensor = ACCELEROMETER) -> Iterator[Recording]:
     """The recordings of a contract HDF5 file, read whole one at a time, read-only.
 
     Parameters
     ----------
     path
+    sensor : Sensor or str
+        Which triad to read as ``raw`` (:func:`read_group_meta`).
 
     Yields
     ------
@@ -392,7 +463,7 @@ def iter_hdf5(path: str | os.PathLike[str]) -> Iterator[Recording]:
             raise _damaged(p, exc) from None
         for name in names:
             try:
-                rec = read_group_meta(p, name, group_of(fh, p, name)).recording()
+                rec = read_group_meta(p, name, group_of(fh, p, name), sensor).recording()
             except (OSError, KeyError, RuntimeError) as exc:  # truncated or corrupt internals
                 raise _damaged(p, exc) from None
             yield rec
@@ -402,13 +473,16 @@ def _damaged(path: Path, exc: Exception) -> RecordingError:
     return RecordingError(f"is damaged or truncated ({exc.__class__.__name__})", file=path)
 
 
-def read_hdf5(path: str | os.PathLike[str]) -> tuple[Recording, ...]:
+def read_hdf5(path: str | os.PathLike[str],
+              sensor: str | Sensor = ACCELEROMETER) -> tuple[Recording, ...]:
     """Read every recording of a contract HDF5 file, read-only.
 
     Parameters
     ----------
     path
         The file.
+    sensor : Sensor or str
+        Which triad to read as ``raw`` (:func:`read_group_meta`).
 
     Returns
     -------
@@ -421,68 +495,4 @@ def read_hdf5(path: str | os.PathLike[str]) -> tuple[Recording, ...]:
         The file is missing, not HDF5, has no recordings, or a recording
         breaks a rule of the contract.
     """
-    return tuple(iter_hdf5(path))
-
-
-def write_hdf5(
-    path: str | os.PathLike[str],
-    recordings: Iterable[Recording],
-    *,
-    datasets: Mapping[str, Mapping[str, np.ndarray]] | None = None,
-    file_attrs: Mapping[str, Any] | None = None,
-    compression: str | None = "gzip",
-) -> None:
-    """Write recordings as a contract HDF5 file, atomically.
-
-    Parameters
-    ----------
-    path
-        Destination.
-    recordings
-        What to write. ``raw`` is stored as float64 unless every value is an
-        integer that fits int32 (then int32, as a logger would write counts).
-    datasets
-        Extra datasets per recording name (for example ``accel`` from apply).
-    file_attrs
-        Attributes of the root group (provenance).
-    compression
-        h5py compression filter of the large datasets.
-    """
-    datasets = datasets or {}
-    with atomic_hdf5(path) as fh:
-        for k, v in (file_attrs or {}).items():
-            fh.attrs[k] = v
-        root = fh.create_group("recordings")
-        for rec in recordings:
-            g = root.create_group(rec.name)
-            g.attrs["sensor_id"] = rec.sensor_id
-            g.attrs["sample_rate_hz"] = rec.sample_rate_hz
-            g.attrs["raw_units"] = rec.raw_units
-            g.attrs["B_D"] = rec.b_d if np.ptp(rec.b_d) else float(rec.b_d[0])
-            g.attrs["g_local"] = rec.g_local
-            g.attrs["scale_sign"] = (
-                rec.scale_sign if np.ptp(rec.scale_sign) else float(rec.scale_sign[0])
-            )
-            if rec.full_scale is not None:
-                g.attrs["full_scale"] = rec.full_scale
-            for k, v in rec.attrs.items():
-                if k not in g.attrs and v is not None:
-                    g.attrs[k] = v
-            kw = {"compression": compression} if compression and rec.n_samples > 1000 else {}
-            g.create_dataset("time", data=rec.time, **kw)
-            raw = rec.raw
-            if rec.raw_dtype is not None:
-                raw = raw.astype(rec.raw_dtype)  # validated to fit when the Recording was built
-            elif np.all(raw == np.round(raw)) and np.all(np.abs(raw) < 2**31 - 1):
-                raw = raw.astype(np.int32)
-            g.create_dataset("raw", data=raw, **kw)
-            if rec.temperature is not None:
-                g.create_dataset("temperature", data=rec.temperature, **kw)
-            if rec.pose is not None:
-                g.create_dataset("pose", data=rec.pose.astype(np.int32), **kw)
-            if rec.reference is not None:
-                g.create_dataset("reference", data=rec.reference)
-            if rec.attitude is not None:
-                g.create_dataset("attitude", data=rec.attitude, **kw)
-            for k, v in datasets.get(rec.name, {}).items():
-                g.create_dataset(k, data=v, **kw)
+    return tuple(iter_hdf5(path, sensor))

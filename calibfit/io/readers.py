@@ -106,21 +106,21 @@ def _fail_of(path: Path) -> Callable[[str, str], RecordingError]:
     return fail
 
 
-def _hdf5_sources(path: Path, streaming: bool, chunk_samples: int | None
-                  ) -> Iterator[RecordingSource]:
+def _hdf5_sources(path: Path, streaming: bool, chunk_samples: int | None,
+                  sensor: str = "accelerometer") -> Iterator[RecordingSource]:
     if not streaming:
-        for rec in iter_hdf5(path):
+        for rec in iter_hdf5(path, sensor):
             yield MemorySource(rec)
         return
     with open_file(path) as fh:
         names = recording_names(fh, path)
     for name in names:
-        yield Hdf5Source.open(path, name, default_chunk=chunk_samples)
+        yield Hdf5Source.open(path, name, default_chunk=chunk_samples, sensor=sensor)
 
 
 def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], *,
-                 streaming: bool = False, chunk_samples: int | None = None
-                 ) -> Iterator[RecordingSource]:
+                 streaming: bool = False, chunk_samples: int | None = None,
+                 sensor: str = "accelerometer") -> Iterator[RecordingSource]:
     """The recordings of one or more files, one at a time, in order.
 
     Parameters
@@ -132,6 +132,10 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
         instead of whole; CSV files are always read whole.
     chunk_samples : int, optional
         Samples per chunk when streaming.
+    sensor : str
+        Which triad each recording's ``raw`` holds (contract section 5):
+        ``'accelerometer'`` (``raw``), ``'gyroscope'`` (``gyro``) or
+        ``'magnetometer'`` (``mag``). CSV files carry the accelerometer only.
 
     Yields
     ------
@@ -153,9 +157,12 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
         path = Path(p)
         check_input_file(path)
         if _is_csv(path):
+            if sensor != "accelerometer":
+                raise RecordingError(f"is CSV, which carries an accelerometer only: a {sensor} "
+                                     "recording must be HDF5 (contract section 5)", file=path)
             sources: Iterable[RecordingSource] = [MemorySource(r) for r in read_csv(path)]
         else:
-            sources = _hdf5_sources(path, streaming, chunk_samples)
+            sources = _hdf5_sources(path, streaming, chunk_samples, sensor)
         names = []
         for src in sources:
             names.append((src.header.sensor_id, src.header.name))
@@ -168,9 +175,8 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
             seen[key] = str(path)
 
 
-def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]]) -> tuple[
-    Recording, ...
-]:
+def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]],
+                    sensor: str = "accelerometer") -> tuple[Recording, ...]:
     """Read all recordings of one or more files (HDF5 or CSV, by suffix).
 
     Parameters
@@ -180,6 +186,8 @@ def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[s
         read as HDF5 whatever its name; otherwise a suffix in
         :data:`CSV_SUFFIXES` is read as CSV (:func:`calibfit.io.csv.read_csv`,
         dialect detected) and anything else as HDF5.
+    sensor : str
+        Which triad to read as ``raw`` (:func:`open_sources`).
 
     Returns
     -------
@@ -192,4 +200,5 @@ def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[s
         A file is unreadable or breaks the contract; two recordings of
         different files share a name and a sensor (ambiguous).
     """
-    return tuple(s.recording for s in open_sources(paths) if isinstance(s, MemorySource))
+    return tuple(s.recording for s in open_sources(paths, sensor=sensor)
+                 if isinstance(s, MemorySource))

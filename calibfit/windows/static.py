@@ -80,9 +80,11 @@ class StaticWindow:
     t_start, t_stop : float
         Times of the first and last sample used, s.
     reference : ndarray, shape (3,) or None
-        Known specific-force direction, unit vector, platform frame.
+        Known specific-force direction, unit vector, platform frame; for a
+        gyroscope the table rate itself, rad/s (possibly 0).
     g_local : float
-        Local gravity, m/s².
+        The field's magnitude: local gravity, m/s²; 1 for a gyroscope (the
+        field is ``g_local · reference``); the magnetic field in µT.
     b_d : ndarray, shape (3,)
         The recording's fixed offset.
     scale_sign : ndarray, shape (3,)
@@ -227,7 +229,8 @@ def build_windows(summaries: Sequence[WindowSummary], header: RecordingHeader, n
         ref = None
         if header.reference is not None and s.label >= 0:
             ref = np.array(header.reference[s.label], dtype=float)
-            ref /= np.linalg.norm(ref)
+            if header.sensor != "gyroscope":  # directions; a gyroscope's rows are rates, rad/s
+                ref /= np.linalg.norm(ref)
         out.append(StaticWindow(
             recording=header.name, source=header.source, start=s.start, stop=s.stop,
             label=s.label, n=s.n, mean=s.mean, cov_mean=cov_mean, sample_cov=sc,

@@ -33,6 +33,7 @@ __all__ = [
     "GROUPINGS",
     "ORDERS",
     "ORIENTATIONS",
+    "SENSOR_TYPES",
     "FitOptions",
     "HoldoutSpec",
     "MCMCOptions",
@@ -46,6 +47,8 @@ BIAS_DRIFTS = ("none", "linear")
 GROUPINGS = ("auto", "plateaus", "bins")
 ESTIMATES = ("auto", "two-stage", "joint")
 ORDERS = ("auto", "auto-bic", "0", "1", "2", "3")
+#: The triads a fit calibrates (contract section 5; :data:`calibfit.core.sensor.SENSORS`).
+SENSOR_TYPES = ("accelerometer", "gyroscope", "magnetometer")
 
 
 def _order(text: str) -> str | int:
@@ -371,6 +374,12 @@ class FitOptions:
         (``--holdout-every``, ``--holdout-labels``, ``--holdout-temperatures``);
         the result goes to the coefficient file's ``fit.holdout``. A spec
         that holds nothing out is None.
+    sensor : str
+        The triad to fit (``--sensor``): ``'accelerometer'`` (dataset ``raw``),
+        ``'gyroscope'`` (``gyro``) or ``'magnetometer'`` (``mag``).
+    accel : str or None
+        An accelerometer coefficient file (``--accel``): a magnetometer fit is
+        then aligned to its frame (``frame: accelerometer``).
 
     Raises
     ------
@@ -389,6 +398,15 @@ class FitOptions:
         help="seed of every random draw (MCMC), for reproducible output"))
     progress: bool = True
     holdout: HoldoutSpec | None = field(default=None, metadata=nested(HoldoutSpec))
+    sensor: str = field(default="accelerometer", metadata=opt(
+        conv=Choice(SENSOR_TYPES), flag="--sensor", key="model.sensor", record=False,
+        help="the triad to fit: the recording's raw (accelerometer), gyro (gyroscope) or "
+             "mag (magnetometer) dataset"))
+    accel: str | None = field(default=None, metadata=opt(
+        conv=Text(path=True), flag="--accel", key="model.accel", metavar="ACCEL.json",
+        record=False,
+        help="accelerometer coefficient file that a gyroscope or magnetometer fit is "
+             "referred to (frame 'accelerometer')"))
 
     def __post_init__(self) -> None:
         for f in fields(self):
