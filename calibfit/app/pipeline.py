@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from calibfit import __version__
+from calibfit.app.align import align_to_accelerometer
 from calibfit.checks.holdout import attach_holdout, split_windows
 from calibfit.checks.validate import check_units
 from calibfit.core import model
@@ -300,7 +301,10 @@ def fit_files(
     opts = options or FitOptions()
     sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples,
                            sensor=opts.sensor)
-    return _fit_sources(sources, opts, provenance, buffer_samples=buffer_samples)
+    cal = _fit_sources(sources, opts, provenance, buffer_samples=buffer_samples)
+    if opts.sensor == "magnetometer" and opts.accel is not None:
+        cal = align_to_accelerometer(cal, inputs, opts.accel)
+    return cal
 
 
 def apply_file(

@@ -194,12 +194,19 @@ def _undecided(first: StaticWindow, windows: tuple[StaticWindow, ...], blamed: l
             "(a pose's own axis is shared with its opposite face: add poses)")
 
 
-def _dropped(w: StaticWindow, test: Deletion) -> str:
+#: What a dropped window most likely met, by the sensor's reference field.
+_CAUSES = {"magnetic field": "the field disturbed near this hold: steel, a magnet or a current "
+                             "nearby?", "angular rate": "the table's rate not what "
+                             "rate_reference says, or not yet constant?"}
+
+
+def _dropped(w: StaticWindow, test: Deletion, field: str = "gravity") -> str:
+    cause = _CAUSES.get(field, "bumped or moved during the hold?")
     return (
         f"{_where(w)}: window "
         f"samples {w.start}–{w.stop} (label {w.label}) dropped as an outlier: its studentized "
         f"deleted residual is {np.sqrt(test.stat):.0f}σ (χ²({test.q}) = {test.stat:.3g} against "
-        f"the fit of the other windows, p = {test.p_value:.1e}; bumped or moved during the hold?)"
+        f"the fit of the other windows, p = {test.p_value:.1e}; {cause})"
     )
 
 
@@ -234,7 +241,7 @@ def drop_outliers(sol: Solution, opts: TumbleOptions) -> Pruned:
             notes.append(_undecided(first, sol.design.windows, [worst, *blamed]))
             break
         w = sol.design.windows[worst]
-        notes.append(_dropped(w, test))
+        notes.append(_dropped(w, test, sol.design.field.name))
         dropped.append(w)
         sol = test.rest
         _, _, chi = residuals(sol.design, sol.values, sol.drift)

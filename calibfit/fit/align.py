@@ -1,0 +1,176 @@
+"""A magnetometer referred to the accelerometer's frame by the dip-angle constraint.
+
+The field-magnitude fit (the accelerometer's unknown-orientation fit with
+``field_ut`` in place of ``g``) finds the magnetometer's ``K = M·diag(1/S)``
+only up to a rotation: it returns ``K`` in its own ``sensor-x-xy`` frame.
+Gravity fixes that rotation. At rest the angle between the specific force
+``a`` (up) and the field ``m`` is the same in every static window (the
+field's dip is a property of the site), so with ``â_i`` the accelerometer's
+calibrated direction and ``m̂_i`` the magnetometer's in window ``i``, the
+rotation ``R`` from the magnetometer's frame to the accelerometer's and the
+constant ``c = cos(angle)`` satisfy
+
+    â_iᵀ · R · m̂_i = c        for every window i.
+
+:func:`fit_alignment` solves these jointly for ``R`` (three angles) and ``c``
+by weighted Gauss–Newton, each residual weighted by its variance from the two
+windows' noise. The aligned calibration is ``K' = R·K`` with the same ``B``;
+``M'`` and ``S'`` follow by the exact conversion (frame ``accelerometer``,
+all six misalignments free).
+
+Uncertainty (:func:`aligned_covariance`): the rotation's own covariance from
+the window noise, plus the magnetometer fit's and the accelerometer
+calibration's covariances carried through the whole step (``R`` refitted
+for each perturbed coefficient: a numerical Jacobian). The magnetometer's
+window noise enters both its fit and the rotation; treating those as
+independent overstates the variance slightly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from calibfit.core import model
+from calibfit.core.errors import IdentifiabilityError
+
+__all__ = ["Alignment", "aligned_values", "fit_alignment", "unit_directions"]
+
+_MAX_ITER = 50
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """The rotation from the magnetometer's frame to the accelerometer's, and the dip.
+
+    Attributes
+    ----------
+    rotvec : ndarray, shape (3,)
+        ``R = exp([rotvec×])``, rad.
+    cos_angle : float
+        ``c``: the cosine of the angle between specific force and field.
+    cov : ndarray, shape (4, 4)
+        Covariance of ``(rotvec, c)`` from the window noise.
+    residual_deg : ndarray, shape (W,)
+        Per window, the angle between ``â`` and ``R·m̂`` minus the fitted angle, °.
+    expected_deg : ndarray, shape (W,)
+        The standard deviation of that residual the noise explains, °.
+    """
+
+    rotvec: NDArray[np.float64]
+    cos_angle: float
+    cov: NDArray[np.float64]
+    residual_deg: NDArray[np.float64]
+    expected_deg: NDArray[np.float64]
+
+    @property
+    def matrix(self) -> NDArray[np.float64]:
+        """``R``, 3 × 3."""
+        return Rotation.from_rotvec(self.rotvec).as_matrix()
+
+    @property
+    def dip_deg(self) -> float:
+        """The field's inclination below the horizontal, ° (90° − the angle to 'down')."""
+        return float(np.degrees(np.arcsin(np.clip(-self.cos_angle, -1.0, 1.0))))
+
+
+def unit_directions(vectors: NDArray[np.float64], covs: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Unit vectors of calibrated window means and their covariances (first order).
+
+    Parameters
+    ----------
+    vectors : ndarray, shape (W, 3)
+    covs : ndarray, shape (W, 3, 3)
+        Covariance of each vector.
+
+    Returns
+    -------
+    units, unit_covs : ndarray, shapes (W, 3), (W, 3, 3)
+    """
+    norms = np.linalg.norm(vectors, axis=1)
+    u = vectors / norms[:, None]
+    P = np.eye(3)[None] - np.einsum("wi,wj->wij", u, u)
+    return u, np.einsum("wij,wjk,wlk->wil", P, covs, P) / norms[:, None, None] ** 2
+
+
+def fit_alignment(a_hat: NDArray[np.float64], a_cov: NDArray[np.float64],
+                  m_hat: NDArray[np.float64], m_cov: NDArray[np.float64], *,
+                  where: Callable[[str], IdentifiabilityError] | None = None) -> Alignment:
+    """Weighted Gauss–Newton for ``R`` and ``c`` in ``â_iᵀ·R·m̂_i = c``.
+
+    Parameters
+    ----------
+    a_hat, m_hat : ndarray, shape (W, 3)
+        Unit directions of specific force and field per window.
+    a_cov, m_cov : ndarray, shape (W, 3, 3)
+        Their covariances (:func:`unit_directions`).
+    where : callable, optional
+        ``where(message)`` builds the error for a design that cannot fix ``R``.
+
+    Returns
+    -------
+    Alignment
+
+    Raises
+    ------
+    IdentifiabilityError
+        Fewer than 5 windows, or orientations that leave a rotation open.
+    """
+    fail = where or (lambda msg: IdentifiabilityError(msg))
+    W = a_hat.shape[0]
+    if W < 5:
+        raise fail(f"aligning the magnetometer to the accelerometer needs at least 5 static "
+                   f"windows seen by both (4 unknowns: 3 angles and the dip), got {W}")
+    r = np.zeros(3)
+    c = float(np.mean(np.einsum("wi,wi->w", a_hat, m_hat)))
+    for _ in range(_MAX_ITER):
+        R = Rotation.from_rotvec(r).as_matrix()
+        rm = m_hat @ R.T
+        res = np.einsum("wi,wi->w", a_hat, rm) - c
+        # d(âᵀ·exp([δ×])·R·m̂)/dδ at δ = 0 is (R·m̂ × â)ᵀ: rotation applied on the left
+        J = np.column_stack([np.cross(rm, a_hat), -np.ones(W)])
+        var = (np.einsum("wi,wij,wj->w", rm, a_cov, rm)
+               + np.einsum("wi,wij,wj->w", a_hat, R @ m_cov @ R.T, a_hat))
+        w = 1.0 / np.maximum(var, 1e-300)
+        A = J.T @ (J * w[:, None])
+        if np.linalg.cond(A) > 1e12:
+            raise fail("the static windows cannot fix the magnetometer's rotation to the "
+                       "accelerometer: gravity and field directions do not vary enough "
+                       "between them (tumble through more orientations)")
+        step = np.linalg.solve(A, -J.T @ (w * res))
+        r = (Rotation.from_rotvec(step[:3]) * Rotation.from_rotvec(r)).as_rotvec()
+        c += step[3]
+        if np.max(np.abs(step)) < 1e-12:
+            break
+    R = Rotation.from_rotvec(r).as_matrix()
+    rm = m_hat @ R.T
+    dots = np.clip(np.einsum("wi,wi->w", a_hat, rm), -1.0, 1.0)
+    angle = np.degrees(np.arccos(dots)) - np.degrees(np.arccos(np.clip(c, -1, 1)))
+    sin_angle = np.sqrt(np.maximum(1 - dots**2, 1e-300))
+    return Alignment(rotvec=r, cos_angle=float(c), cov=np.linalg.inv(A), residual_deg=angle,
+                     expected_deg=np.degrees(np.sqrt(var) / sin_angle))
+
+
+def aligned_values(values: NDArray[np.float64], rotvec: NDArray[np.float64]
+                   ) -> NDArray[np.float64]:
+    """The 12 coefficient values of ``K' = R·K``, ``B' = B`` (frame of ``R``'s target).
+
+    Parameters
+    ----------
+    values : ndarray, shape (12,)
+        In the magnetometer's own frame.
+    rotvec : ndarray, shape (3,)
+
+    Returns
+    -------
+    ndarray, shape (12,)
+    """
+    M, S, B = model.unpack(values)
+    K = Rotation.from_rotvec(rotvec).as_matrix() @ model.k_from_ms(M, S)
+    M2, S2 = model.ms_from_k(K)
+    return model.pack(M2, S2, B)
