@@ -29,35 +29,9 @@ from calibfit.core.recording import Recording
 from calibfit.fit.align import Alignment, aligned_values, fit_alignment, unit_directions
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import file_sha256, read_recordings
+from calibfit.windows.calibrated import window_vectors
 
-__all__ = ["align_to_accelerometer", "window_vectors"]
-
-
-def window_vectors(cal: Calibration, rec: Recording, start: int, stop: int
-                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The calibrated mean output of samples ``start … stop − 1`` and its covariance.
-
-    Parameters
-    ----------
-    cal : Calibration
-    rec : Recording
-        Of ``cal``'s sensor.
-    start, stop : int
-
-    Returns
-    -------
-    vector : ndarray, shape (3,)
-    cov : ndarray, shape (3, 3)
-        From the samples' covariance over their number (white noise).
-    """
-    v = rec.raw[start:stop]
-    temp = None if rec.temperature is None else float(np.mean(rec.temperature[start:stop]))
-    vec = model.forward(v.mean(axis=0), cal.terms, temp, cal.b_d)
-    values = cal.values_at(temp)
-    M, S, _ = model.unpack(values)
-    K = model.k_from_ms(M, S)
-    cov_v = np.cov(v, rowvar=False) / len(v)
-    return vec, K @ cov_v @ K.T
+__all__ = ["align_to_accelerometer"]
 
 
 def _directions(mag: Calibration, accel: Calibration, mags: dict[str, Recording],

@@ -81,7 +81,16 @@ def fit_summary(cal: Calibration, output: str) -> str:
     if fit.get("n_temperatures") is not None:
         parts.append(f"{fit['n_temperatures']} temperature(s)")
     rms = fit.get("norm_residual_mg_rms")
-    if isinstance(rms, int | float):
+    ref = fit.get("reference_residual_mg_rms")
+    if cal.sensor_type == "gyroscope" and isinstance(ref, int | float):  # kept in mg of 1 rad/s
+        parts.append(f"rate residual {ref * MG * 180 / math.pi:.3g} °/s RMS")
+    elif cal.sensor_type == "magnetometer" and isinstance(rms, int | float):
+        parts.append(f"norm residual {rms * MG:.3g} µT RMS")
+        if "alignment" in fit:
+            al = fit["alignment"]
+            parts.append(f"dip {al['dip_deg']:.3f}° (residual {al['dip_residual_deg_rms']:.3g}° "
+                         "RMS)")
+    elif isinstance(rms, int | float):
         parts.append(f"norm residual {rms:.3g} mg RMS")
     n_warn = len(fit.get("warnings", ()) or ())
     if n_warn:

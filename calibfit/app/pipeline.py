@@ -341,7 +341,8 @@ def apply_file(
         fh.attrs["calibfit_coefficients_sha256"] = file_sha256(coeffs)
         root = fh.create_group("recordings")
         sources = open_sources([input_path], streaming=stream,
-                               chunk_samples=chunk_samples or APPLY_CHUNK_SAMPLES)
+                               chunk_samples=chunk_samples or APPLY_CHUNK_SAMPLES,
+                               sensor=cal.sensor_type)
         for src in sources:
             try:
                 check_units(cal, src.header)  # other raw units: refused; other unit or B_D: warned
@@ -358,16 +359,22 @@ def _apply_one(cal: Calibration, src: RecordingSource, root: h5py.Group) -> None
     g = root.create_group(hdr.name)
     g.attrs["sensor_id"] = hdr.sensor_id
     g.attrs["sample_rate_hz"] = hdr.sample_rate_hz
-    g.attrs["units"] = "m/s^2"
-    g.attrs["g_local"] = hdr.g_local
+    g.attrs["units"] = cal.units_out
+    g.attrs["sensor_type"] = cal.sensor_type
+    if cal.sensor_type == "accelerometer":
+        g.attrs["g_local"] = hdr.g_local
+    elif cal.sensor_type == "magnetometer":
+        g.attrs["field_ut"] = hdr.g_local
     kw: dict[str, Any] = {"compression": "gzip"} if n > 1000 else {}
-    d_acc = g.create_dataset("accel", (n, 3), np.float64, **kw)
+    # contract section 5: accel in m/s², gyro in rad/s, mag in µT (one coefficient file each)
+    d_acc = g.create_dataset(hdr.kind.output, (n, 3), np.float64, **kw)
     d_time = g.create_dataset("time", (n,), np.float64, **kw)
     d_temp = g.create_dataset("temperature", (n,), np.float64, **kw) if hdr.has_temperature \
         else None
     d_pose = g.create_dataset("pose", (n,), np.int32, **kw) if hdr.has_pose else None
     if hdr.reference is not None:
-        g.create_dataset("reference", data=hdr.reference)
+        g.create_dataset("rate_reference" if hdr.sensor == "gyroscope" else "reference",
+                         data=hdr.reference)
     t_lo, t_hi = np.inf, -np.inf
     for c in with_progress(src.chunks(), src, "applying", True):
         check_signals()  # a Ctrl-C noted while libhdf5 wrote the last chunk ends the command here

@@ -7,13 +7,14 @@ JSON-ready ``to_dict`` (the ``validate --json`` object, contract section 3).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from calibfit.checks.sensors import sensor_keys
 from calibfit.core.options import AcceptanceLimits
 
 __all__ = [
@@ -212,6 +213,11 @@ class ValidationResult:
     reference_alignment : str or None
         How the reference residuals were formed for a calibration in the
         ``sensor-x-xy`` frame (None: directly, the frames are the same).
+    sensor : str
+        The calibration's ``sensor_type`` (the JSON keys follow it:
+        :mod:`calibfit.checks.sensors`).
+    dip_residual_deg : mapping or None
+        A magnetometer's RMS dip residual per recording name (``''``: overall).
     """
 
     windows: tuple[WindowResidual, ...]
@@ -227,9 +233,16 @@ class ValidationResult:
     passed: bool
     warnings: tuple[str, ...] = field(default=())
     reference_alignment: str | None = None
+    sensor: str = "accelerometer"
+    dip_residual_deg: Mapping[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``validate --json`` object (contract section 3, plus extra keys)."""
+        """The ``validate --json`` object (contract sections 3 and 5, plus extra keys)."""
+        doc = self._accelerometer_dict()
+        sensor_keys(doc, self.sensor, self.dip_residual_deg)
+        return doc
+
+    def _accelerometer_dict(self) -> dict[str, Any]:
         recs: dict[str, Any] = {}
         for r in self.recordings:
             key = r.name if r.name not in recs else f"{r.source}:{r.name}"

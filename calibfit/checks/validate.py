@@ -49,13 +49,14 @@ from calibfit.checks.results import (
     WindowResidual,
     rms,
 )
+from calibfit.checks.sensors import dip_residuals
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning, ExtrapolationWarning
 from calibfit.core.options import AcceptanceLimits
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.sweep import tumble_score
 from calibfit.io.chunks import MemorySource, RecordingSource, drain
-from calibfit.io.readers import open_sources, should_stream
+from calibfit.io.readers import open_sources, read_recordings, should_stream
 from calibfit.windows.collect import source_windows
 from calibfit.windows.static import StaticWindow, WindowOptions
 
@@ -139,8 +140,8 @@ def validate_windows(
         if r.temperature_c is None and cal.is_thermal:
             warn(f"{label}: no temperature; the thermal coefficients are evaluated at 25 °C",
                  CalibfitWarning)
-        if limits.noise_factor > 0 and r.expected_norm_rms_mg * limits.noise_factor \
-                > limits.max_norm_mg:
+        if cal.sensor_type == "accelerometer" and limits.noise_factor > 0 \
+                and r.expected_norm_rms_mg * limits.noise_factor > limits.max_norm_mg:
             warn(f"{label}: the expected residual from noise and calibration uncertainty "
                  f"({r.expected_norm_rms_mg:.3g} mg RMS) is too large to test the "
                  f"{limits.max_norm_mg:g} mg limit; using {r.norm_limit_mg:.3g} mg",
@@ -326,11 +327,20 @@ def validate_files(
     ValidationResult
     """
     sources = open_sources(inputs, streaming=should_stream(inputs, streaming),
-                           chunk_samples=chunk_samples)
-    return validate_sources(cal, sources, window_options=window_options, limits=limits,
-                            coeffs_file=coeffs_file,
-                            temperature_tolerance_c=temperature_tolerance_c,
-                            buffer_samples=buffer_samples)
+                           chunk_samples=chunk_samples, sensor=cal.sensor_type)
+    if cal.sensor_type != "accelerometer":  # the absolute limits are in mg: noise-based only
+        limits = replace(limits or AcceptanceLimits(), max_norm_mg=0.0, max_reference_mg=0.0)
+    res = validate_sources(cal, sources, window_options=window_options, limits=limits,
+                           coeffs_file=coeffs_file,
+                           temperature_tolerance_c=temperature_tolerance_c,
+                           buffer_samples=buffer_samples)
+    dip = None
+    if cal.sensor_type == "magnetometer" and "alignment" in cal.fit:
+        mags = {r.name: r for r in read_recordings(inputs, sensor="magnetometer")}
+        accels = {r.name: r for r in read_recordings(inputs, sensor="accelerometer")}
+        dip = dip_residuals(cal, res.windows, mags, accels)
+    res = replace(res, sensor=cal.sensor_type, dip_residual_deg=dip)
+    return replace(res, passed=bool(res.to_dict()["overall"]["pass"]))
 
 
 # ------------------------------------------------------------------ the table

@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
         format_drift,
         read_navigation_truth,
     )
+    from calibfit.checks.sensors import format_sensor_validation  # reason: fast --help
     from calibfit.checks.validate import (  # reason: fast --help
         check_units,
         format_validation,
@@ -102,7 +103,10 @@ def run(args: argparse.Namespace) -> int:
         valid = ("" if cal.valid_temperature_c is None else
                  f", fitted {cal.valid_temperature_c[0]:.1f}…{cal.valid_temperature_c[1]:.1f} °C")
         print(f"coefficients {args.coeffs} (sensor {cal.sensor_id}, frame {cal.frame}{valid})")
-        print(format_validation(result, windows=args.windows))
+        if cal.sensor_type == "accelerometer":
+            print(format_validation(result, windows=args.windows))
+        else:
+            print(format_sensor_validation(result.to_dict()))
         for d in drifts.values():
             print()
             print(format_drift(d))

@@ -6,6 +6,12 @@ It defines
     void calibfit_correct_f(const float raw[3], float temperature_c, float accel[3]);
     int  calibfit_is_extrapolated(double temperature_c);
 
+for an accelerometer; a gyroscope's header defines ``calibfit_correct_gyro(raw,
+temperature_c, rate)`` (and ``_gyro_f``, ``calibfit_gyro_is_extrapolated``,
+``CALIBFIT_GYRO_…``), a magnetometer's ``calibfit_correct_mag(raw,
+temperature_c, field)``: every identifier distinct, so the three headers can
+be included in one translation unit (contract section 5).
+
 (``static inline``, so the header can be included in several translation units
 without unused-function warnings), which evaluate the 12 cubics by Horner's
 scheme at ``ΔT = T − 25 °C`` and apply ``A = M·diag(1/S)·(B_D + B − V)``.
@@ -179,7 +185,30 @@ static const float calibfit_b_d_f[3] = {{{", ".join(_f(v) for v in cal.b_d)}}};
 
 {_C_FUNCTIONS}#endif /* {GUARD} */
 """
-    return header, [], ()
+    return _for_sensor(header, cal), [], ()
+
+
+#: The infix of a gyroscope's or magnetometer's identifiers (contract section 5).
+_INFIX: Final = {"gyroscope": "gyro", "magnetometer": "mag"}
+_WHAT: Final = {"gyroscope": ("gyroscope", "angular rate in rad/s", "rad/s", "rate"),
+                "magnetometer": ("magnetometer", "magnetic field in uT", "uT", "field")}
+
+
+def _for_sensor(header: str, cal: Calibration) -> str:
+    """A gyroscope's or magnetometer's header: every identifier of its own, so all three
+    headers can be included together (``calibfit_correct_gyro``, ``CALIBFIT_GYRO_…``)."""
+    if cal.sensor_type not in _INFIX:
+        return header
+    k, (name, what, units, out) = _INFIX[cal.sensor_type], _WHAT[cal.sensor_type]
+    text = header.replace("accelerometer calibration", f"{name} calibration")
+    text = text.replace("output m/s^2", f"output {units}").replace("A in m/s^2", f"A: {what}")
+    text = text.replace("specific force in m/s^2", what)
+    text = text.replace("calibfit_correct_f(", f"calibfit_correct_{k}_f(")
+    text = text.replace("calibfit_correct(", f"calibfit_correct_{k}(")
+    text = text.replace("accel[", f"{out}[").replace("raw and accel", f"raw and {out}")
+    for ident in ("calibfit_terms", "calibfit_b_d", "calibfit_is_extrapolated"):
+        text = text.replace(ident, ident.replace("calibfit_", f"calibfit_{k}_"))
+    return re.sub(r"\bCALIBFIT_", f"CALIBFIT_{k.upper()}_", text)
 
 
 _NUM = r"[-+0-9.eE]+"
@@ -187,10 +216,10 @@ _NUM = r"[-+0-9.eE]+"
 
 def parse(text: str) -> dict[str, NDArray[np.float64]]:
     """The double tables of a header: ``{'terms': (12, 4), 'b_d': (3,), 'range': (2,)}``."""
-    m = re.search(r"calibfit_terms\[12\]\[4\] = \{(.*?)\n\};", text, re.S)
-    b = re.search(r"calibfit_b_d\[3\] = \{(.*?)\};", text)
-    lo = re.search(rf"#define CALIBFIT_T_MIN_C \(({_NUM})\)", text)
-    hi = re.search(rf"#define CALIBFIT_T_MAX_C \(({_NUM})\)", text)
+    m = re.search(r"calibfit_(?:gyro_|mag_)?terms\[12\]\[4\] = \{(.*?)\n\};", text, re.S)
+    b = re.search(r"calibfit_(?:gyro_|mag_)?b_d\[3\] = \{(.*?)\};", text)
+    lo = re.search(rf"#define CALIBFIT_(?:GYRO_|MAG_)?T_MIN_C \(({_NUM})\)", text)
+    hi = re.search(rf"#define CALIBFIT_(?:GYRO_|MAG_)?T_MAX_C \(({_NUM})\)", text)
     if not (m and b and lo and hi):
         raise ValueError("not a calibfit C header")
     rows = re.findall(r"\{([^}]*)\}", m.group(1))
