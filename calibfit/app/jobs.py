@@ -9,6 +9,7 @@ imported at the top: the verbs import this module in ``run`` only.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from collections.abc import Mapping
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from calibfit.core.errors import CalibfitError
+from calibfit.core.gravity import MG
 from calibfit.io.atomic import atomic_write_text
 from calibfit.io.coefficients import read_coefficients, write_coefficients
 from calibfit.io.outputs import plan_outputs

@@ -267,16 +267,15 @@ def read_group_meta(path: Path, name: str, group: h5py.Group,
         raise RecordingError("must be letters, digits, '_', '-' or '.'", file=path,
                              recording=_printable(name), field="name")
     attrs = dict(group.attrs)
+    if kind is not ACCELEROMETER and kind.dataset not in group:  # before its attributes
+        raise fail(kind.dataset, f"dataset is missing: a {kind.name} fit reads the raw "
+                   f"{kind.name} output from '{kind.dataset}' [N, 3] (contract section 5)")
     for key in ("sensor_id", "sample_rate_hz", kind.units_attr):
         if key not in attrs:
             raise fail(key, "required attribute is missing")
     for key in ("time", kind.dataset):
-        if key in group:
-            continue
-        if key in ("time", "raw"):
+        if key not in group:
             raise fail(key, "required dataset is missing")
-        raise fail(key, f"dataset is missing: a {kind.name} fit reads the raw {kind.name} "
-                   f"output from '{key}' [N, 3] (contract section 5)")
     sensor_id = _attr_str(attrs["sensor_id"])
     raw_units = _attr_str(attrs[kind.units_attr])
     if sensor_id is None:

@@ -1,0 +1,177 @@
+"""Gyroscope on a rate table and magnetometer aligned to an accelerometer (issue 16).
+
+One simulated unit (``data_synth.imu``), fixed seeds: recovery within
+Cramér–Rao-derived tolerances (the fits' own standard deviations, checked
+against the truth at 4.5σ: with 12 coefficients a false alarm is ~1e-4), the
+refusals' wording, the contract's validate keys, apply's outputs, and the
+three C headers compiled together.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import data_synth.imu as imu
+from calibfit.app.pipeline import fit_files
+from calibfit.cli import main
+from calibfit.core import model
+from calibfit.core.errors import IdentifiabilityError, RecordingError
+from calibfit.core.options import FitOptions
+from calibfit.io.coefficients import read_coefficients, write_coefficients
+from calibfit.io.readers import read_recordings
+
+Z_MAX = 4.5
+
+
+@pytest.fixture(scope="module")
+def unit(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("imu")
+    truth = imu.draw_imu(7)
+    paths = {"rt": d / "rt.h5", "rt2": d / "rt2.h5", "tb": d / "tb.h5", "tb2": d / "tb2.h5"}
+    imu.write_imu(paths["rt"], [imu.rate_table(truth, 1)], truth)
+    imu.write_imu(paths["rt2"], [imu.rate_table(truth, 2)], truth)
+    imu.write_imu(paths["tb"], [imu.static_tumble(truth, 3, disturbed=1)], truth)
+    imu.write_imu(paths["tb2"], [imu.static_tumble(truth, 4)], truth)
+    opts = FitOptions(mcmc=False)
+    write_coefficients(fit_files([paths["tb"]], opts), d / "accel.json")
+    paths["accel"] = d / "accel.json"
+    return paths
+
+
+def _z(cal, truth) -> np.ndarray:
+    free = cal.std[:, 0] > 0
+    return (cal.terms[free, 0] - truth.terms[free, 0]) / cal.std[free, 0]
+
+
+def test_rate_table_gyroscope_recovers_the_truth(unit: dict[str, Path]) -> None:
+    cal = fit_files([unit["rt"]], FitOptions(sensor="gyroscope", mcmc=False))
+    truth = read_coefficients(imu.imu_truth_paths(unit["rt"])["gyroscope"])
+    assert cal.sensor_type == "gyroscope" and cal.units_out == "rad/s"
+    assert cal.frame == "reference"
+    z = _z(cal, truth)
+    assert z.size == 12 and np.max(np.abs(z)) < Z_MAX
+
+
+def test_earth_rate_left_out_biases_the_gyroscope(tmp_path: Path) -> None:
+    """Without Earth's rate in rate_reference a good gyroscope's fit sees it: χ² far above."""
+    truth = imu.draw_imu(8)
+    path = tmp_path / "rt.h5"
+    imu.write_imu(path, [imu.rate_table(truth, 1, earth_rate_in_reference=False,
+                                        hold_s=30.0)], truth)
+    with pytest.warns(Warning, match="residuals sit far above the noise"):
+        fit_files([path], FitOptions(sensor="gyroscope", mcmc=False))
+
+
+def test_rates_about_one_axis_are_refused(tmp_path: Path) -> None:
+    truth = imu.draw_imu(7)
+    rec = imu.rate_table(truth, 1)
+    keep = np.isin(rec.datasets["pose"], [0, 1, 2, 3, 4, 5, 6])  # rest, then x only
+    data = {**rec.datasets, "time": rec.datasets["time"][keep],
+            "gyro": rec.datasets["gyro"][keep], "pose": rec.datasets["pose"][keep],
+            "rate_reference": rec.datasets["rate_reference"][:7]}
+    path = tmp_path / "x.h5"
+    imu.write_imu(path, [imu.Recorded("x_only", data, rec.attrs)], truth)
+    with pytest.raises(IdentifiabilityError, match="rates about one axis only") as info:
+        fit_files([path], FitOptions(sensor="gyroscope", mcmc=False))
+    assert "platform x" in str(info.value) and "rate_reference" in str(info.value)
+
+
+def test_gyroscope_without_a_table_is_refused(unit: dict[str, Path]) -> None:
+    with pytest.raises(IdentifiabilityError, match="needs a rate table"):
+        fit_files([unit["tb"]], FitOptions(sensor="gyroscope", mcmc=False))
+
+
+def test_missing_dataset_and_field_are_named(unit: dict[str, Path], tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(RecordingError, match="'mag'"):
+        fit_files([unit["rt"]], FitOptions(sensor="magnetometer", mcmc=False))
+    bad = tmp_path / "nofield.h5"
+    shutil.copy(unit["tb2"], bad)
+    with h5py.File(bad, "r+") as fh:
+        del fh["recordings/tumble"].attrs["field_ut"]
+    assert main(["fit", str(bad), "--sensor", "magnetometer", "-o",
+                 str(tmp_path / "m.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("calibfit: error:") and "field_ut" in err and "longitude_deg" in err
+
+
+def test_field_from_the_geomagnetic_model(unit: dict[str, Path], tmp_path: Path) -> None:
+    site = tmp_path / "site.h5"
+    shutil.copy(unit["tb2"], site)
+    with h5py.File(site, "r+") as fh:
+        g = fh["recordings/tumble"]
+        del g.attrs["field_ut"]
+        g.attrs.update({"longitude_deg": 11.0, "date": "2026-12-16"})
+    rec = read_recordings(site, sensor="magnetometer")[0]
+    assert 40.0 < rec.g_local < 55.0  # WMM at 48° N, 11° E: about 48 µT
+
+
+def test_magnetometer_aligned_recovers_the_truth_and_warns(unit: dict[str, Path]) -> None:
+    with pytest.warns(Warning, match="field disturbed"):
+        cal = fit_files([unit["tb"]], FitOptions(sensor="magnetometer", mcmc=False,
+                                                 accel=str(unit["accel"])))
+    truth = read_coefficients(imu.imu_truth_paths(unit["tb"])["magnetometer"])
+    assert cal.frame == "accelerometer" and cal.units_out == "uT"
+    z = _z(cal, truth)
+    assert z.size == 12 and np.max(np.abs(z)) < Z_MAX
+    assert abs(cal.fit["alignment"]["dip_deg"] - 64.0) < 0.05
+
+
+def test_validate_keys_and_apply(unit: dict[str, Path], tmp_path: Path,
+                                 capsys: pytest.CaptureFixture[str]) -> None:
+    g, m = tmp_path / "g.json", tmp_path / "m.json"
+    assert main(["fit", str(unit["rt"]), "--sensor", "gyroscope", "--no-mcmc", "-o", str(g)]) == 0
+    assert main(["fit", str(unit["tb"]), "--sensor", "magnetometer", "--no-mcmc", "--accel",
+                 str(unit["accel"]), "-o", str(m)]) == 0
+    capsys.readouterr()
+    assert main(["validate", str(g), str(unit["rt2"]), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    rate = doc["overall"]["rate_residual_dps_rms"]
+    assert doc["overall"]["pass"] and 0 < rate < 3 * doc["overall"][
+        "expected_rate_residual_dps_rms"]
+    assert main(["validate", str(m), str(unit["tb2"]), "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)["recordings"]["tumble"]
+    assert 0 < rec["norm_residual_ut_rms"] < 3 * rec["expected_norm_residual_ut_rms"]
+    assert 0 < rec["dip_residual_deg_rms"] < 0.1
+    out = tmp_path / "applied.h5"
+    assert main(["apply", str(m), str(unit["tb2"]), "-o", str(out)]) == 0
+    with h5py.File(out, "r") as fh:
+        grp = fh["recordings/tumble"]
+        mag = grp["mag"][()]
+        pose = grp["pose"][()]
+        assert grp.attrs["units"] == "uT" and "accel" not in grp
+    norms = np.linalg.norm(mag[pose >= 0], axis=1)
+    assert abs(np.median(norms) - 49.5) < 0.1  # the simulated field's magnitude
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_three_headers_compile_together(unit: dict[str, Path], tmp_path: Path) -> None:
+    g, m = tmp_path / "g.json", tmp_path / "m.json"
+    assert main(["fit", str(unit["rt"]), "--sensor", "gyroscope", "--no-mcmc", "-o", str(g)]) == 0
+    assert main(["fit", str(unit["tb"]), "--sensor", "magnetometer", "--no-mcmc",
+                 "-o", str(m)]) == 0
+    for src, name in ((unit["accel"], "a.h"), (g, "g.h"), (m, "m.h")):
+        assert main(["export", str(src), "--format", "c-header", "-o", str(tmp_path / name)]) == 0
+    cal = read_coefficients(g)
+    raw = cal.terms[9:12, 0] - 1000.0
+    values = ", ".join(repr(float(x)) for x in raw)
+    (tmp_path / "t.c").write_text(
+        '#include "a.h"\n#include "g.h"\n#include "m.h"\n#include <stdio.h>\n'
+        f"int main(void) {{ double r[3] = {{{values}}}, o[3];\n"
+        "  calibfit_correct_gyro(r, 25.0, o);\n"
+        '  printf("%.17g %.17g %.17g\\n", o[0], o[1], o[2]);\n'
+        "  calibfit_correct(r, 25.0, o); calibfit_correct_mag(r, 25.0, o); return 0; }\n")
+    exe = tmp_path / "t"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", "-Wextra", "-o", str(exe),
+                    str(tmp_path / "t.c")], check=True, cwd=tmp_path)
+    got = np.array(subprocess.run([str(exe)], capture_output=True, text=True,
+                                  check=True).stdout.split(), dtype=float)
+    want = model.forward(raw, cal.terms, 25.0, cal.b_d)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
