@@ -99,11 +99,16 @@ class ImuTruth:
 
 @dataclass(frozen=True)
 class Recorded:
-    """One simulated recording: its datasets and attributes as the contract file holds them."""
+    """One simulated recording: its datasets and attributes as the contract file holds them.
+
+    ``orientations`` (not written) holds the true NED → body matrix of each
+    hold of a static tumble, by pose label, for bounds and checks.
+    """
 
     name: str
     datasets: dict[str, NDArray[Any]]
     attrs: dict[str, Any]
+    orientations: NDArray[np.float64] | None = None
 
 
 def _truth_of(sensor: str, rng: np.random.Generator, sensor_id: str, gauge: bool
@@ -295,7 +300,7 @@ def static_tumble(truth: ImuTruth, seed: int, *, n_holds: int = 24, hold_s: floa
              "raw_units": "counts", "gyro_units": "counts", "mag_units": "counts",
              "temperature_c": 25.0, "g_local": g, "latitude_deg": latitude_deg,
              "field_ut": field_ut, "dip_deg": dip_deg}
-    return Recorded(name, datasets, attrs)
+    return Recorded(name, datasets, attrs, orientations=rots.as_matrix())
 
 
 def imu_truth_paths(path: str | os.PathLike[str]) -> dict[str, Path]:

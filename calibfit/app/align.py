@@ -26,7 +26,14 @@ from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, IdentifiabilityError
 from calibfit.core.recording import Recording
-from calibfit.fit.align import Alignment, aligned_values, fit_alignment, unit_directions
+from calibfit.fit.align import (
+    Alignment,
+    JointFit,
+    aligned_values,
+    fit_alignment,
+    refine_joint,
+    unit_directions,
+)
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import file_sha256, read_recordings
 from calibfit.windows.calibrated import window_vectors
@@ -34,21 +41,32 @@ from calibfit.windows.calibrated import window_vectors
 __all__ = ["align_to_accelerometer"]
 
 
-def _directions(mag: Calibration, accel: Calibration, mags: dict[str, Recording],
-                accels: dict[str, Recording], rows: Sequence[dict[str, Any]]
-                ) -> tuple[NDArray[np.float64], ...]:
-    a, ac, m, mc = [], [], [], []
-    for row in rows:
-        name = row["recording"]
-        va, ca = window_vectors(accel, accels[name], row["start"], row["stop"])
-        vm, cm = window_vectors(mag, mags[name], row["start"], row["stop"])
-        a.append(va)
-        ac.append(ca)
-        m.append(vm)
-        mc.append(cm)
-    a_hat, a_cov = unit_directions(np.array(a), np.array(ac))
-    m_hat, m_cov = unit_directions(np.array(m), np.array(mc))
-    return a_hat, a_cov, m_hat, m_cov
+def _raw_window(rec: Recording, start: int, stop: int
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    v = rec.raw[start:stop]
+    return v.mean(axis=0), np.cov(v, rowvar=False) / len(v)
+
+
+def _window_data(mags: dict[str, Recording], rows: Sequence[dict[str, Any]]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Raw means and their covariances of the magnetometer over the fit's windows."""
+    got = [_raw_window(mags[r["recording"]], r["start"], r["stop"]) for r in rows]
+    return np.array([g[0] for g in got]), np.array([g[1] for g in got])
+
+
+def _accel_directions(accel: Calibration, accels: dict[str, Recording],
+                      rows: Sequence[dict[str, Any]]
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    got = [window_vectors(accel, accels[r["recording"]], r["start"], r["stop"]) for r in rows]
+    return unit_directions(np.array([g[0] for g in got]), np.array([g[1] for g in got]))
+
+
+def _mag_directions(mag: Calibration, means: NDArray[np.float64], covs: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    M, S, _ = model.unpack(mag.terms[:, 0])
+    K = model.k_from_ms(M, S)
+    vec = model.forward(means, mag.terms, None, mag.b_d)
+    return unit_directions(vec, np.einsum("ij,wjk,lk->wil", K, covs, K))
 
 
 def _rows(cal: Calibration) -> list[dict[str, Any]]:
@@ -81,32 +99,34 @@ def _c0_cov(cal: Calibration) -> NDArray[np.float64]:
     return np.diag(cal.std[:, 0] ** 2)
 
 
+def _with_values(cal: Calibration, values: NDArray[np.float64]) -> Calibration:
+    terms = np.zeros_like(cal.terms)
+    terms[:, 0] = values
+    return replace(cal, terms=terms)
+
+
 def _aligned(mag: Calibration, accel: Calibration, data: tuple[dict, dict, list]
-             ) -> tuple[NDArray[np.float64], NDArray[np.float64], Alignment]:
-    """Aligned values, their covariance, and the alignment itself."""
+             ) -> tuple[JointFit, NDArray[np.float64], Alignment]:
+    """The joint fit, its covariance with the accelerometer's carried in, and the first rotation."""
     mags, accels, rows = data
+    means, covs = _window_data(mags, rows)
+    field = float(mags[rows[0]["recording"]].g_local)
+    a0 = accel.terms[:, 0].copy()
+    a_hat, a_cov = _accel_directions(accel, accels, rows)
+    m_hat, m_cov = _mag_directions(mag, means, covs)
+    al = fit_alignment(a_hat, a_cov, m_hat, m_cov,
+                       where=lambda msg: IdentifiabilityError(msg, field="accel"))
+    joint = refine_joint(aligned_values(mag.terms[:, 0], al.rotvec), al.cos_angle, means, covs,
+                         mag.b_d, field, a_hat, a_cov)
 
-    def solve(m_vals: NDArray[np.float64], a_vals: NDArray[np.float64]) -> Alignment:
-        m_terms = np.zeros_like(mag.terms)
-        m_terms[:, 0] = m_vals
-        a_terms = np.zeros_like(accel.terms)
-        a_terms[:, 0] = a_vals
-        m_cal = replace(mag, terms=m_terms)
-        a_cal = replace(accel, terms=a_terms)
-        return fit_alignment(*_directions(m_cal, a_cal, mags, accels, rows), where=lambda msg:
-                             IdentifiabilityError(msg, field="accel"))
+    def solve(a_vals: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The joint fit again with the accelerometer's coefficients ``a_vals``."""
+        ah, ac = _accel_directions(_with_values(accel, a_vals), accels, rows)
+        return refine_joint(joint.values, joint.cos_angle, means, covs, mag.b_d, field, ah,
+                            ac).values
 
-    m0, a0 = mag.terms[:, 0].copy(), accel.values_at(None).copy()
-    if accel.is_thermal:  # the windows' own temperatures: constant mag fit, near one T
-        a0 = accel.terms[:, 0].copy()
-    al = solve(m0, a0)
-    values = aligned_values(m0, al.rotvec)
-    J_m = _jacobian(lambda x: aligned_values(x, solve(x, a0).rotvec), m0, mag.std[:, 0])
-    J_a = _jacobian(lambda x: aligned_values(m0, solve(m0, x).rotvec), a0, accel.std[:, 0])
-    J_r = _jacobian(lambda r: aligned_values(m0, r), al.rotvec, np.full(3, 1e-4))
-    cov = (J_m @ _c0_cov(mag) @ J_m.T + J_a @ _c0_cov(accel) @ J_a.T
-           + J_r @ al.cov[:3, :3] @ J_r.T)
-    return values, cov, al
+    J_a = _jacobian(solve, a0, accel.std[:, 0])
+    return joint, joint.cov[:12, :12] + J_a @ _c0_cov(accel) @ J_a.T, al
 
 
 def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[str]],
@@ -144,7 +164,8 @@ def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[
     rows = _rows(cal)
     mags = {r.name: r for r in read_recordings(inputs, sensor="magnetometer")}
     accels = {r.name: r for r in read_recordings(inputs, sensor="accelerometer")}
-    values, cov, al = _aligned(cal, accel, (mags, accels, rows))
+    joint, cov, al = _aligned(cal, accel, (mags, accels, rows))
+    values = joint.values
     n = len(model.COEFF_NAMES)
     terms = np.zeros((n, model.N_TERMS))
     terms[:, 0] = values
@@ -153,16 +174,21 @@ def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[
     full = np.zeros((n * model.N_TERMS, n * model.N_TERMS))
     idx = np.arange(n) * model.N_TERMS
     full[np.ix_(idx, idx)] = cov
-    dip_std = float(np.degrees(np.sqrt(al.cov[3, 3]) / np.sqrt(max(1 - al.cos_angle**2, 1e-300))))
+    dip_std = float(np.degrees(np.sqrt(joint.cov[12, 12])
+                               / np.sqrt(max(1 - joint.cos_angle**2, 1e-300))))
     alignment = {
+        "method": "joint magnitude and dip (Gauss-Newton), from the magnitude fit rotated by "
+                  "the dip constraint",
         "accelerometer": {"path": Path(accel_path).name, "sha256": file_sha256(accel_path),
                           "sensor_id": accel.sensor_id, "frame": accel.frame,
                           "terms": accel.terms.tolist(), "B_D": accel.b_d.tolist()},
         "rotation_deg": float(np.degrees(np.linalg.norm(al.rotvec))),
         "rotvec_rad": al.rotvec.tolist(),
-        "dip_deg": al.dip_deg, "dip_std_deg": dip_std,
+        "dip_deg": joint.dip_deg, "dip_std_deg": dip_std,
         "n_windows": len(rows),
-        "dip_residual_deg_rms": float(np.sqrt(np.mean(al.residual_deg**2))),
+        "chi2": joint.chi2, "dof": 2 * len(rows) - 13,
+        "norm_residual_ut_rms": float(np.sqrt(np.mean(joint.norm_residual**2))),
+        "dip_residual_deg_rms": float(np.sqrt(np.mean(joint.dip_residual_deg**2))),
         "expected_dip_residual_deg_rms": float(np.sqrt(np.mean(al.expected_deg**2))),
     }
     return replace(cal, frame="accelerometer", terms=terms, std=std, covariance=full,

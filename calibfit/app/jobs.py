@@ -9,7 +9,6 @@ imported at the top: the verbs import this module in ``run`` only.
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 from collections.abc import Mapping
@@ -18,7 +17,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from calibfit.core.errors import CalibfitError
-from calibfit.core.gravity import MG
 from calibfit.io.atomic import atomic_write_text
 from calibfit.io.coefficients import read_coefficients, write_coefficients
 from calibfit.io.outputs import plan_outputs
@@ -83,11 +81,12 @@ def fit_summary(cal: Calibration, output: str) -> str:
     if fit.get("n_temperatures") is not None:
         parts.append(f"{fit['n_temperatures']} temperature(s)")
     rms = fit.get("norm_residual_mg_rms")
-    ref = fit.get("reference_residual_mg_rms")
-    if cal.sensor_type == "gyroscope" and isinstance(ref, int | float):  # kept in mg of 1 rad/s
-        parts.append(f"rate residual {ref * MG * 180 / math.pi:.3g} °/s RMS")
-    elif cal.sensor_type == "magnetometer" and isinstance(rms, int | float):
-        parts.append(f"norm residual {rms * MG:.3g} µT RMS")
+    if cal.sensor_type == "gyroscope" and isinstance(fit.get("rate_residual_dps_rms"),
+                                                     int | float):
+        parts.append(f"rate residual {fit['rate_residual_dps_rms']:.3g} °/s RMS")
+    elif cal.sensor_type == "magnetometer" and isinstance(fit.get("norm_residual_ut_rms"),
+                                                          int | float):
+        parts.append(f"norm residual {fit['norm_residual_ut_rms']:.3g} µT RMS")
         if "alignment" in fit:
             al = fit["alignment"]
             parts.append(f"dip {al['dip_deg']:.3f}° (residual {al['dip_residual_deg_rms']:.3g}° "

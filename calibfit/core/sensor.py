@@ -18,6 +18,7 @@ one place (:func:`calibfit.fit.design.stack`).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Final
 
@@ -33,6 +34,7 @@ __all__ = [
     "SENSORS",
     "FieldReference",
     "Sensor",
+    "residual_aliases",
     "sensor_named",
 ]
 
@@ -143,3 +145,39 @@ def sensor_named(name: str) -> Sensor:
         return SENSORS[name]
     except KeyError:
         raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, got {name!r}") from None
+
+
+#: A fit's residual keys (named for the accelerometer, held in the sensor's residual
+#: unit) and the names contract section 5 gives them for the other sensors.
+_ALIASES: Final = {
+    "gyroscope": {"reference_residual_mg_rms": "rate_residual_dps_rms"},
+    "magnetometer": {"norm_residual_mg_rms": "norm_residual_ut_rms"},
+}
+
+
+def residual_aliases(info: Mapping[str, object], sensor: str) -> dict[str, object]:
+    """``info`` with the sensor's own names for its residuals added beside the mg-named ones.
+
+    A fit's diagnostics name their residuals ``norm_residual_mg_rms`` and
+    ``reference_residual_mg_rms`` whatever the sensor, but hold them in the
+    sensor's residual unit (°/s for a gyroscope, µT for a magnetometer: see
+    :attr:`FieldReference.residual_unit`); this adds ``rate_residual_dps_rms``
+    or ``norm_residual_ut_rms`` with the same value and a ``residual_unit`` key.
+
+    Parameters
+    ----------
+    info : mapping
+        A coefficient file's ``fit`` diagnostics.
+    sensor : str
+
+    Returns
+    -------
+    dict
+    """
+    out = dict(info)
+    if sensor in _ALIASES:
+        out["residual_unit"] = SENSORS[sensor].field.residual_unit
+        for old, new in _ALIASES[sensor].items():
+            if old in out:
+                out[new] = out[old]
+    return out

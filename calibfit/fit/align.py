@@ -38,7 +38,15 @@ from scipy.spatial.transform import Rotation
 from calibfit.core import model
 from calibfit.core.errors import IdentifiabilityError
 
-__all__ = ["Alignment", "aligned_values", "fit_alignment", "unit_directions"]
+__all__ = [
+    "Alignment",
+    "JointFit",
+    "aligned_values",
+    "fit_alignment",
+    "model_magnitudes",
+    "refine_joint",
+    "unit_directions",
+]
 
 _MAX_ITER = 50
 
@@ -174,3 +182,117 @@ def aligned_values(values: NDArray[np.float64], rotvec: NDArray[np.float64]
     K = Rotation.from_rotvec(rotvec).as_matrix() @ model.k_from_ms(M, S)
     M2, S2 = model.ms_from_k(K)
     return model.pack(M2, S2, B)
+
+
+@dataclass(frozen=True)
+class JointFit:
+    """The magnetometer's 12 coefficients and the dip, fitted jointly in the accelerometer's frame.
+
+    Attributes
+    ----------
+    values : ndarray, shape (12,)
+    cos_angle : float
+        ``c``, the cosine of the angle between specific force and field.
+    cov : ndarray, shape (13, 13)
+        Covariance of ``(values, c)`` from the window noise (accelerometer
+        directions held fixed).
+    chi2 : float
+        Sum of squared whitened residuals (2 per window).
+    norm_residual : ndarray, shape (W,)
+        ``|m_i| − F`` per window, in the field's units.
+    dip_residual_deg : ndarray, shape (W,)
+        Angle between ``â_i`` and ``m_i`` minus the fitted angle, °.
+    """
+
+    values: NDArray[np.float64]
+    cos_angle: float
+    cov: NDArray[np.float64]
+    chi2: float
+    norm_residual: NDArray[np.float64]
+    dip_residual_deg: NDArray[np.float64]
+
+    @property
+    def dip_deg(self) -> float:
+        """The field's inclination below the horizontal, °."""
+        return float(np.degrees(np.arcsin(np.clip(-self.cos_angle, -1.0, 1.0))))
+
+
+def _joint_residuals(theta: NDArray[np.float64], means: NDArray[np.float64],
+                     covs: NDArray[np.float64], b_d: NDArray[np.float64], field: float,
+                     a_hat: NDArray[np.float64], a_cov: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Whitened (norm, dip) residuals per window, flattened; and the two raw residuals."""
+    M, S, B = model.unpack(theta[:12])
+    K = model.k_from_ms(M, S)
+    m = (b_d + B - means) @ K.T
+    norm = np.linalg.norm(m, axis=1)
+    u = m / norm[:, None]
+    dot = np.einsum("wi,wi->w", a_hat, u)
+    r = np.column_stack([norm - field, dot - theta[12]])
+    # per window: d|m| = uᵀ·δm, d(â·u) = (P·â)ᵀ·δm / |m| + uᵀ·δâ
+    cov_m = np.einsum("ij,wjk,lk->wil", K, covs, K)
+    p_a = (a_hat - dot[:, None] * u) / norm[:, None]
+    g = np.stack([u, p_a], axis=1)  # (W, 2, 3)
+    cov_r = np.einsum("wai,wij,wbj->wab", g, cov_m, g)
+    cov_r[:, 1, 1] += np.einsum("wi,wij,wj->w", u, a_cov, u)
+    L = np.linalg.cholesky(cov_r)
+    white = np.linalg.solve(L, r[..., None])[..., 0]
+    return white.ravel(), r[:, 0], dot
+
+
+def refine_joint(values0: NDArray[np.float64], cos0: float, means: NDArray[np.float64],
+                 covs: NDArray[np.float64], b_d: NDArray[np.float64], field: float,
+                 a_hat: NDArray[np.float64], a_cov: NDArray[np.float64]) -> JointFit:
+    """Maximum likelihood of the 12 coefficients and the dip from magnitude and dip together.
+
+    Each window ``i`` gives two residuals: the field's magnitude ``|m_i| − F``
+    and the dip ``â_iᵀ·m_i/|m_i| − c``, with ``m_i = K·(B_D + B − V̄_i)``,
+    whitened by their joint covariance from the magnetometer's window noise
+    and the accelerometer direction's. Gauss–Newton from ``values0`` (the
+    magnitude fit rotated by :func:`fit_alignment`).
+
+    Parameters
+    ----------
+    values0 : ndarray, shape (12,)
+    cos0 : float
+    means : ndarray, shape (W, 3)
+        Raw window means of the magnetometer.
+    covs : ndarray, shape (W, 3, 3)
+        Their covariances.
+    b_d : ndarray, shape (3,)
+    field : float
+        The field's magnitude ``F``.
+    a_hat, a_cov : ndarray
+        Accelerometer directions and their covariances (:func:`unit_directions`).
+
+    Returns
+    -------
+    JointFit
+    """
+    theta = np.append(np.asarray(values0, dtype=float), cos0)
+    scale = np.append(model_magnitudes(theta[:12]), 1e-3)
+    args = (means, covs, b_d, field, a_hat, a_cov)
+    for _ in range(_MAX_ITER):
+        r, _, _ = _joint_residuals(theta, *args)
+        J = np.empty((r.size, theta.size))
+        for k in range(theta.size):
+            h = 1e-6 * scale[k]
+            up, dn = theta.copy(), theta.copy()
+            up[k] += h
+            dn[k] -= h
+            J[:, k] = (_joint_residuals(up, *args)[0] - _joint_residuals(dn, *args)[0]) / (2 * h)
+        A = J.T @ J
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        theta = theta + step
+        if np.all(np.abs(step) < 1e-9 * scale):
+            break
+    r, norm_res, dot = _joint_residuals(theta, *args)
+    angle = np.degrees(np.arccos(np.clip(dot, -1, 1))) - np.degrees(np.arccos(theta[12]))
+    return JointFit(values=theta[:12], cos_angle=float(theta[12]), cov=np.linalg.inv(A),
+                    chi2=float(r @ r), norm_residual=norm_res, dip_residual_deg=angle)
+
+
+def model_magnitudes(values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Typical sizes of the 12 coefficients (1e-2 for M, ``|S|``, ``|S|·10`` for B): step scales."""
+    s = float(np.mean(np.abs(values[6:9])))
+    return np.concatenate([np.full(6, 1e-2), np.full(3, s), np.full(3, 10.0 * s)])

@@ -18,6 +18,7 @@ from calibfit.core.calibration import Calibration
 from calibfit.core.errors import IdentifiabilityError, recorded_warnings
 from calibfit.core.options import FitOptions
 from calibfit.core.rules import RecordingHeader
+from calibfit.core.sensor import residual_aliases
 from calibfit.fit import thermal
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.windows.static import StaticWindow
@@ -118,6 +119,7 @@ def fit_windows(
         "windows": [_window_row(i, w, fit) for i, w in enumerate(fit.windows)],
         "warnings": [str(w.message) for w in caught],
     }
+    info = residual_aliases(info, sensor.sensor)
     return _scale_determined(calibration_from_tumble(fit, sensor, fit_info=info,
                                                      provenance=prov), windows)
 

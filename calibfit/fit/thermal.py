@@ -46,7 +46,7 @@ from calibfit.core.errors import (
 )
 from calibfit.core.options import FitOptions, ThermalOptions, TumbleOptions
 from calibfit.core.recording import Recording
-from calibfit.core.sensor import ACCELEROMETER, Sensor
+from calibfit.core.sensor import ACCELEROMETER, Sensor, residual_aliases
 from calibfit.fit.bias_only import fit_biases
 from calibfit.fit.grouping import (
     TemperatureGroup,
@@ -296,7 +296,7 @@ def calibration_from_windows(
         uncertainty_method=fit.uncertainty_method,
         covariance=fit.covariance,
         valid_temperature_c=fit.temperature_range(),
-        fit=info,
+        fit=residual_aliases(info, rec0.sensor),
         provenance=provenance,
         sensor_type=rec0.sensor,
     )
