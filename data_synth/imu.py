@@ -24,7 +24,9 @@ magnetometer truths are referred to it (frame ``accelerometer``, all six
 misalignments drawn), which is what a fit aligned to that accelerometer's
 calibration estimates. The rate-table gyroscope fit estimates the same
 numbers in frame ``reference`` when the table's axes are the platform's.
-Temperature is constant (25 °C) and the truths have constant terms.
+Temperature is constant in a recording (25 °C unless told); a thermal unit
+(``draw_imu(..., thermal=True)``) has linear temperature coefficients, so
+rate-table recordings at several temperatures exercise the thermal fit.
 Noise is white, Gaussian, then quantised to integer counts.
 """
 
@@ -111,8 +113,17 @@ class Recorded:
     orientations: NDArray[np.float64] | None = None
 
 
-def _truth_of(sensor: str, rng: np.random.Generator, sensor_id: str, gauge: bool
-              ) -> Calibration:
+#: Temperature coefficients of a thermal unit (per °C): scale in ppm of S, bias in output
+#: units, misalignment in rad.
+_TEMPCO = {"accelerometer": (150e-6, 0.5e-3 * 9.80665, 5e-6),
+           "gyroscope": (150e-6, math.radians(0.02), 5e-6),
+           "magnetometer": (300e-6, 0.05, 5e-6)}
+#: The temperatures a thermal unit's truth is valid over, °C.
+THERMAL_RANGE_C = (-20.0, 70.0)
+
+
+def _truth_of(sensor: str, rng: np.random.Generator, sensor_id: str, gauge: bool,
+              thermal: bool = False) -> Calibration:
     s_nom = _S_NOMINAL[sensor]
     M = np.eye(3)
     off = [(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)]
@@ -123,15 +134,25 @@ def _truth_of(sensor: str, rng: np.random.Generator, sensor_id: str, gauge: bool
     B = rng.uniform(-1, 1, 3) * _BIAS_OUT[sensor] * s_nom
     terms = np.zeros((12, 4))
     terms[:, 0] = model.pack(M, S, B)
+    t_range = (24.99, 25.01)
+    if thermal:  # linear tempcos, drawn from the same stream after the constant terms
+        s_ppm, b_out, m_rad = _TEMPCO[sensor]
+        free = [k for k, (i, j) in enumerate(((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)))
+                if not (gauge and (i, j) in ((0, 1), (0, 2), (1, 2)))]
+        terms[free, 1] = rng.uniform(-1, 1, len(free)) * m_rad
+        terms[6:9, 1] = S * rng.uniform(-1, 1, 3) * s_ppm
+        terms[9:12, 1] = rng.uniform(-1, 1, 3) * b_out * s_nom
+        t_range = THERMAL_RANGE_C
     units = {"accelerometer": "counts", "gyroscope": "counts", "magnetometer": "counts"}
     return Calibration(sensor_id=sensor_id, raw_units=units[sensor],
                        frame="sensor-x-xy" if gauge else "accelerometer", b_d=np.zeros(3),
                        terms=terms, std=np.zeros((12, 4)), uncertainty_method="truth",
-                       valid_temperature_c=(24.99, 25.01), sensor_type=sensor,
+                       valid_temperature_c=t_range, sensor_type=sensor,
                        fit={"simulated": "data_synth.imu"})
 
 
-def draw_imu(unit_seed: int, sensor_id: str | None = None) -> ImuTruth:
+def draw_imu(unit_seed: int, sensor_id: str | None = None, *, thermal: bool = False
+             ) -> ImuTruth:
     """Draw one unit: its three true calibrations and its noise.
 
     Parameters
@@ -139,6 +160,10 @@ def draw_imu(unit_seed: int, sensor_id: str | None = None) -> ImuTruth:
     unit_seed : int
     sensor_id : str, optional
         Default ``IMU-<unit_seed>``.
+    thermal : bool
+        Give every coefficient a linear temperature coefficient (:data:`_TEMPCO`;
+        valid over :data:`THERMAL_RANGE_C`); the constant terms are the same
+        unit's as without.
 
     Returns
     -------
@@ -148,13 +173,20 @@ def draw_imu(unit_seed: int, sensor_id: str | None = None) -> ImuTruth:
     sid = sensor_id or f"IMU-{unit_seed}"
     cals = {s: _truth_of(s, rng, sid, gauge=(s == "accelerometer")) for s in _S_NOMINAL}
     sigma = {s: _SIGMA_OUT[s] * _S_NOMINAL[s] * rng.uniform(0.8, 1.2, 3) for s in _S_NOMINAL}
+    if thermal:  # the same constant terms, tempcos from their own stream
+        trng = np.random.default_rng([unit_seed, 17])
+        for s, cal in cals.items():
+            hot = _truth_of(s, trng, sid, gauge=(s == "accelerometer"), thermal=True)
+            terms = np.array(hot.terms)
+            terms[:, 0] = cal.terms[:, 0]
+            cals[s] = replace(cal, terms=terms, valid_temperature_c=THERMAL_RANGE_C)
     return ImuTruth(cals["accelerometer"], cals["gyroscope"], cals["magnetometer"], sigma)
 
 
 def _raw(cal: Calibration, truth_out: NDArray[np.float64], sigma: NDArray[np.float64],
-         rng: np.random.Generator) -> NDArray[np.float64]:
+         rng: np.random.Generator, temperature_c: float = 25.0) -> NDArray[np.float64]:
     """Raw counts of a triad whose true output is ``truth_out`` (n, 3): inverse model + noise."""
-    v = model.inverse(truth_out, cal.terms, None, cal.b_d)
+    v = model.inverse(truth_out, cal.terms, temperature_c, cal.b_d)
     return np.round(v + rng.normal(0.0, 1.0, v.shape) * sigma)
 
 
@@ -165,7 +197,8 @@ def _earth_ned(latitude_deg: float) -> NDArray[np.float64]:
 
 def rate_table(truth: ImuTruth, seed: int, *, rates_dps: tuple[float, ...] = (30, 90, 180),
                hold_s: float = 10.0, rate_hz: float = 100.0, latitude_deg: float = 48.0,
-               earth_rate_in_reference: bool = True, name: str = "rate_table") -> Recorded:
+               earth_rate_in_reference: bool = True, name: str = "rate_table",
+               temperature_c: float = 25.0) -> Recorded:
     """The gyroscope on a rate table (see the module docstring).
 
     Parameters
@@ -182,6 +215,8 @@ def rate_table(truth: ImuTruth, seed: int, *, rates_dps: tuple[float, ...] = (30
     earth_rate_in_reference : bool
         Add Earth's rate to ``rate_reference`` (its window mean in the platform frame).
     name : str
+    temperature_c : float
+        The unit's (constant) temperature: a thermal chamber on the table.
 
     Returns
     -------
@@ -206,12 +241,12 @@ def rate_table(truth: ImuTruth, seed: int, *, rates_dps: tuple[float, ...] = (30
         spin = Rotation.from_rotvec(np.outer(angles, [0.0, 0.0, 1.0]))
         earth_body = (mount * spin).apply(earth)
         true = w * up_body + earth_body
-        gyro.append(_raw(truth.gyro, true, truth.sigma["gyroscope"], rng))
+        gyro.append(_raw(truth.gyro, true, truth.sigma["gyroscope"], rng, temperature_c))
         pose.append(np.full(n, p))
         refs.append(w * up_body + (earth_body.mean(axis=0) if earth_rate_in_reference else 0))
         times.append(p * (hold_s + 2.0) + t_hold)  # 2 s gaps while the table changes rate
     attrs = {"sensor_id": truth.gyro.sensor_id, "sample_rate_hz": rate_hz,
-             "gyro_units": truth.gyro.raw_units, "temperature_c": 25.0,
+             "gyro_units": truth.gyro.raw_units, "temperature_c": temperature_c,
              "latitude_deg": latitude_deg, "earth_rate_in_reference": earth_rate_in_reference}
     return Recorded(name, {"time": np.concatenate(times), "gyro": np.vstack(gyro),
                            "pose": np.concatenate(pose).astype(np.int32),

@@ -175,3 +175,53 @@ def test_three_headers_compile_together(unit: dict[str, Path], tmp_path: Path) -
                                   check=True).stdout.split(), dtype=float)
     want = model.forward(raw, cal.terms, 25.0, cal.b_d)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+
+
+def _thermal_tables(tmp_path: Path) -> tuple[list[Path], imu.ImuTruth]:
+    truth = imu.draw_imu(5, thermal=True)
+    paths = []
+    for k, temp in enumerate((-10.0, 5.0, 20.0, 35.0, 50.0)):
+        p = tmp_path / f"rt{k}.h5"
+        imu.write_imu(p, [imu.rate_table(truth, k, temperature_c=temp, name=f"rt_{k}",
+                                         hold_s=5.0)], truth)
+        paths.append(p)
+    return paths, truth
+
+
+def test_rate_table_thermal_cubic(tmp_path: Path) -> None:
+    """Five chamber temperatures on the table: every one of the 48 terms within 4.5σ."""
+    paths, truth = _thermal_tables(tmp_path)
+    cal = fit_files(paths, FitOptions(sensor="gyroscope", mcmc=False))
+    assert cal.is_thermal and cal.valid_temperature_c == pytest.approx((-10.0, 50.0), abs=0.1)
+    free = cal.std > 0
+    z = (cal.terms[free] - truth.gyro.terms[free]) / cal.std[free]
+    assert z.size == 48 and np.max(np.abs(z)) < Z_MAX
+
+
+@pytest.mark.slow
+def test_rate_table_thermal_mcmc(tmp_path: Path) -> None:
+    paths, truth = _thermal_tables(tmp_path)
+    cal = fit_files(paths, FitOptions(sensor="gyroscope", mcmc=True, seed=1))
+    assert cal.uncertainty_method == "mcmc" and cal.sensor_type == "gyroscope"
+    z = (cal.terms - truth.gyro.terms) / cal.std
+    assert np.max(np.abs(z)) < Z_MAX
+
+
+def test_report_per_sensor(unit: dict[str, Path], tmp_path: Path,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    g, m = tmp_path / "g.json", tmp_path / "m.json"
+    assert main(["fit", str(unit["rt"]), "--sensor", "gyroscope", "--no-mcmc", "-o", str(g)]) == 0
+    assert main(["fit", str(unit["tb"]), "--sensor", "magnetometer", "--no-mcmc", "--accel",
+                 str(unit["accel"]), "-o", str(m)]) == 0
+    assert main(["report", str(g), "--data", str(unit["rt"]), "--validate", str(unit["rt2"]),
+                 "-o", str(tmp_path / "g.html")]) == 0
+    html = (tmp_path / "g.html").read_text()
+    assert "counts/(rad/s)" in html and "RMS |Ω−ω| (°/s)" in html and "m/s^2" not in html
+    assert main(["report", str(m), "--data", str(unit["tb"]), "--validate", str(unit["tb2"]),
+                 "-o", str(tmp_path / "m.html")]) == 0
+    html = (tmp_path / "m.html").read_text()
+    assert "counts/(uT)" in html and "RMS dip residual (°)" in html
+    capsys.readouterr()
+    assert main(["report", str(g)]) == 0
+    text = capsys.readouterr().out
+    assert "RMS reference residual (°/s)" in text and "RMS norm residual" not in text

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -32,9 +33,10 @@ import numpy as np
 from calibfit.core.calibration import Calibration
 from calibfit.core.gravity import MG
 from calibfit.core.recording import Recording
+from calibfit.io.readers import read_recordings
 from calibfit.windows.calibrated import window_vectors
 
-__all__ = ["dip_residuals", "format_sensor_validation", "sensor_keys"]
+__all__ = ["dip_residuals", "for_sensor", "format_sensor_validation", "sensor_keys"]
 
 
 def dip_residuals(cal: Calibration, windows: Sequence[Any],
@@ -73,6 +75,38 @@ def dip_residuals(cal: Calibration, windows: Sequence[Any],
     every = [x for v in per.values() for x in v]
     out[""] = float(np.sqrt(np.mean(np.square(every)))) if every else float("nan")
     return out
+
+
+def for_sensor(cal: Calibration, result: Any, windows: Sequence[Any]) -> Any:
+    """A validation result (``ValidationResult``) told its sensor: dip residuals and verdict.
+
+    For a magnetometer aligned to an accelerometer, the held-out windows'
+    accelerometer samples are read from their recording files (the same
+    sample ranges) for :func:`dip_residuals`; windows of in-memory recordings
+    have no file, and then no dip residual. A gyroscope's verdict is its rate
+    residual's (:func:`sensor_keys`).
+
+    Parameters
+    ----------
+    cal : Calibration
+    result : ValidationResult
+    windows : sequence of StaticWindow
+        The windows validated.
+
+    Returns
+    -------
+    ValidationResult
+    """
+    if cal.sensor_type == "accelerometer":
+        return result
+    dip = None
+    files = sorted({w.source for w in windows if w.source})
+    if cal.sensor_type == "magnetometer" and "alignment" in cal.fit and files:
+        mags = {r.name: r for r in read_recordings(files, sensor="magnetometer")}
+        accels = {r.name: r for r in read_recordings(files, sensor="accelerometer")}
+        dip = dip_residuals(cal, [w for w in windows if w.source], mags, accels)
+    out = replace(result, sensor=cal.sensor_type, dip_residual_deg=dip)
+    return replace(out, passed=bool(out.to_dict()["overall"]["pass"]))
 
 
 def _put(d: dict[str, Any], sensor: str, dip: float | None, factor: float) -> None:

@@ -49,14 +49,14 @@ from calibfit.checks.results import (
     WindowResidual,
     rms,
 )
-from calibfit.checks.sensors import dip_residuals
+from calibfit.checks.sensors import for_sensor
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning, ExtrapolationWarning
 from calibfit.core.options import AcceptanceLimits
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.sweep import tumble_score
 from calibfit.io.chunks import MemorySource, RecordingSource, drain
-from calibfit.io.readers import open_sources, read_recordings, should_stream
+from calibfit.io.readers import open_sources, should_stream
 from calibfit.windows.collect import source_windows
 from calibfit.windows.static import StaticWindow, WindowOptions
 
@@ -113,6 +113,8 @@ def validate_windows(
         data too noisy to test the absolute limit.
     """
     limits = limits or AcceptanceLimits()
+    if cal.sensor_type != "accelerometer":  # the absolute limits are in mg: noise-based only
+        limits = replace(limits, max_norm_mg=0.0, max_reference_mg=0.0)
     if not windows:
         raise CalibfitError("no static windows to validate")
     sources = [MemorySource(r) if isinstance(r, Recording) else r for r in recordings]
@@ -154,12 +156,12 @@ def validate_windows(
     lim_r = limits.reference_limit(e_ref) if math.isfinite(e_ref) else float("nan")
     passed = all(r.passed for r in rec_rows) and norm <= lim_n and (
         math.isnan(ref) or ref <= lim_r)
-    return ValidationResult(
+    return for_sensor(cal, ValidationResult(
         windows=tuple(rows), recordings=rec_rows, temperatures=temp_rows, norm_rms_mg=norm,
         reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
         norm_limit_mg=lim_n, reference_limit_mg=lim_r, limits=limits, passed=bool(passed),
         warnings=tuple(notes), reference_alignment=alignment,
-    )
+    ), windows)
 
 
 def check_units(cal: Calibration, rec: RecordingHeader | Recording,
@@ -328,19 +330,10 @@ def validate_files(
     """
     sources = open_sources(inputs, streaming=should_stream(inputs, streaming),
                            chunk_samples=chunk_samples, sensor=cal.sensor_type)
-    if cal.sensor_type != "accelerometer":  # the absolute limits are in mg: noise-based only
-        limits = replace(limits or AcceptanceLimits(), max_norm_mg=0.0, max_reference_mg=0.0)
-    res = validate_sources(cal, sources, window_options=window_options, limits=limits,
-                           coeffs_file=coeffs_file,
-                           temperature_tolerance_c=temperature_tolerance_c,
-                           buffer_samples=buffer_samples)
-    dip = None
-    if cal.sensor_type == "magnetometer" and "alignment" in cal.fit:
-        mags = {r.name: r for r in read_recordings(inputs, sensor="magnetometer")}
-        accels = {r.name: r for r in read_recordings(inputs, sensor="accelerometer")}
-        dip = dip_residuals(cal, res.windows, mags, accels)
-    res = replace(res, sensor=cal.sensor_type, dip_residual_deg=dip)
-    return replace(res, passed=bool(res.to_dict()["overall"]["pass"]))
+    return validate_sources(cal, sources, window_options=window_options, limits=limits,
+                            coeffs_file=coeffs_file,
+                            temperature_tolerance_c=temperature_tolerance_c,
+                            buffer_samples=buffer_samples)
 
 
 # ------------------------------------------------------------------ the table

@@ -117,9 +117,13 @@ def stat_lines(fit: Mapping[str, Any]) -> list[tuple[str, str]]:
         text = (f"{next(iter(vals))} (every coefficient)" if len(vals) == 1
                 else ", ".join(f"{k} {v}" for k, v in order.items()))  # fmt: skip
         fit = {**fit, "order": text}
+    unit = {"dps": "°/s", "uT": "µT"}.get(str(fit.get("residual_unit")), "mg")
     for key, label in _STATS:
+        if key == "norm_residual_mg_rms" and unit == "°/s":  # |Ω| against 1: no meaning
+            seen.add(key)
+            continue
         if key in fit and _is_scalar(fit[key]):
-            out.append((label, fmt_num(fit[key])))
+            out.append((label.replace("(mg)", f"({unit})"), fmt_num(fit[key])))
             seen.add(key)
     for key, val in fit.items():
         if key not in seen and key != "warnings" and _is_scalar(val):

@@ -161,9 +161,11 @@ def collect(
     """
     notes: list[str] = []
     with recorded_warnings(passed_on=False) as caught:
-        recs = tuple(read_recordings(list(data))) + tuple(recordings) if data else tuple(
+        recs = tuple(read_recordings(list(data), sensor=cal.sensor_type)) + tuple(
+            recordings) if data else tuple(
             recordings)  # fmt: skip
-        held = (tuple(read_recordings(list(heldout))) if heldout else ()) + tuple(
+        held = (tuple(read_recordings(list(heldout), sensor=cal.sensor_type)) if heldout
+                else ()) + tuple(
             heldout_recordings)  # fmt: skip
         wopts = window_options_of(cal)
         wins = collect_windows(recs, wopts, score=tumble_score) if recs else ()

@@ -193,8 +193,11 @@ def _summary_cards(d: ReportData) -> Html:
     if fit.get("windows_used") is not None:
         cards.append(("static windows", fmt_num(fit["windows_used"])))
     rms = fit.get("norm_residual_mg_rms")
-    if isinstance(rms, int | float):
-        cards.append(("RMS norm residual", f"{rms:.3g} mg"))
+    unit = {"dps": "°/s", "uT": "µT"}.get(str(fit.get("residual_unit")), "mg")
+    if cal.sensor_type == "gyroscope" and isinstance(fit.get("rate_residual_dps_rms"), float):
+        cards.append(("RMS rate residual", f"{fit['rate_residual_dps_rms']:.3g} °/s"))
+    elif isinstance(rms, int | float):
+        cards.append(("RMS norm residual", f"{rms:.3g} {unit}"))
     n_warn = len(list(fit.get("warnings", []) or []))
     cards.append(("warnings", str(n_warn)))
     if d.validation is not None:
@@ -235,9 +238,10 @@ def _data_html(d: ReportData) -> Html:
     if d.residuals:
         body += residual_table(d, heldout=False)
         body += _figure(plots.residual_figure(d.residuals),
-                        Html("Top: |A| − g of each window mean, in mg, with ±1σ of the "
+                        Html("Top: |A| − g of each window mean, in {}, with ±1σ of the "
                              "window's own noise; residuals well beyond the bars are not noise. "
-                             "Bottom (rig only): the distance between A and g·reference."),
+                             "Bottom (rig only): the distance between A and g·reference."
+                             ).format(d.residuals[0].unit),
                         "residuals per static window")  # fmt: skip
     return body
 

@@ -64,10 +64,12 @@ def residual_table(d: ReportData, heldout: bool) -> Html:
             "<td class=num>{:.3g}</td><td class=num>{:.3g}</td><td class=num>{}</td></tr>"
         ).format(name, len(rs), trange, np.sqrt(np.mean(norm**2)), np.max(np.abs(norm)),
                  ref_rms))
+    unit = res[0].unit if res else "mg"
     return Html("<table><thead><tr><th>recording</th><th class=num>windows</th>"
-                "<th class=num>T (°C)</th><th class=num>RMS |A|−g (mg)</th>"
-                "<th class=num>max ||A|−g| (mg)</th><th class=num>RMS |A−g·r| (mg)</th></tr>"
-                "</thead><tbody>{}</tbody></table>").format(Html("").join(rows))
+                "<th class=num>T (°C)</th><th class=num>RMS |A|−g ({})</th>"
+                "<th class=num>max ||A|−g| ({})</th><th class=num>RMS |A−g·r| ({})</th></tr>"
+                "</thead><tbody>{}</tbody></table>").format(unit, unit, unit,
+                                                            Html("").join(rows))
 
 
 _VAL_COLS = (
@@ -78,6 +80,11 @@ _VAL_COLS = (
     ("norm_limit_mg", "expected / limit"),
     ("reference_residual_mg_rms", "RMS |A−g·r| (mg)"),
     ("reference_limit_mg", "expected / limit"),
+    ("rate_residual_dps_rms", "RMS |Ω−ω| (°/s)"),
+    ("expected_rate_residual_dps_rms", "expected (°/s)"),
+    ("norm_residual_ut_rms", "RMS |m|−F (µT)"),
+    ("expected_norm_residual_ut_rms", "expected (µT)"),
+    ("dip_residual_deg_rms", "RMS dip residual (°)"),
     ("pass", "verdict"),
 )
 _EXPECTED = {"norm_limit_mg": "expected_norm_residual_mg_rms",
@@ -134,8 +141,8 @@ def _validation_rows(v: Mapping[str, Any]) -> Html:
         rows_src.append(("overall", ov))
     if not rows_src:
         return Html("")
-    cols = [(k, t) for k, t in _VAL_COLS if any(isinstance(r, Mapping) and k in r
-                                                 for _, r in rows_src)]  # fmt: skip
+    cols = [(k, t) for k, t in _VAL_COLS if any(isinstance(r, Mapping) and k in r and (
+        r[k] is not None or k in ("pass", "extrapolated")) for _, r in rows_src)]  # fmt: skip
     head = Html("").join(Html("<th class=num>{}</th>").format(t) for _, t in cols)
     body = Html("").join(
         Html("<tr><td>{}</td>{}</tr>").format(

@@ -166,6 +166,7 @@ def residual_figure(residuals: Sequence[WindowResidual], title: str = "") -> Fig
     Figure
     """
     res = list(residuals)
+    unit = res[0].unit if res else "mg"
     x = np.arange(len(res))
     norm = np.array([r.norm_mg for r in res])
     sig = np.array([r.norm_sigma_mg for r in res])
@@ -184,14 +185,15 @@ def residual_figure(residuals: Sequence[WindowResidual], title: str = "") -> Fig
             fig.colorbar(sc, ax=axes.tolist(), label="T (°C)", shrink=0.8)
         else:
             ax.scatter(x, norm, color=LINE, s=16, zorder=3)
-        ax.set_ylabel("|A| − g  (mg)")
+        ax.set_ylabel(f"|A| − g  ({unit})" if unit == "mg" else f"norm residual ({unit})")
         ax.set_title(title or "Norm residual per static window (bars: ±1σ window noise)",
                      loc="left")  # fmt: skip
         if has_ref:
             ax2 = axes[1]
             kw = {"c": temp, "cmap": "coolwarm"} if colour_by_t else {"color": LINE}
             ax2.scatter(x, ref, s=16, zorder=3, **kw)
-            ax2.set_ylabel("|A − g·r|  (mg)")
+            ax2.set_ylabel(f"|A − g·r|  ({unit})" if unit == "mg"
+                           else f"reference residual ({unit})")
             ax2.set_ylim(bottom=0)
             ax2.set_title("Reference residual per static window", loc="left")
         for a in axes:

@@ -7,6 +7,7 @@ print the same numbers. No plotting, no formatting beyond the status words.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
@@ -92,7 +93,7 @@ class Correlation:
     rho: float
 
 
-def term_unit(name: str, k: int, raw_units: str) -> str:
+def term_unit(name: str, k: int, raw_units: str, units_out: str = "m/s^2") -> str:
     """Unit of term ``k`` of coefficient ``name``.
 
     Parameters
@@ -103,13 +104,15 @@ def term_unit(name: str, k: int, raw_units: str) -> str:
         Power of ΔT.
     raw_units : str
         The calibration's raw units.
+    units_out : str
+        Its output units (``S`` is in raw units per output unit).
 
     Returns
     -------
     str
         For example ``'counts/(m/s^2)/°C'``; ``''`` for a dimensionless C0.
     """
-    base = {"M": "", "S": f"{raw_units}/(m/s^2)", "B": raw_units}[name[0]]
+    base = {"M": "", "S": f"{raw_units}/({units_out})", "B": raw_units}[name[0]]
     per = "" if k == 0 else ("/°C" if k == 1 else f"/°C^{k}")
     if not base:
         return "1" + per if per else ""
@@ -167,7 +170,7 @@ def coefficient_rows(cal: Calibration) -> tuple[CoefficientRow, ...]:
             rel = 100.0 * s / abs(v) if v != 0 else float("nan")
             rows.append(
                 CoefficientRow(name, k, v, s, low, high, rel, status,
-                               term_unit(name, k, cal.raw_units))
+                               term_unit(name, k, cal.raw_units, cal.units_out))
             )  # fmt: skip
     return tuple(rows)
 
@@ -346,6 +349,9 @@ class WindowResidual:
         Standard deviation of ``norm_mg`` from the window's noise alone.
     reference_mg : float
         ``|A − g_local·r|``, mg; NaN without a reference.
+    unit : str
+        The unit of the three residuals: mg for an accelerometer, °/s for a
+        gyroscope, µT for a magnetometer (:data:`RESIDUAL_UNITS`).
     """
 
     recording: str
@@ -357,6 +363,12 @@ class WindowResidual:
     norm_mg: float
     norm_sigma_mg: float
     reference_mg: float
+    unit: str = "mg"
+
+
+#: The unit residuals are shown in, and its size in the sensor's output units.
+RESIDUAL_UNITS = {"accelerometer": ("mg", MG), "gyroscope": ("°/s", math.pi / 180.0),
+                  "magnetometer": ("µT", 1.0)}
 
 
 def window_residuals(cal: Calibration, windows: Sequence[Any]) -> tuple[WindowResidual, ...]:
@@ -372,6 +384,7 @@ def window_residuals(cal: Calibration, windows: Sequence[Any]) -> tuple[WindowRe
     tuple of WindowResidual
     """
     out = []
+    unit, scale = RESIDUAL_UNITS[cal.sensor_type]
     for w in windows:
         t = None if np.isnan(w.temperature_c) else w.temperature_c
         M, S, B = model.unpack(cal.values_at(t))
@@ -382,13 +395,13 @@ def window_residuals(cal: Calibration, windows: Sequence[Any]) -> tuple[WindowRe
         d = -(u @ K)  # derivative of |A| with respect to the raw mean
         sigma = float(np.sqrt(max(d @ w.cov_mean @ d, 0.0)))
         ref = (
-            float(np.linalg.norm(A - w.g_local * w.reference)) / MG
+            float(np.linalg.norm(A - w.g_local * w.reference)) / scale
             if w.reference is not None
             else float("nan")
         )
         out.append(
             WindowResidual(w.recording, w.key, int(w.label), float(w.temperature_c),
-                           float(w.t_start), float(w.t_stop), (nA - w.g_local) / MG,
-                           sigma / MG, ref)
+                           float(w.t_start), float(w.t_stop), (nA - w.g_local) / scale,
+                           sigma / scale, ref, unit)
         )  # fmt: skip
     return tuple(out)
