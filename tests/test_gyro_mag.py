@@ -225,3 +225,23 @@ def test_report_per_sensor(unit: dict[str, Path], tmp_path: Path,
     assert main(["report", str(g)]) == 0
     text = capsys.readouterr().out
     assert "RMS reference residual (°/s)" in text and "RMS norm residual" not in text
+
+
+def test_batch_unit_fits_the_asked_sensor(unit: dict[str, Path], tmp_path: Path) -> None:
+    """A batch unit (the Dask task, run here directly) reads and fits the --sensor triad."""
+    from calibfit.app.batch.scan import scan_inputs  # reason: batch pulls in dask
+    from calibfit.app.batch.unit import fit_unit  # reason: batch pulls in dask
+
+    (spec,) = scan_inputs([unit["rt"]])
+    res = fit_unit(spec, FitOptions(sensor="gyroscope", mcmc=False, progress=False),
+                   str(tmp_path), report=False)
+    assert res.status == "ok", res.error
+    cal = read_coefficients(tmp_path / spec.folder / "coefficients.json")
+    assert cal.sensor_type == "gyroscope" and cal.frame == "reference"
+
+
+def test_batch_refuses_accel(unit: dict[str, Path], tmp_path: Path,
+                             capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["batch", str(unit["tb"]), "-o", str(tmp_path / "out"), "--sensor",
+                 "magnetometer", "--accel", str(unit["accel"])]) == 2
+    assert "--accel" in capsys.readouterr().err

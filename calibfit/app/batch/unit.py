@@ -215,7 +215,7 @@ def fit_unit(
     try:
         folder.mkdir(parents=True, exist_ok=True)  # the fit may write the samples file
         with recorded_warnings(passed_on=False):  # they are recorded in fit.warnings
-            recs = read_recordings(spec.inputs)
+            recs = read_recordings(spec.inputs, sensor=options.sensor)
             inputs = tuple((p, file_sha256(p)) for p in spec.inputs)
             mine = tuple(r for r in recs if r.sensor_id == spec.sensor_id)
             cal = _fit(spec, mine, inputs, options, batch_seed)

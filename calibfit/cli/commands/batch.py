@@ -94,6 +94,11 @@ def run(args: argparse.Namespace) -> int:
                             "<unit>/coefficients.samples.h5 per unit (use --no-samples to skip)",
                             field="--samples")  # fmt: skip
     options = options_from_args(args)
+    if options.accel is not None:
+        raise CalibfitError("--accel names one unit's accelerometer calibration; batch fits many "
+                            "units: align each unit's magnetometer with 'calibfit fit --sensor "
+                            "magnetometer --accel' (batch fits it in frame sensor-x-xy)",
+                            field="--accel")  # fmt: skip
     try:
         fleet = fit_fleet(
             args.inputs, args.output, options, seed=args.seed, force=args.force,
