@@ -245,3 +245,31 @@ def test_batch_refuses_accel(unit: dict[str, Path], tmp_path: Path,
     assert main(["batch", str(unit["tb"]), "-o", str(tmp_path / "out"), "--sensor",
                  "magnetometer", "--accel", str(unit["accel"])]) == 2
     assert "--accel" in capsys.readouterr().err
+
+
+def test_synth_imu_scenarios_end_to_end(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """calibfit synth → fit (three sensors) → validate, from the command line alone."""
+    rt, tb, tb2 = tmp_path / "rt.h5", tmp_path / "tb.h5", tmp_path / "tb2.h5"
+    assert main(["synth", "--scenario", "imu-rate-table", "-o", str(rt), "--unit-seed", "9",
+                 "--seed", "1"]) == 0
+    assert main(["synth", "--scenario", "imu-tumble", "-o", str(tb), "--unit-seed", "9",
+                 "--seed", "2"]) == 0
+    assert main(["synth", "--scenario", "imu-tumble", "-o", str(tb2), "--unit-seed", "9",
+                 "--seed", "3"]) == 0
+    for s in ("accelerometer", "gyroscope", "magnetometer"):
+        assert (tmp_path / f"rt.{s}.truth.json").exists()
+    assert read_coefficients(tmp_path / "rt.truth.json").sensor_type == "gyroscope"
+    a, g, m = (tmp_path / f"{k}.json" for k in "agm")
+    assert main(["fit", str(tb), "--no-mcmc", "-o", str(a)]) == 0
+    assert main(["fit", str(rt), "--sensor", "gyroscope", "--no-mcmc", "-o", str(g)]) == 0
+    assert main(["fit", str(tb), "--sensor", "magnetometer", "--accel", str(a), "--no-mcmc",
+                 "-o", str(m)]) == 0
+    truth = read_coefficients(tmp_path / "tb.magnetometer.truth.json")
+    assert np.max(np.abs(_z(read_coefficients(m), truth))) < Z_MAX
+    capsys.readouterr()
+    assert main(["validate", str(m), str(tb2)]) == 0
+    out = capsys.readouterr().out
+    assert "dip residual" in out and "PASS" in out
+    assert main(["synth", "--scenario", "imu-tumble", "-o", str(tmp_path / "x.csv"),
+                 "--csv"]) == 2

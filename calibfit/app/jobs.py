@@ -23,6 +23,8 @@ from calibfit.io.outputs import plan_outputs
 from calibfit.outputs.export import ExportResult, export_calibration, export_reads, format_module
 from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
 from data_synth.csv_out import recording_csv
+from data_synth.imu import imu_truth_paths, write_imu
+from data_synth.imu_scenarios import IMU_SCENARIOS, make_imu_scenario
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.core.calibration import Calibration
@@ -151,10 +153,13 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
         (``--scenario options``) or an output folder that does not exist.
     """
     out = Path(output)
+    if scenario in IMU_SCENARIOS:
+        return _synthesize_imu(scenario, out, seed, unit_seed, options, csv)
     truth_file = ("companion OUT.truth.json", truth_path(out))
     plan = plan_outputs(outputs=[("-o", out), truth_file])
     if scenario not in SCENARIOS:
-        raise CalibfitError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}",
+        known = ", ".join([*SCENARIOS, *IMU_SCENARIOS])
+        raise CalibfitError(f"unknown scenario {scenario!r}; known: {known}",
                             field="--scenario")
     try:
         scen = make_scenario(scenario, seed=seed, unit_seed=unit_seed, **dict(options or {}))
@@ -177,6 +182,30 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
     summary = (f"{scenario}: {len(scen.recordings)} recording(s), {n} samples, unit "
                f"{scen.truth.sensor_id} -> {', '.join(map(str, paths))}, {truth}")
     return Synthesized(written=tuple(paths), truth=truth, summary=summary)
+
+
+def _synthesize_imu(scenario: str, out: Path, seed: int, unit_seed: int | None,
+                    options: Mapping[str, object] | None, csv: bool) -> Synthesized:
+    """An IMU scenario (:mod:`data_synth.imu_scenarios`): one HDF5 file, four truth files."""
+    if csv:
+        raise CalibfitError(f"{scenario} records a gyroscope or a magnetometer, which CSV does "
+                            "not carry: write HDF5", field="--csv")
+    truths = imu_truth_paths(out)
+    plan = plan_outputs(outputs=[("-o", out), ("companion OUT.truth.json", truth_path(out)),
+                                 *((f"companion OUT.{s}.truth.json", p)
+                                   for s, p in truths.items())])
+    try:
+        rec, truth, primary = make_imu_scenario(scenario, seed=seed, unit_seed=unit_seed,
+                                                options=options)
+    except ValueError as exc:
+        raise CalibfitError(str(exc), field="--scenario options") from None
+    with plan.commit():
+        write_imu(out, [rec], truth)
+        write_coefficients(truth.of(primary), truth_path(out))
+    n = int(rec.datasets["time"].shape[0])
+    summary = (f"{scenario}: 1 recording, {n} samples, unit {truth.accel.sensor_id} -> {out}, "
+               f"{truth_path(out)} ({primary}), " + ", ".join(str(p) for p in truths.values()))
+    return Synthesized(written=(out,), truth=truth_path(out), summary=summary)
 
 
 # ----------------------------------------------------------------------------- export

@@ -129,9 +129,12 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 def listing() -> str:
     """One line per scenario: name and description."""
     from data_synth import SCENARIOS  # reason: fast --help
+    from data_synth.imu_scenarios import IMU_SCENARIOS  # reason: fast --help
 
-    width = max(len(n) for n in SCENARIOS)
-    return "\n".join(f"{n:<{width}}  {s.description}" for n, s in SCENARIOS.items())
+    every = {**{n: s.description for n, s in SCENARIOS.items()},
+             **{n: s.description for n, s in IMU_SCENARIOS.items()}}
+    width = max(len(n) for n in every)
+    return "\n".join(f"{n:<{width}}  {d}" for n, d in every.items())
 
 
 def run(args: argparse.Namespace) -> int:
