@@ -29,7 +29,7 @@ Printed per coefficient: ``RMSE/CRLB`` = √(mean over units of (error/σ_CRLB)�
 
 Usage::
 
-    python benchmarks/bench_gyro_mag.py [--units 100] [--seed 5000] [--only rate-table]
+    python benchmarks/bench_gyro_mag.py [--units 100] [--quick] [--seed 5000] [--only rate-table]
 """
 
 from __future__ import annotations
@@ -207,10 +207,13 @@ def main(argv: list[str] | None = None) -> int:
     """Run the experiments and print their tables."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--units", type=int, default=100, help="simulated units per experiment")
+    p.add_argument("--quick", action="store_true", help="smoke run: 5 units per experiment")
     p.add_argument("--seed", type=int, default=5000, help="first unit seed")
     p.add_argument("--only", choices=sorted(EXPERIMENTS), action="append",
                    help="run only these experiments")
     args = p.parse_args(argv)
+    if args.quick:
+        args.units = 5
     names = args.only or list(EXPERIMENTS)
     all_ok = True
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():

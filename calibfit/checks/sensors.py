@@ -153,6 +153,28 @@ def sensor_keys(doc: dict[str, Any], sensor: str, dip: Mapping[str, float] | Non
         doc["overall"]["pass"] = all(r["pass"] for r in doc["recordings"].values())
     for t in doc.get("temperatures", []):
         _put(t, sensor, None, k)
+    for w in doc.get("windows", []):
+        _put_window(w, sensor)
+
+
+def _put_window(w: dict[str, Any], sensor: str) -> None:
+    """One ``windows[]`` entry: the residuals in the sensor's unit, the mean output by name."""
+    def scaled(key: str, unit: float) -> float | None:
+        x = w.get(key)
+        return None if x is None else x * MG / unit
+
+    if sensor == "gyroscope":
+        w["rate_residual_dps"] = scaled("reference_residual_mg", math.pi / 180.0)
+        w["expected_rate_residual_dps"] = scaled("expected_reference_mg", math.pi / 180.0)
+        w["rate_rad_s"] = w.pop("accel_m_s2", None)
+    else:
+        w["norm_residual_ut"] = scaled("norm_residual_mg", 1.0)
+        w["expected_norm_ut"] = scaled("expected_norm_mg", 1.0)
+        w["field_ut"] = w.pop("accel_m_s2", None)
+    for key in ("norm_residual_mg", "reference_residual_mg", "expected_norm_mg",
+                "expected_reference_mg"):
+        if key in w:
+            w[key] = None
 
 
 def format_sensor_validation(doc: Mapping[str, Any]) -> str:
