@@ -269,7 +269,8 @@ def _orientations(n: int, rng: np.random.Generator) -> Rotation:
 def static_tumble(truth: ImuTruth, seed: int, *, n_holds: int = 24, hold_s: float = 5.0,
                   rate_hz: float = 100.0, field_ut: float = 49.5, dip_deg: float = 64.0,
                   latitude_deg: float = 48.0, disturbed: int = 0,
-                  disturbance_ut: float = 8.0, name: str = "tumble") -> Recorded:
+                  disturbance_ut: float = 8.0, name: str = "tumble",
+                  temperature_c: float = 25.0) -> Recorded:
     """A static tumble of the whole unit (see the module docstring).
 
     Parameters
@@ -286,6 +287,8 @@ def static_tumble(truth: ImuTruth, seed: int, *, n_holds: int = 24, hold_s: floa
         Holds (the last ones) that see an extra field of ``disturbance_ut``.
     disturbance_ut : float
     name : str
+    temperature_c : float
+        The unit's (constant) temperature.
 
     Returns
     -------
@@ -326,14 +329,14 @@ def static_tumble(truth: ImuTruth, seed: int, *, n_holds: int = 24, hold_s: floa
     mag_true = C.apply(f_ned) + disturb
     datasets = {
         "time": np.arange(len(pose)) / rate_hz,
-        "raw": _raw(truth.accel, accel_true, truth.sigma["accelerometer"], rng),
-        "gyro": _raw(truth.gyro, gyro_true, truth.sigma["gyroscope"], rng),
-        "mag": _raw(truth.mag, mag_true, truth.sigma["magnetometer"], rng),
+        "raw": _raw(truth.accel, accel_true, truth.sigma["accelerometer"], rng, temperature_c),
+        "gyro": _raw(truth.gyro, gyro_true, truth.sigma["gyroscope"], rng, temperature_c),
+        "mag": _raw(truth.mag, mag_true, truth.sigma["magnetometer"], rng, temperature_c),
         "pose": pose,
     }
     attrs = {"sensor_id": truth.accel.sensor_id, "sample_rate_hz": rate_hz,
              "raw_units": "counts", "gyro_units": "counts", "mag_units": "counts",
-             "temperature_c": 25.0, "g_local": g, "latitude_deg": latitude_deg,
+             "temperature_c": temperature_c, "g_local": g, "latitude_deg": latitude_deg,
              "field_ut": field_ut, "dip_deg": dip_deg}
     return Recorded(name, datasets, attrs, orientations=rots.as_matrix())
 

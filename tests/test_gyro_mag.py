@@ -273,3 +273,23 @@ def test_synth_imu_scenarios_end_to_end(tmp_path: Path,
     assert "dip residual" in out and "PASS" in out
     assert main(["synth", "--scenario", "imu-tumble", "-o", str(tmp_path / "x.csv"),
                  "--csv"]) == 2
+
+
+def test_thermal_magnetometer_aligned(tmp_path: Path) -> None:
+    """Five temperatures: the aligned magnetometer's 48 terms within 4.5σ, χ² near its dof."""
+    truth = imu.draw_imu(6, thermal=True)
+    paths = []
+    for k, temp in enumerate((-10.0, 5.0, 20.0, 35.0, 50.0)):
+        p = tmp_path / f"tb{k}.h5"
+        imu.write_imu(p, [imu.static_tumble(truth, k, temperature_c=temp, name=f"tb_{k}",
+                                            hold_s=3.0)], truth)
+        paths.append(p)
+    write_coefficients(fit_files(paths, FitOptions(mcmc=False)), tmp_path / "a.json")
+    cal = fit_files(paths, FitOptions(sensor="magnetometer", accel=str(tmp_path / "a.json")))
+    assert cal.frame == "accelerometer" and cal.is_thermal
+    assert cal.uncertainty_method == "laplace"  # no MCMC for an aligned magnetometer
+    al = cal.fit["alignment"]
+    assert al["order"] == 3 and abs(al["chi2"] / al["dof"] - 1) < 0.35  # ~4σ of χ²(191)
+    free = cal.std > 0
+    z = (cal.terms[free] - truth.mag.terms[free]) / cal.std[free]
+    assert z.size == 48 and np.max(np.abs(z)) < Z_MAX

@@ -5,16 +5,19 @@ the fit used is read again from the same recording twice: the magnetometer's
 samples (``mag``) and the accelerometer's (``raw``), over the same sample
 range. The accelerometer calibration (``--accel ACCEL.json``) turns the
 latter into gravity's direction; :func:`calibfit.fit.align.fit_alignment`
-finds the rotation and the dip; the result is the calibration in frame
-``accelerometer`` with its covariance carried through (see
-:mod:`calibfit.fit.align`). The accelerometer's coefficients are recorded in
-``fit.alignment``, so ``validate`` can check the dip on held-out data.
+finds the rotation and the dip, and :func:`calibfit.fit.align.refine_joint`
+fits the magnetometer's terms (constant or thermal) and the dip jointly from
+magnitude and dip; the accelerometer calibration's covariance is carried in
+by a numerical Jacobian. The result is the calibration in frame
+``accelerometer`` (Laplace uncertainty). The accelerometer's coefficients are
+recorded in ``fit.alignment``, so ``validate`` can check the dip on held-out
+data. The recordings are read whole (not streamed).
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -27,60 +30,72 @@ from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, IdentifiabilityError
 from calibfit.core.recording import Recording
 from calibfit.fit.align import (
-    Alignment,
+    JointData,
     JointFit,
-    aligned_values,
+    aligned_terms,
     fit_alignment,
+    joint_residuals,
     refine_joint,
     unit_directions,
 )
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import file_sha256, read_recordings
-from calibfit.windows.calibrated import window_vectors
 
 __all__ = ["align_to_accelerometer"]
 
-
-def _raw_window(rec: Recording, start: int, stop: int
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    v = rec.raw[start:stop]
-    return v.mean(axis=0), np.cov(v, rowvar=False) / len(v)
+_N = len(model.COEFF_NAMES)
 
 
 def _window_data(mags: dict[str, Recording], rows: Sequence[dict[str, Any]]
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Raw means and their covariances of the magnetometer over the fit's windows."""
-    got = [_raw_window(mags[r["recording"]], r["start"], r["stop"]) for r in rows]
-    return np.array([g[0] for g in got]), np.array([g[1] for g in got])
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
+    """Raw means, their covariances and the temperatures of the magnetometer's windows."""
+    means, covs, temps = [], [], []
+    for r in rows:
+        rec = mags[r["recording"]]
+        v = rec.raw[r["start"]:r["stop"]]
+        means.append(v.mean(axis=0))
+        covs.append(np.cov(v, rowvar=False) / len(v))
+        temps.append(np.nan if rec.temperature is None
+                     else float(np.mean(rec.temperature[r["start"]:r["stop"]])))
+    t = np.array(temps)
+    return np.array(means), np.array(covs), None if np.any(np.isnan(t)) else t
 
 
-def _accel_directions(accel: Calibration, accels: dict[str, Recording],
-                      rows: Sequence[dict[str, Any]]
+def _accel_directions(accel: Calibration, raw: tuple[NDArray[np.float64], ...]
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    got = [window_vectors(accel, accels[r["recording"]], r["start"], r["stop"]) for r in rows]
-    return unit_directions(np.array([g[0] for g in got]), np.array([g[1] for g in got]))
+    """Gravity's direction per window from the accelerometer's raw means (and covariances)."""
+    means, covs, temps = raw
+    M, S, _ = model.unpack(model.coefficients_at(accel.terms, temps))
+    K = np.broadcast_to(model.k_from_ms(M, S), covs.shape)
+    vec = model.forward(means, accel.terms, temps, accel.b_d)
+    return unit_directions(vec, np.einsum("wij,wjk,wlk->wil", K, covs, K))
 
 
-def _mag_directions(mag: Calibration, means: NDArray[np.float64], covs: NDArray[np.float64]
+def _mag_directions(mag: Calibration, means: NDArray[np.float64], covs: NDArray[np.float64],
+                    temps: NDArray[np.float64] | None
                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    M, S, _ = model.unpack(mag.terms[:, 0])
-    K = model.k_from_ms(M, S)
-    vec = model.forward(means, mag.terms, None, mag.b_d)
-    return unit_directions(vec, np.einsum("ij,wjk,lk->wil", K, covs, K))
+    M, S, _ = model.unpack(model.coefficients_at(mag.terms, temps))
+    K = np.broadcast_to(model.k_from_ms(M, S), covs.shape)
+    vec = model.forward(means, mag.terms, temps, mag.b_d)
+    return unit_directions(vec, np.einsum("wij,wjk,wlk->wil", K, covs, K))
 
 
 def _rows(cal: Calibration) -> list[dict[str, Any]]:
     rows = list(cal.fit.get("windows", []))
-    if cal.is_thermal or not rows:
-        raise CalibfitError(
-            "a magnetometer fit with thermal terms cannot be aligned to an accelerometer in "
-            "this release: fit it at one temperature, or without --accel (frame sensor-x-xy)",
-            field="accel")
+    if not rows:
+        raise CalibfitError("the magnetometer fit lists no windows to align", field="accel")
     return rows
 
 
-def _jacobian(f: Any, x0: NDArray[np.float64], std: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Central differences of ``f`` at ``x0`` over the coefficients with ``std > 0``."""
+def _order(cal: Calibration) -> int:
+    """The highest power of ΔT the magnetometer fit used (0 for a constant fit)."""
+    used = np.flatnonzero(np.any((cal.terms != 0) | (cal.std > 0), axis=0))
+    return int(used.max()) if used.size else 0
+
+
+def _jacobian(f: Callable[[NDArray[np.float64]], NDArray[np.float64]], x0: NDArray[np.float64],
+              std: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Central differences of ``f`` at ``x0`` over the entries with ``std > 0``."""
     base = f(x0)
     J = np.zeros((base.size, x0.size))
     for k in np.flatnonzero(std > 0):
@@ -92,41 +107,43 @@ def _jacobian(f: Any, x0: NDArray[np.float64], std: NDArray[np.float64]) -> NDAr
     return J
 
 
-def _c0_cov(cal: Calibration) -> NDArray[np.float64]:
-    idx = np.arange(len(model.COEFF_NAMES)) * model.N_TERMS
+def _term_cov(cal: Calibration) -> NDArray[np.float64]:
+    """Covariance over the 48 terms (``TERM_NAMES`` order); diagonal from ``std`` without one."""
     if cal.covariance is not None:
-        return cal.covariance[np.ix_(idx, idx)]
-    return np.diag(cal.std[:, 0] ** 2)
-
-
-def _with_values(cal: Calibration, values: NDArray[np.float64]) -> Calibration:
-    terms = np.zeros_like(cal.terms)
-    terms[:, 0] = values
-    return replace(cal, terms=terms)
+        return np.array(cal.covariance)
+    return np.diag(cal.std.ravel() ** 2)
 
 
 def _aligned(mag: Calibration, accel: Calibration, data: tuple[dict, dict, list]
-             ) -> tuple[JointFit, NDArray[np.float64], Alignment]:
-    """The joint fit, its covariance with the accelerometer's carried in, and the first rotation."""
+             ) -> tuple[JointFit, NDArray[np.float64], Any]:
+    """The joint fit, the covariance of its free terms with the accelerometer's carried in,
+    and the first rotation."""
     mags, accels, rows = data
-    means, covs = _window_data(mags, rows)
+    means, covs, temps = _window_data(mags, rows)
+    a_raw = _window_data(accels, rows)
     field = float(mags[rows[0]["recording"]].g_local)
-    a0 = accel.terms[:, 0].copy()
-    a_hat, a_cov = _accel_directions(accel, accels, rows)
-    m_hat, m_cov = _mag_directions(mag, means, covs)
+    a_hat, a_cov = _accel_directions(accel, a_raw)
+    m_hat, m_cov = _mag_directions(mag, means, covs, temps)
     al = fit_alignment(a_hat, a_cov, m_hat, m_cov,
                        where=lambda msg: IdentifiabilityError(msg, field="accel"))
-    joint = refine_joint(aligned_values(mag.terms[:, 0], al.rotvec), al.cos_angle, means, covs,
-                         mag.b_d, field, a_hat, a_cov)
+    order = _order(mag)
+    free = np.zeros((_N, model.N_TERMS), dtype=bool)
+    free[:, : order + 1] = True
+    terms0 = aligned_terms(mag.terms, al.rotvec, mag.valid_temperature_c, order)
 
-    def solve(a_vals: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The joint fit again with the accelerometer's coefficients ``a_vals``."""
-        ah, ac = _accel_directions(_with_values(accel, a_vals), accels, rows)
-        return refine_joint(joint.values, joint.cos_angle, means, covs, mag.b_d, field, ah,
-                            ac).values
+    def data_for(a_flat: NDArray[np.float64]) -> JointData:
+        ah, ac = _accel_directions(replace(accel, terms=a_flat.reshape(accel.terms.shape)),
+                                   a_raw)
+        return JointData(means, covs, temps, mag.b_d, field, ah, ac)
 
-    J_a = _jacobian(solve, a0, accel.std[:, 0])
-    return joint, joint.cov[:12, :12] + J_a @ _c0_cov(accel) @ J_a.T, al
+    a0 = accel.terms.ravel().copy()
+    joint = refine_joint(terms0, free, al.cos_angle, data_for(a0))
+    # the solution's sensitivity to the accelerometer's terms, by the implicit function
+    # theorem: dθ/da = −(JᵀJ)⁻¹·Jᵀ·∂r/∂a, with ∂r/∂a by central differences
+    dr_da = _jacobian(lambda a: joint_residuals(joint, data_for(a)), a0, accel.std.ravel())
+    J_a = -(joint.cov @ joint.jacobian.T @ dr_da)[:-1]
+    cov = joint.cov[:-1, :-1] + J_a @ _term_cov(accel) @ J_a.T
+    return joint, cov, al
 
 
 def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[str]],
@@ -136,7 +153,8 @@ def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[
     Parameters
     ----------
     cal : Calibration
-        The field-magnitude fit of the recordings in ``inputs``.
+        The field-magnitude fit of the recordings in ``inputs`` (constant or
+        thermal); its ``fit.windows`` name the windows used.
     inputs : sequence of path
         The recording files it was fitted from (each recording holds ``raw`` too).
     accel_path : path
@@ -145,14 +163,14 @@ def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[
     Returns
     -------
     Calibration
-        Frame ``accelerometer``; ``fit.alignment`` holds the rotation, the dip
-        and the accelerometer calibration used.
+        Frame ``accelerometer``, uncertainty ``laplace``; ``fit.alignment``
+        holds the rotation, the dip and the accelerometer calibration used.
 
     Raises
     ------
     CalibfitError
-        Not an accelerometer file, another unit, a thermal magnetometer fit,
-        or windows that cannot fix the rotation.
+        Not an accelerometer file, another unit, or windows that cannot fix
+        the rotation.
     """
     accel = read_coefficients(accel_path)
     if accel.sensor_type != "accelerometer":
@@ -165,16 +183,12 @@ def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[
     mags = {r.name: r for r in read_recordings(inputs, sensor="magnetometer")}
     accels = {r.name: r for r in read_recordings(inputs, sensor="accelerometer")}
     joint, cov, al = _aligned(cal, accel, (mags, accels, rows))
-    values = joint.values
-    n = len(model.COEFF_NAMES)
-    terms = np.zeros((n, model.N_TERMS))
-    terms[:, 0] = values
-    std = np.zeros_like(terms)
-    std[:, 0] = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    full = np.zeros((n * model.N_TERMS, n * model.N_TERMS))
-    idx = np.arange(n) * model.N_TERMS
+    std = np.zeros((_N, model.N_TERMS))
+    std[joint.free] = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    full = np.zeros((_N * model.N_TERMS, _N * model.N_TERMS))
+    idx = np.flatnonzero(joint.free.ravel())
     full[np.ix_(idx, idx)] = cov
-    dip_std = float(np.degrees(np.sqrt(joint.cov[12, 12])
+    dip_std = float(np.degrees(np.sqrt(joint.cov[-1, -1])
                                / np.sqrt(max(1 - joint.cos_angle**2, 1e-300))))
     alignment = {
         "method": "joint magnitude and dip (Gauss-Newton), from the magnitude fit rotated by "
@@ -182,14 +196,17 @@ def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[
         "accelerometer": {"path": Path(accel_path).name, "sha256": file_sha256(accel_path),
                           "sensor_id": accel.sensor_id, "frame": accel.frame,
                           "terms": accel.terms.tolist(), "B_D": accel.b_d.tolist()},
+        "order": _order(cal),
+        "uncertainty": "laplace: the curvature of the joint fit, the accelerometer's "
+                       "covariance carried in; no MCMC for an aligned magnetometer",
         "rotation_deg": float(np.degrees(np.linalg.norm(al.rotvec))),
         "rotvec_rad": al.rotvec.tolist(),
         "dip_deg": joint.dip_deg, "dip_std_deg": dip_std,
         "n_windows": len(rows),
-        "chi2": joint.chi2, "dof": 2 * len(rows) - 13,
+        "chi2": joint.chi2, "dof": 2 * len(rows) - int(joint.free.sum()) - 1,
         "norm_residual_ut_rms": float(np.sqrt(np.mean(joint.norm_residual**2))),
         "dip_residual_deg_rms": float(np.sqrt(np.mean(joint.dip_residual_deg**2))),
         "expected_dip_residual_deg_rms": float(np.sqrt(np.mean(al.expected_deg**2))),
     }
-    return replace(cal, frame="accelerometer", terms=terms, std=std, covariance=full,
-                   fit={**cal.fit, "alignment": alignment})
+    return replace(cal, frame="accelerometer", terms=joint.terms, std=std, covariance=full,
+                   uncertainty_method="laplace", fit={**cal.fit, "alignment": alignment})

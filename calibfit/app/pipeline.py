@@ -299,10 +299,14 @@ def fit_files(
         return {**prov, "reader": "streaming"} if stream else prov
 
     opts = options or FitOptions()
+    align = opts.sensor == "magnetometer" and opts.accel is not None
+    if align:  # the joint fit's uncertainty is Laplace: no MCMC, no samples file to mislead
+        opts = replace(opts, mcmc=False, thermal=replace(opts.thermal, samples=None))
     sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples,
                            sensor=opts.sensor)
     cal = _fit_sources(sources, opts, provenance, buffer_samples=buffer_samples)
-    if opts.sensor == "magnetometer" and opts.accel is not None:
+    if align:
+        assert opts.accel is not None
         cal = align_to_accelerometer(cal, inputs, opts.accel)
     return cal
 

@@ -283,6 +283,11 @@ def calibration_from_windows(
                     "burn_in": "2·max τ", "thin": "max(1, min τ / 2)",
                     "extra_scatter": topts.extra_scatter},
     )
+    if rec0.sensor != "accelerometer":  # the windows used, for the magnetometer's alignment
+        info["windows"] = [{"recording": w.recording, "start": w.start, "stop": w.stop,
+                            "label": w.label, "n": w.n,
+                            "temperature_c": None if np.isnan(w.temperature_c)
+                            else w.temperature_c} for w in fit.windows_used]
     if fit.posteriors and topts.samples:
         write_samples(topts.samples, fit.posterior(rec0.sensor_id))
         info["samples_file"] = Path(topts.samples).name
