@@ -108,14 +108,20 @@ def test_recipe_end_to_end(name: str, tmp_path: Path) -> None:
         doc = json.loads((tmp_path / outs["validation"]).read_text())
         if result.validation is not None:
             assert doc["overall"]["pass"] is True
-            assert doc["overall"]["norm_residual_mg_rms"] < doc["overall"]["norm_limit_mg"]
+            if cal.sensor_type == "gyroscope":  # contract §5: the rate residual, °/s
+                ov = doc["overall"]
+                assert ov["rate_residual_dps_rms"] < 3 * ov["expected_rate_residual_dps_rms"]
+            else:
+                assert doc["overall"]["norm_residual_mg_rms"] < doc["overall"]["norm_limit_mg"]
         if result.holdout is not None:
             assert doc["holdout"]["overall"]["pass"] is True
     for e in outs.get("exports", []):
         out = tmp_path / e["path"]
         assert out.is_file()
         if e["format"] == "c-header":
-            assert "void calibfit_correct(const double raw[3]" in out.read_text()
+            fn = {"gyroscope": "calibfit_correct_gyro", "magnetometer": "calibfit_correct_mag"}
+            name_c = fn.get(cal.sensor_type, "calibfit_correct")
+            assert f"void {name_c}(const double raw[3]" in out.read_text()
 
 
 def test_demo_is_the_whole_procedure() -> None:

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, IdentifiabilityError
+from calibfit.core.options import FitOptions
 from calibfit.core.recording import Recording
 from calibfit.fit.align import (
     JointData,
@@ -41,7 +42,7 @@ from calibfit.fit.align import (
 from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import file_sha256, read_recordings
 
-__all__ = ["align_to_accelerometer"]
+__all__ = ["align_to_accelerometer", "aligned_if_asked", "sensor_fit_options"]
 
 _N = len(model.COEFF_NAMES)
 
@@ -210,3 +211,54 @@ def align_to_accelerometer(cal: Calibration, inputs: Sequence[str | os.PathLike[
     }
     return replace(cal, frame="accelerometer", terms=joint.terms, std=std, covariance=full,
                    uncertainty_method="laplace", fit={**cal.fit, "alignment": alignment})
+
+
+def sensor_fit_options(opts: FitOptions) -> FitOptions:
+    """The options of the fit before an alignment: no MCMC when one follows.
+
+    An aligned magnetometer's uncertainty is the joint fit's (Laplace): an
+    MCMC posterior of the magnitude fit, in the other frame, would only
+    mislead (and its samples file with it).
+
+    Parameters
+    ----------
+    opts : FitOptions
+
+    Returns
+    -------
+    FitOptions
+    """
+    if opts.sensor == "magnetometer" and opts.accel is not None:
+        return replace(opts, mcmc=False, thermal=replace(opts.thermal, samples=None))
+    return opts
+
+
+def aligned_if_asked(cal: Calibration, inputs: Sequence[str | os.PathLike[str]],
+                     opts: FitOptions) -> Calibration:
+    """``cal`` aligned to ``opts.accel`` for a magnetometer (:func:`align_to_accelerometer`).
+
+    Parameters
+    ----------
+    cal : Calibration
+    inputs : sequence of path
+        The recording files ``cal`` was fitted from.
+    opts : FitOptions
+
+    Returns
+    -------
+    Calibration
+        ``cal`` itself unless it is a magnetometer and ``opts.accel`` is set.
+
+    Raises
+    ------
+    CalibfitError
+        ``--accel`` given for a gyroscope on a rate table or an accelerometer
+        (nothing to align: the rate table fixes the gyroscope's frame).
+    """
+    if opts.accel is None:
+        return cal
+    if cal.sensor_type != "magnetometer":
+        raise CalibfitError(f"is for referring a magnetometer to an accelerometer; a "
+                            f"{cal.sensor_type} fit here has no use for it (a rate table "
+                            "fixes the gyroscope's frame)", field="--accel")
+    return align_to_accelerometer(cal, inputs, opts.accel)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from calibfit import __version__
-from calibfit.app.align import align_to_accelerometer
+from calibfit.app.align import aligned_if_asked, sensor_fit_options
 from calibfit.checks.holdout import attach_holdout, split_windows
 from calibfit.checks.validate import check_units
 from calibfit.core import model
@@ -298,17 +298,11 @@ def fit_files(
         prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
         return {**prov, "reader": "streaming"} if stream else prov
 
-    opts = options or FitOptions()
-    align = opts.sensor == "magnetometer" and opts.accel is not None
-    if align:  # the joint fit's uncertainty is Laplace: no MCMC, no samples file to mislead
-        opts = replace(opts, mcmc=False, thermal=replace(opts.thermal, samples=None))
+    opts = sensor_fit_options(options or FitOptions())
     sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples,
                            sensor=opts.sensor)
     cal = _fit_sources(sources, opts, provenance, buffer_samples=buffer_samples)
-    if align:
-        assert opts.accel is not None
-        cal = align_to_accelerometer(cal, inputs, opts.accel)
-    return cal
+    return aligned_if_asked(cal, inputs, opts)
 
 
 def apply_file(

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from calibfit.app.align import aligned_if_asked, sensor_fit_options
 from calibfit.app.jobs import check_samples_folder, export_file, fit_summary, synthesize
 from calibfit.app.pipeline import collect_windows, file_sha256, fit_recordings
 from calibfit.app.recipe.document import Recipe
@@ -24,6 +25,7 @@ from calibfit.app.recipe.options import given_values, options_of
 from calibfit.app.recipe.schema import RecipeError
 from calibfit.app.recipe.steps import ExportSpec, Step, SynthSpec, as_list, plan
 from calibfit.checks.holdout import split_windows
+from calibfit.checks.sensors import format_sensor_validation
 from calibfit.checks.validate import (
     ValidationResult,
     format_validation,
@@ -190,7 +192,8 @@ def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Ca
     prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in step.inputs],
             "recipe": {**recipe.provenance(), "metadata": recipe.section("metadata")}}
     with fit_plan.commit():  # the coefficient and samples files appear together
-        cal = fit_recordings(recs, options, provenance=prov)
+        cal = fit_recordings(recs, sensor_fit_options(options), provenance=prov)
+        cal = aligned_if_asked(cal, step.inputs, options)
         write_coefficients(cal, out)
     say(fit_summary(cal, str(out)))
     return cal
@@ -219,6 +222,13 @@ def _validation_json(result: ValidationResult | None, holdout: ValidationResult 
     return json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
 
 
+def _table(result: ValidationResult) -> str:
+    """The validation table, in the sensor's units."""
+    if result.sensor == "accelerometer":
+        return format_validation(result)
+    return format_sensor_validation(result.to_dict())
+
+
 @dataclass
 class _Run:
     """The state of one run as its steps go (the recordings read, what was written)."""
@@ -242,12 +252,13 @@ class _Run:
         opts = step.spec
         assert isinstance(opts, ValidateOptions)
         self.say(f"calibfit run: validate: {step.command()}")
-        self.held_recs = apply_metadata(read_recordings(self.held_files),
+        self.held_recs = apply_metadata(read_recordings(self.held_files,
+                                                        sensor=cal.sensor_type),
                                         self.recipe.section("metadata"), self.recipe.where)
         self.validation = validate_recordings(
             cal, self.held_recs, window_options=opts.windows, limits=opts.limits,
             coeffs_file=self.coeffs, temperature_tolerance_c=opts.temperature_tolerance_c)
-        self.say(format_validation(self.validation))
+        self.say(_table(self.validation))
         self.checks.append(self.validation.passed)
 
     def export(self, step: Step) -> None:
@@ -278,7 +289,9 @@ def _fit_and_check(run: _Run, fit_step: Step, limits: AcceptanceLimits | None
     md = run.recipe.section("metadata")
     run.say(f"calibfit run: fit: {fit_step.command()}"
             + (f"  (metadata overrides: {', '.join(md)})" if md else ""))
-    run.recs = apply_metadata(read_recordings(run.files), md, run.recipe.where)
+    assert isinstance(fit_step.spec, FitOptions)
+    run.recs = apply_metadata(read_recordings(run.files, sensor=fit_step.spec.sensor), md,
+                              run.recipe.where)
     cal = _fit(run.recipe, fit_step, run.recs, run.say)
     run.written.append(Path(run.coeffs))
     if cal.fit.get("samples_file"):
@@ -289,7 +302,7 @@ def _fit_and_check(run: _Run, fit_step: Step, limits: AcceptanceLimits | None
     holdout = None if limits is None else _holdout_check(cal, run.recs, fit_step.spec, limits)
     if holdout is not None:
         run.say(f"calibfit run: holdout: {len(holdout.windows)} window(s) held out of the fit")
-        run.say(format_validation(holdout))
+        run.say(_table(holdout))
         run.checks.append(holdout.passed)
     return cal, holdout
 

@@ -18,6 +18,7 @@ from calibfit.core.errors import CalibfitError
 from calibfit.core.options import ExportOptions, FitOptions, ValidateOptions, leaves
 from calibfit.windows.detect import analyse_static
 from data_synth import OPTIONS, SCENARIOS
+from data_synth.imu_scenarios import IMU_SCENARIOS
 
 __all__ = [
     "EXPORT_KEYS",
@@ -165,6 +166,8 @@ def _check_synth(name: str, table: object, path: object) -> None:
     for key, value in table.items():
         if key in SYNTH_KEYS:
             _check_value(value, SYNTH_KEYS[key], f"{prefix}.{key}", path)
+        elif table.get("scenario") in IMU_SCENARIOS:
+            continue  # the IMU scenarios check their own options when they run
         elif key not in OPTIONS:
             known = ", ".join([*SYNTH_KEYS, *sorted(OPTIONS)])
             raise RecipeError(f"unknown key: neither a synth key nor a data_synth option "
@@ -174,9 +177,10 @@ def _check_synth(name: str, table: object, path: object) -> None:
     for key in ("scenario", "output"):
         if key not in table:
             raise RecipeError("is required", file=path, field=f"{prefix}.{key}")
-    if table["scenario"] not in SCENARIOS:
+    if table["scenario"] not in SCENARIOS and table["scenario"] not in IMU_SCENARIOS:
         raise RecipeError(f"unknown scenario {table['scenario']!r}; known: "
-                          f"{', '.join(SCENARIOS)}", file=path, field=f"{prefix}.scenario")
+                          f"{', '.join([*SCENARIOS, *IMU_SCENARIOS])}", file=path,
+                          field=f"{prefix}.scenario")
 
 
 def _check_detector(table: Mapping[str, object], path: object) -> None:
