@@ -23,7 +23,7 @@ from calibfit.app.pipeline import fit_files
 from calibfit.cli import main
 from calibfit.core import model
 from calibfit.core.errors import IdentifiabilityError, RecordingError
-from calibfit.core.options import FitOptions
+from calibfit.core.options import FitOptions, HoldoutSpec
 from calibfit.io.coefficients import read_coefficients, write_coefficients
 from calibfit.io.readers import read_recordings
 
@@ -293,3 +293,22 @@ def test_thermal_magnetometer_aligned(tmp_path: Path) -> None:
     free = cal.std > 0
     z = (cal.terms[free] - truth.mag.terms[free]) / cal.std[free]
     assert z.size == 48 and np.max(np.abs(z)) < Z_MAX
+
+
+def test_accel_option_where_it_has_no_use(unit: dict[str, Path], tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "x.json"
+    assert main(["fit", str(unit["tb"]), "--accel", str(unit["accel"]), "-o", str(out)]) == 2
+    assert main(["fit", str(unit["rt"]), "--sensor", "gyroscope", "--no-mcmc", "--accel",
+                 str(unit["accel"]), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("calibfit: error:") == 2 and "rate table fixes" in err
+    assert not out.exists()
+
+
+def test_gyroscope_holdout_inside_fit(unit: dict[str, Path]) -> None:
+    cal = fit_files([unit["rt"]], FitOptions(sensor="gyroscope", mcmc=False,
+                                             holdout=HoldoutSpec(every=4)))
+    ov = cal.fit["holdout"]["validation"]["overall"]
+    assert ov["pass"] and ov["rate_residual_dps_rms"] < 3 * ov["expected_rate_residual_dps_rms"]
+    assert ov["norm_residual_mg_rms"] is None

@@ -227,7 +227,16 @@ def sensor_fit_options(opts: FitOptions) -> FitOptions:
     Returns
     -------
     FitOptions
+
+    Raises
+    ------
+    CalibfitError
+        ``--accel`` for an accelerometer fit (before any work).
     """
+    if opts.sensor == "accelerometer" and opts.accel is not None:
+        raise CalibfitError("is for referring a gyroscope or a magnetometer to an "
+                            "accelerometer; an accelerometer fit has no use for it",
+                            field="--accel")
     if opts.sensor == "magnetometer" and opts.accel is not None:
         return replace(opts, mcmc=False, thermal=replace(opts.thermal, samples=None))
     return opts
