@@ -243,7 +243,8 @@ def _chi2_note(where: str, sol: Solution, chi2: float, norm_mg: NDArray[np.float
         1 / np.abs(sol.values[6:9])) / design.field.residual_scale  # fmt: skip
     return (
         f"{where}: residuals sit far above the noise: χ²/dof = {chi2 / design.dof:.3g} "
-        f"(RMS norm residual {np.sqrt(np.mean(norm_mg**2)):.3g} {unit} against window noise "
+        f"(RMS {'rate' if design.field.name == 'angular rate' else 'norm'} residual "
+        f"{np.sqrt(np.mean(norm_mg**2)):.3g} {unit} against window noise "
         f"≈ {noise:.2g} {unit}); poses placed by hand but trusted as exact orientations, "
         "a moving rig, a drifting bias, or a sensor outside the linear model?"
     )
@@ -263,7 +264,9 @@ def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> 
     cov_scale = 1.0
     cov_all = u.cov_all
     if dof > 0 and stats.chi2_sf(chi2, dof) < opts.chi2_p_warn:
-        notes.append(_chi2_note(where, sol, chi2, norm_mg))
+        # a rate table's magnitudes differ by hold: its residual is against the rates
+        shown = ref_mg if design.field.name == "angular rate" and ref_mg is not None else norm_mg
+        notes.append(_chi2_note(where, sol, chi2, shown))
         if opts.scale_covariance:
             cov_scale = chi2 / dof
             cov_all = cov_all * cov_scale
