@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import data_synth.imu as imu
-from calibfit.app.pipeline import fit_files
+from calibfit.app.pipeline import apply_file, fit_files
 from calibfit.cli import main
 from calibfit.core import model
 from calibfit.core.errors import IdentifiabilityError, RecordingError
@@ -312,3 +312,19 @@ def test_gyroscope_holdout_inside_fit(unit: dict[str, Path]) -> None:
     ov = cal.fit["holdout"]["validation"]["overall"]
     assert ov["pass"] and ov["rate_residual_dps_rms"] < 3 * ov["expected_rate_residual_dps_rms"]
     assert ov["norm_residual_mg_rms"] is None
+
+
+def test_streamed_equals_in_memory(unit: dict[str, Path], tmp_path: Path) -> None:
+    """The chunked reader reads the sensor's dataset too: same fit, same apply, bit for bit."""
+    opts = FitOptions(sensor="gyroscope", mcmc=False)
+    whole = fit_files([unit["rt"]], opts, streaming=False)
+    parts = fit_files([unit["rt"]], opts, streaming=True, chunk_samples=1000)
+    assert np.array_equal(whole.terms, parts.terms) and np.array_equal(whole.std, parts.std)
+    write_coefficients(whole, tmp_path / "g.json")
+    apply_file(tmp_path / "g.json", unit["rt2"], tmp_path / "a.h5", streaming=False)
+    apply_file(tmp_path / "g.json", unit["rt2"], tmp_path / "b.h5", streaming=True,
+               chunk_samples=777)
+    with h5py.File(tmp_path / "a.h5", "r") as fa, h5py.File(tmp_path / "b.h5", "r") as fb:
+        ga, gb = fa["recordings/rate_table"], fb["recordings/rate_table"]
+        assert np.array_equal(ga["gyro"][()], gb["gyro"][()])
+        assert ga.attrs["units"] == "rad/s" and "rate_reference" in ga

@@ -171,6 +171,8 @@ class _Datasets:
     def __init__(self, meta: GroupMeta) -> None:
         self.path, self.name = meta.path, meta.name
         self.keys = tuple(meta.datasets)
+        # the stored name of each ('raw' is 'gyro' or 'mag' in a gyroscope's or magnetometer's view)
+        self.stored = {k: d.name.rsplit("/", 1)[-1] for k, d in meta.datasets.items()}
         self.temperature_c = meta.temperature_c
         lengths = [int(d.chunks[0]) for d in meta.datasets.values() if d.chunks]
         lcm = 1 if not lengths else math.lcm(*lengths)
@@ -183,7 +185,8 @@ class _Datasets:
     def arrays(self, fh: h5py.File, a: int, b: int) -> dict[str, NDArray[Any]]:
         """Every sample dataset's samples ``a … b − 1``, as stored."""
         g = fh["recordings"][self.name]
-        out = {k: read_dataset(g[k], self.fail, k, a, b) for k in self.keys}
+        out = {k: read_dataset(g[self.stored[k]], self.fail, self.stored[k], a, b)
+               for k in self.keys}
         if "temperature" not in out and self.temperature_c is not None:
             out["temperature"] = np.asarray(self.temperature_c)
         return out
