@@ -328,3 +328,28 @@ def test_streamed_equals_in_memory(unit: dict[str, Path], tmp_path: Path) -> Non
         ga, gb = fa["recordings/rate_table"], fb["recordings/rate_table"]
         assert np.array_equal(ga["gyro"][()], gb["gyro"][()])
         assert ga.attrs["units"] == "rad/s" and "rate_reference" in ga
+
+
+def test_apply_writes_every_sensor_beside_the_first(unit: dict[str, Path], tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    m = tmp_path / "m.json"
+    assert main(["fit", str(unit["tb"]), "--sensor", "magnetometer", "--no-mcmc", "--accel",
+                 str(unit["accel"]), "-o", str(m)]) == 0
+    out = tmp_path / "both.h5"
+    assert main(["apply", str(unit["accel"]), str(unit["tb2"]), "-o", str(out), "--also",
+                 str(m)]) == 0
+    with h5py.File(out, "r") as fh:
+        g = fh["recordings/tumble"]
+        accel, mag, pose = g["accel"][()], g["mag"][()], g["pose"][()]
+        assert g["accel"].attrs["units"] == "m/s^2" and g["mag"].attrs["units"] == "uT"
+        assert fh.attrs["calibfit_magnetometer_coefficients"] == str(m)
+    still = pose >= 0
+    assert abs(np.median(np.linalg.norm(accel[still], axis=1)) - 9.8089) < 0.01
+    # the field's angle to specific force is the site's: 90° + 64° of dip
+    cosang = np.einsum("ij,ij->i", accel[still], mag[still]) / (
+        np.linalg.norm(accel[still], axis=1) * np.linalg.norm(mag[still], axis=1))
+    assert abs(np.degrees(np.arccos(np.median(cosang))) - 154.0) < 0.1
+    capsys.readouterr()
+    assert main(["apply", str(m), str(unit["tb2"]), "-o", str(tmp_path / "x.h5"), "--also",
+                 str(m)]) == 2
+    assert "one coefficient file per sensor" in capsys.readouterr().err

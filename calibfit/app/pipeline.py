@@ -15,34 +15,29 @@ import os
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from calibfit import __version__
 from calibfit.app.align import aligned_if_asked, sensor_fit_options
+from calibfit.app.apply import APPLY_CHUNK_SAMPLES, apply_file
 from calibfit.checks.holdout import attach_holdout, split_windows
-from calibfit.checks.validate import check_units
-from calibfit.core import model
 from calibfit.core.calibration import Calibration
-from calibfit.core.errors import CalibfitError, ExtrapolationWarning, recorded_warnings, reissue
+from calibfit.core.errors import CalibfitError, recorded_warnings, reissue
 from calibfit.core.options import FitOptions, as_record
 from calibfit.core.recording import Recording, RecordingHeader
 from calibfit.fit.calibrate import calibration_from_tumble
 from calibfit.fit.calibrate import fit_windows as _fit_windows
 from calibfit.fit.rate_table import check_sensor_plan
 from calibfit.fit.sweep import tumble_score
-from calibfit.io.atomic import atomic_hdf5
-from calibfit.io.chunks import MemorySource, RecordingSource, drain, with_progress
-from calibfit.io.coefficients import read_coefficients
+from calibfit.io.chunks import MemorySource, RecordingSource, drain
 from calibfit.io.readers import file_sha256, open_sources, should_stream
-from calibfit.io.signals import check_signals
 from calibfit.windows import collect
 from calibfit.windows.static import StaticWindow, WindowOptions
 
 if TYPE_CHECKING:  # pragma: no cover
-    import h5py
+    pass
 
 __all__ = [
     "APPLY_CHUNK_SAMPLES",
@@ -57,8 +52,6 @@ __all__ = [
     "fit_windows",
 ]  # fmt: skip
 
-#: Samples per chunk of a streamed ``apply`` (the model makes (n, 3, 3) temporaries).
-APPLY_CHUNK_SAMPLES = 1 << 18
 
 
 def _sensor_problem(first: RecordingHeader, rec: RecordingHeader) -> CalibfitError | None:
@@ -303,87 +296,3 @@ def fit_files(
                            sensor=opts.sensor)
     cal = _fit_sources(sources, opts, provenance, buffer_samples=buffer_samples)
     return aligned_if_asked(cal, inputs, opts)
-
-
-def apply_file(
-    coeffs: str | os.PathLike[str],
-    input_path: str | os.PathLike[str],
-    output: str | os.PathLike[str],
-    *,
-    streaming: bool | None = None,
-    chunk_samples: int | None = None,
-) -> None:
-    """Write calibrated ``accel`` for every recording of ``input_path``.
-
-    Parameters
-    ----------
-    coeffs
-        Contract coefficient file.
-    input_path
-        Recording file (HDF5 or CSV).
-    output
-        HDF5 file with ``/recordings/<name>/accel`` [N, 3] float64 in m/s²,
-        plus ``time`` and (when present) ``temperature``, ``pose`` and
-        ``reference``; written atomically.
-    streaming : bool or None
-        Read, correct and write chunk by chunk; None: when a recording has
-        more than :data:`calibfit.io.readers.STREAM_THRESHOLD` samples.
-    chunk_samples : int, optional
-        Samples per chunk when streaming (default :data:`APPLY_CHUNK_SAMPLES`).
-    """
-    cal = read_coefficients(coeffs)
-    stream = should_stream([input_path], streaming)
-    # a streamed output is too long to build in memory first
-    with atomic_hdf5(output, in_memory=not stream) as fh:
-        fh.attrs["calibfit_coefficients"] = str(Path(coeffs))
-        fh.attrs["calibfit_coefficients_sha256"] = file_sha256(coeffs)
-        root = fh.create_group("recordings")
-        sources = open_sources([input_path], streaming=stream,
-                               chunk_samples=chunk_samples or APPLY_CHUNK_SAMPLES,
-                               sensor=cal.sensor_type)
-        for src in sources:
-            try:
-                check_units(cal, src.header)  # other raw units: refused; other unit or B_D: warned
-            except CalibfitError:
-                drain([src])  # every recording's samples are checked first
-                drain(sources)
-                raise
-            _apply_one(cal, src, root)
-
-
-def _apply_one(cal: Calibration, src: RecordingSource, root: h5py.Group) -> None:
-    """One recording's ``accel`` (and copies of time, temperature, pose, reference)."""
-    hdr, n = src.header, src.header.n_samples
-    g = root.create_group(hdr.name)
-    g.attrs["sensor_id"] = hdr.sensor_id
-    g.attrs["sample_rate_hz"] = hdr.sample_rate_hz
-    g.attrs["units"] = cal.units_out
-    g.attrs["sensor_type"] = cal.sensor_type
-    if cal.sensor_type == "accelerometer":
-        g.attrs["g_local"] = hdr.g_local
-    elif cal.sensor_type == "magnetometer":
-        g.attrs["field_ut"] = hdr.g_local
-    kw: dict[str, Any] = {"compression": "gzip"} if n > 1000 else {}
-    # contract section 5: accel in m/s², gyro in rad/s, mag in µT (one coefficient file each)
-    d_acc = g.create_dataset(hdr.kind.output, (n, 3), np.float64, **kw)
-    d_time = g.create_dataset("time", (n,), np.float64, **kw)
-    d_temp = g.create_dataset("temperature", (n,), np.float64, **kw) if hdr.has_temperature \
-        else None
-    d_pose = g.create_dataset("pose", (n,), np.int32, **kw) if hdr.has_pose else None
-    if hdr.reference is not None:
-        g.create_dataset("rate_reference" if hdr.sensor == "gyroscope" else "reference",
-                         data=hdr.reference)
-    t_lo, t_hi = np.inf, -np.inf
-    for c in with_progress(src.chunks(), src, "applying", True):
-        check_signals()  # a Ctrl-C noted while libhdf5 wrote the last chunk ends the command here
-        d_acc[c.start:c.stop] = model.forward(c.raw, cal.terms, c.temperature, cal.b_d)
-        d_time[c.start:c.stop] = c.time
-        if d_temp is not None and c.temperature is not None:
-            d_temp[c.start:c.stop] = c.temperature
-            t_lo, t_hi = min(t_lo, float(c.temperature.min())), max(t_hi,
-                                                                    float(c.temperature.max()))
-        if d_pose is not None and c.pose is not None:
-            d_pose[c.start:c.stop] = c.pose.astype(np.int32)
-    if hdr.has_temperature and cal.extrapolated(np.array([t_lo, t_hi])):
-        warnings.warn(cal.extrapolation_message(t_lo, t_hi, hdr.label), ExtrapolationWarning,
-                      stacklevel=3)
