@@ -256,7 +256,8 @@ def aligned_if_asked(cal: Calibration, inputs: Sequence[str | os.PathLike[str]],
     Returns
     -------
     Calibration
-        ``cal`` itself unless it is a magnetometer and ``opts.accel`` is set.
+        ``cal`` itself unless it is a magnetometer and ``opts.accel`` is set
+        (or ``cal`` is already in frame ``accelerometer``).
 
     Raises
     ------
@@ -264,7 +265,7 @@ def aligned_if_asked(cal: Calibration, inputs: Sequence[str | os.PathLike[str]],
         ``--accel`` given for a gyroscope on a rate table or an accelerometer
         (nothing to align: the rate table fixes the gyroscope's frame).
     """
-    if opts.accel is None:
+    if opts.accel is None or cal.frame == "accelerometer":  # none asked, or already referred
         return cal
     if cal.sensor_type != "magnetometer":
         raise CalibfitError(f"is for referring a magnetometer to an accelerometer; a "
