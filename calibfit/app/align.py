@@ -31,6 +31,7 @@ from calibfit.core.errors import CalibfitError, IdentifiabilityError
 from calibfit.core.options import FitOptions
 from calibfit.core.recording import Recording
 from calibfit.fit.align import (
+    Alignment,
     JointData,
     JointFit,
     aligned_terms,
@@ -115,8 +116,9 @@ def _term_cov(cal: Calibration) -> NDArray[np.float64]:
     return np.diag(cal.std.ravel() ** 2)
 
 
-def _aligned(mag: Calibration, accel: Calibration, data: tuple[dict, dict, list]
-             ) -> tuple[JointFit, NDArray[np.float64], Any]:
+def _aligned(mag: Calibration, accel: Calibration,
+             data: tuple[dict[str, Recording], dict[str, Recording], list[dict[str, Any]]]
+             ) -> tuple[JointFit, NDArray[np.float64], Alignment]:
     """The joint fit, the covariance of its free terms with the accelerometer's carried in,
     and the first rotation."""
     mags, accels, rows = data

@@ -12,18 +12,17 @@ constant ``c = cos(angle)`` satisfy
 
     â_iᵀ · R · m̂_i = c        for every window i.
 
-:func:`fit_alignment` solves these jointly for ``R`` (three angles) and ``c``
-by weighted Gauss–Newton, each residual weighted by its variance from the two
-windows' noise. The aligned calibration is ``K' = R·K`` with the same ``B``;
-``M'`` and ``S'`` follow by the exact conversion (frame ``accelerometer``,
-all six misalignments free).
-
-Uncertainty (:func:`aligned_covariance`): the rotation's own covariance from
-the window noise, plus the magnetometer fit's and the accelerometer
-calibration's covariances carried through the whole step (``R`` refitted
-for each perturbed coefficient: a numerical Jacobian). The magnetometer's
-window noise enters both its fit and the rotation; treating those as
-independent overstates the variance slightly.
+:func:`fit_alignment` solves these for ``R`` (three angles) and ``c`` by
+weighted Gauss–Newton, each residual weighted by its variance from the two
+windows' noise; ``K' = R·K`` with the same ``B`` (:func:`aligned_values`,
+:func:`aligned_terms` for thermal terms) is then the starting point of
+:func:`refine_joint`, the maximum-likelihood fit of the magnetometer's terms
+in the accelerometer's frame and the dip together, from two residuals per
+window (the field's magnitude and the dip), whitened by their joint
+covariance. Its uncertainty is the curvature of that fit (the accelerometer
+directions held fixed); :mod:`calibfit.app.align` adds the accelerometer
+calibration's own covariance through the solution's sensitivity to it. The
+result is in frame ``accelerometer``, all six misalignments free.
 """
 
 from __future__ import annotations
