@@ -353,3 +353,17 @@ def test_apply_writes_every_sensor_beside_the_first(unit: dict[str, Path], tmp_p
     assert main(["apply", str(m), str(unit["tb2"]), "-o", str(tmp_path / "x.h5"), "--also",
                  str(m)]) == 2
     assert "one coefficient file per sensor" in capsys.readouterr().err
+
+
+def test_exports_that_carry_one_sensor_refuse_another(unit: dict[str, Path], tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    """A gyroscope's file is not written as an autopilot's accelerometer parameters."""
+    g = tmp_path / "g.json"
+    write_coefficients(fit_files([unit["rt"]], FitOptions(sensor="gyroscope", mcmc=False)), g)
+    for fmt in ("px4", "ardupilot", "vectornav"):
+        assert main(["export", str(g), "--format", fmt, "-o", str(tmp_path / fmt)]) == 2
+        assert "is a gyroscope's" in capsys.readouterr().err
+        assert not (tmp_path / fmt).exists()
+    assert main(["export", str(g), "--format", "csv", "-o", str(tmp_path / "g.csv")]) == 0
+    assert "counts/(rad/s)" in (tmp_path / "g.csv").read_text()

@@ -155,6 +155,23 @@ def export_reads(
     return () if src is None else (("the samples file COEFFS.json names", src),)
 
 
+#: Formats that carry any sensor's calibration as it is (contract section 5). Another
+#: format module declares the sensors it writes in ``SENSORS`` (default: the
+#: accelerometer only), so a gyroscope's file never becomes accelerometer parameters.
+_ANY_SENSOR = frozenset({"json", "hdf5", "csv", "c-header"})
+
+
+def _check_sensor(mod: object, fmt: str, cal: object) -> None:
+    """Refuse a calibration of a sensor the format does not write."""
+    kind = getattr(cal, "sensor_type", "accelerometer")
+    sensors = ("accelerometer", "gyroscope", "magnetometer") if fmt in _ANY_SENSOR else \
+        tuple(getattr(mod, "SENSORS", ("accelerometer",)))
+    if kind not in sensors:
+        raise CalibfitError(f"format {fmt} writes {', '.join(sensors)} calibrations, and this "
+                            f"file is a {kind}'s (its parameters would be read as another "
+                            "sensor's)", field="--format")
+
+
 def export_calibration(
     cal,
     fmt: str,
@@ -197,6 +214,7 @@ def export_calibration(
     mod = format_module(fmt)
     opts = opts or ExportOptions()
     _check_options(mod, opts)
+    _check_sensor(mod, fmt, cal)
     dest = Path(path)
     if dest.exists() and not dest.is_file():
         # an atomic rename would replace a device or fifo with a regular file

@@ -39,9 +39,9 @@ COLUMNS = ("name", "term", "value", "std", "lower_95", "upper_95", "interval", "
 Z95 = 1.959963984540054
 
 
-def units(name: str, k: int, raw_units: str) -> str:
-    """Units of term ``k`` of coefficient ``name``."""
-    base = {"M": "1", "S": f"{raw_units}/(m/s^2)", "B": raw_units}[name[0]]
+def units(name: str, k: int, raw_units: str, units_out: str = "m/s^2") -> str:
+    """Units of term ``k`` of coefficient ``name`` (``S`` per output unit: m/s², rad/s, uT)."""
+    base = {"M": "1", "S": f"{raw_units}/({units_out})", "B": raw_units}[name[0]]
     if k == 0:
         return base
     return f"{base}/degC" if k == 1 else f"{base}/degC^{k}"
@@ -94,7 +94,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
             v, s = float(cal.terms[i, k]), float(cal.std[i, k])
             lo, hi = (v - Z95 * s, v + Z95 * s) if q is None else (q[i, k, 0], q[i, k, 1])
             w.writerow(csv_row([name, k, v, s, float(lo), float(hi), method,
-                                units(name, k, cal.raw_units)]))
+                                units(name, k, cal.raw_units, cal.units_out)]))
     return buf.getvalue(), [], ()
 
 
