@@ -51,6 +51,7 @@ from calibfit.checks.results import (
     WindowResidual,
     rms,
 )
+from calibfit.checks.sensors import for_sensor
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, CalibfitWarning, ExtrapolationWarning
 from calibfit.core.options import AcceptanceLimits
@@ -121,6 +122,8 @@ def validate_windows(
         data too noisy to test the absolute limit.
     """
     limits = limits or AcceptanceLimits()
+    if cal.sensor_type != "accelerometer":  # the absolute limits are in mg: noise-based only
+        limits = replace(limits, max_norm_mg=0.0, max_reference_mg=0.0)
     if not windows:
         raise CalibfitError("no static windows to validate")
     sources = [MemorySource(r) if isinstance(r, Recording) else r for r in recordings]
@@ -159,8 +162,8 @@ def validate_windows(
         if r.temperature_c is None and cal.is_thermal:
             warn(f"{label}: no temperature; the thermal coefficients are evaluated at 25 °C",
                  CalibfitWarning)
-        if limits.noise_factor > 0 and r.expected_norm_rms_mg * limits.noise_factor \
-                > limits.max_norm_mg:
+        if cal.sensor_type == "accelerometer" and limits.noise_factor > 0 \
+                and r.expected_norm_rms_mg * limits.noise_factor > limits.max_norm_mg:
             warn(f"{label}: the expected residual from noise and calibration uncertainty "
                  f"({r.expected_norm_rms_mg:.3g} mg RMS) is too large to test the "
                  f"{limits.max_norm_mg:g} mg limit; using {r.norm_limit_mg:.3g} mg",
@@ -173,13 +176,13 @@ def validate_windows(
     lim_r = limits.reference_limit(e_ref) if math.isfinite(e_ref) else float("nan")
     passed = all(r.passed for r in rec_rows) and norm <= lim_n and (
         math.isnan(ref) or ref <= lim_r)
-    return ValidationResult(
+    return for_sensor(cal, ValidationResult(
         windows=tuple(rows), recordings=rec_rows, temperatures=temp_rows, norm_rms_mg=norm,
         reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
         norm_limit_mg=lim_n, reference_limit_mg=lim_r, limits=limits, passed=bool(passed),
         warnings=tuple(notes), reference_alignment=alignment,
         poses=distinct_poses(rows, [w.reference for w in windows]),
-    )
+    ), windows)
 
 
 def check_units(cal: Calibration, rec: RecordingHeader | Recording,
@@ -350,7 +353,7 @@ def validate_files(
     ValidationResult
     """
     sources = open_sources(inputs, streaming=should_stream(inputs, streaming),
-                           chunk_samples=chunk_samples, log=log)
+                           chunk_samples=chunk_samples, log=log, sensor=cal.sensor_type)
     return validate_sources(cal, sources, window_options=window_options, limits=limits,
                             coeffs_file=coeffs_file,
                             temperature_tolerance_c=temperature_tolerance_c,

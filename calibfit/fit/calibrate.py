@@ -20,6 +20,7 @@ from calibfit.core.calibration import Calibration
 from calibfit.core.errors import IdentifiabilityError, recorded_warnings
 from calibfit.core.options import FitOptions
 from calibfit.core.rules import RecordingHeader
+from calibfit.core.sensor import residual_aliases
 from calibfit.fit import soak, thermal
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.io.coefficients import read_coefficients
@@ -74,6 +75,7 @@ def calibration_from_tumble(
         valid_temperature_c=_temperature_range(fit.windows),
         fit=fit_info,
         provenance=provenance,
+        sensor_type=sensor.sensor,
     )
 
 
@@ -116,7 +118,7 @@ def fit_windows(
         return _scale_determined(thermal.calibration_from_windows(
             windows, sensor, options, provenance=prov), windows)  # type: ignore[arg-type]
     with recorded_warnings() as caught:
-        fit = fit_tumble(windows, options.tumble)
+        fit = fit_tumble(windows, options.tumble, sensor=sensor.kind)
     info = {
         "estimate": "tumble",
         "n_recordings": n_recordings,
@@ -125,6 +127,7 @@ def fit_windows(
         "windows": [_window_row(i, w, fit) for i, w in enumerate(fit.windows)],
         "warnings": [str(w.message) for w in caught],
     }
+    info = residual_aliases(info, sensor.sensor)
     return _scale_determined(calibration_from_tumble(fit, sensor, fit_info=info,
                                                      provenance=prov), windows)
 

@@ -47,7 +47,7 @@ from calibfit.core.errors import (
 )
 from calibfit.core.options import FitOptions, ThermalOptions, TumbleOptions
 from calibfit.core.recording import Recording
-from calibfit.core.sensor import ACCELEROMETER, Sensor
+from calibfit.core.sensor import ACCELEROMETER, Sensor, residual_aliases
 from calibfit.fit.bias_only import fit_biases
 from calibfit.fit.grouping import (
     TemperatureGroup,
@@ -297,7 +297,7 @@ def calibration_from_windows(
     mode = mode or ("bias-only" if topts.bias_only else "full")
     with recorded_warnings() as caught:
         fit = fit_of(windows, topts, tumble=opts.tumble, mcmc=opts.mcmc, rng=rng,
-                     progress=opts.progress)
+                     progress=opts.progress, sensor=rec0.kind)
         if mode != "full":  # the soak windows have no tumble fit to check them: check here
             soak = fit.windows_used[sum(len(f.windows) for f in fit.stage1):]
             n_terms = max(fit.orders[9:12]) + 1
@@ -312,6 +312,11 @@ def calibration_from_windows(
                     "burn_in": "2·max τ", "thin": "max(1, min τ / 2)",
                     "extra_scatter": topts.extra_scatter},
     )
+    if rec0.sensor != "accelerometer":  # the windows used, for the magnetometer's alignment
+        info["windows"] = [{"recording": w.recording, "start": w.start, "stop": w.stop,
+                            "label": w.label, "n": w.n,
+                            "temperature_c": None if np.isnan(w.temperature_c)
+                            else w.temperature_c} for w in fit.windows_used]
     if fit.posteriors and topts.samples:
         write_samples(topts.samples, fit.posterior(rec0.sensor_id))
         info["samples_file"] = Path(topts.samples).name
@@ -325,8 +330,9 @@ def calibration_from_windows(
         uncertainty_method=fit.uncertainty_method,
         covariance=fit.covariance,
         valid_temperature_c=fit.temperature_range(),
-        fit=info,
+        fit=residual_aliases(info, rec0.sensor),
         provenance=provenance,
+        sensor_type=rec0.sensor,
     )
 
 

@@ -171,6 +171,8 @@ class _Datasets:
     def __init__(self, meta: GroupMeta) -> None:
         self.path, self.name = meta.path, meta.name
         self.keys = tuple(meta.datasets)
+        # the stored name of each ('raw' is 'gyro' or 'mag' in a gyroscope's or magnetometer's view)
+        self.stored = {k: d.name.rsplit("/", 1)[-1] for k, d in meta.datasets.items()}
         self.temperature_c = meta.temperature_c
         lengths = [int(d.chunks[0]) for d in meta.datasets.values() if d.chunks]
         lcm = 1 if not lengths else math.lcm(*lengths)
@@ -183,7 +185,8 @@ class _Datasets:
     def arrays(self, fh: h5py.File, a: int, b: int) -> dict[str, NDArray[Any]]:
         """Every sample dataset's samples ``a … b − 1``, as stored."""
         g = fh["recordings"][self.name]
-        out = {k: read_dataset(g[k], self.fail, k, a, b) for k in self.keys}
+        out = {k: read_dataset(g[self.stored[k]], self.fail, self.stored[k], a, b)
+               for k in self.keys}
         if "temperature" not in out and self.temperature_c is not None:
             out["temperature"] = np.asarray(self.temperature_c)
         return out
@@ -217,7 +220,8 @@ class Hdf5Source:
         self.file_chunk, self.default_chunk = datasets.file_chunk, default_chunk
 
     @classmethod
-    def open(cls, path: Path, name: str, *, default_chunk: int | None = None) -> Hdf5Source:
+    def open(cls, path: Path, name: str, *, default_chunk: int | None = None,
+             sensor: str = "accelerometer") -> Hdf5Source:
         """Check a recording's metadata (reading its samples only to report a problem).
 
         Parameters
@@ -226,6 +230,8 @@ class Hdf5Source:
         name : str
         default_chunk : int, optional
             Samples per chunk (default :data:`DEFAULT_CHUNK_SAMPLES`).
+        sensor : str
+            Which triad to read as ``raw`` (:func:`calibfit.io.hdf5.read_group_meta`).
 
         Returns
         -------
@@ -237,7 +243,7 @@ class Hdf5Source:
             The group breaks a rule: the first in the rules' order, as a whole read reports.
         """
         with open_file(path, **_CACHE) as fh:
-            meta = read_group_meta(path, name, group_of(fh, path, name))
+            meta = read_group_meta(path, name, group_of(fh, path, name), sensor)
             spec = meta.spec()
             data = _Datasets(meta)
             header, error, samples_first = check_metadata(spec)

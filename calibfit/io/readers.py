@@ -160,21 +160,22 @@ def _fail_of(path: Path) -> Callable[[str, str], RecordingError]:
     return fail
 
 
-def _hdf5_sources(path: Path, streaming: bool, chunk_samples: int | None
-                  ) -> Iterator[RecordingSource]:
+def _hdf5_sources(path: Path, streaming: bool, chunk_samples: int | None,
+                  sensor: str = "accelerometer") -> Iterator[RecordingSource]:
     if not streaming:
-        for rec in iter_hdf5(path):
+        for rec in iter_hdf5(path, sensor):
             yield MemorySource(rec)
         return
     with open_file(path) as fh:
         names = recording_names(fh, path)
     for name in names:
-        yield Hdf5Source.open(path, name, default_chunk=chunk_samples)
+        yield Hdf5Source.open(path, name, default_chunk=chunk_samples, sensor=sensor)
 
 
 def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], *,
                  streaming: bool = False, chunk_samples: int | None = None,
-                 log: LogOptions | None = None) -> Iterator[RecordingSource]:
+                 log: LogOptions | None = None,
+                 sensor: str = "accelerometer") -> Iterator[RecordingSource]:
     """The recordings of one or more files, one at a time, in order.
 
     Parameters
@@ -189,6 +190,10 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
     log : LogOptions, optional
         How flight logs (:func:`is_flight_log`) are read: one recording each,
         the accelerometer stream chosen (:func:`calibfit.io.flightlog.log_recording`).
+    sensor : str
+        Which triad each recording's ``raw`` holds (contract section 5):
+        ``'accelerometer'`` (``raw``), ``'gyroscope'`` (``gyro``) or
+        ``'magnetometer'`` (``mag``). CSV files carry the accelerometer only.
 
     Yields
     ------
@@ -210,11 +215,18 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
         path = Path(p)
         check_input_file(path)
         if _is_csv(path):
+            if sensor != "accelerometer":
+                raise RecordingError(f"is CSV, which carries an accelerometer only: a {sensor} "
+                                     "recording must be HDF5 (contract section 5)", file=path)
             sources: Iterable[RecordingSource] = [MemorySource(r) for r in read_csv(path)]
         elif is_flight_log(path):
+            if sensor != "accelerometer":
+                raise RecordingError(f"is a flight log, whose accelerometer stream only is read "
+                                     f"so far: a {sensor} recording must be HDF5 (see "
+                                     "docs/flight-logs.md)", file=path)
             sources = [MemorySource(log_recording(read_flight_log(path), log))]
         else:
-            sources = _hdf5_sources(path, streaming, chunk_samples)
+            sources = _hdf5_sources(path, streaming, chunk_samples, sensor)
         names = []
         for src in sources:
             names.append((src.header.sensor_id, src.header.name))
@@ -228,7 +240,8 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
 
 
 def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], *,
-                    log: LogOptions | None = None) -> tuple[Recording, ...]:
+                    log: LogOptions | None = None,
+                    sensor: str = "accelerometer") -> tuple[Recording, ...]:
     """Read all recordings of one or more files (HDF5, CSV or flight logs).
 
     Parameters
@@ -241,6 +254,8 @@ def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[s
         recording of its chosen accelerometer stream, and anything else as HDF5.
     log : LogOptions, optional
         How flight logs are read.
+    sensor : str
+        Which triad to read as ``raw`` (:func:`open_sources`).
 
     Returns
     -------
@@ -253,5 +268,5 @@ def read_recordings(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[s
         A file is unreadable or breaks the contract; two recordings of
         different files share a name and a sensor (ambiguous).
     """
-    return tuple(s.recording for s in open_sources(paths, log=log)
+    return tuple(s.recording for s in open_sources(paths, log=log, sensor=sensor)
                  if isinstance(s, MemorySource))
