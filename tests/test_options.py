@@ -69,7 +69,7 @@ VERB_OWN = {
                  "--nominal", "--as-logged", "--params"},
     "export": {"-h", "-o", "--format"},
     "inspect": {"-h", "--json", "--params", "--strict"},
-    "apply": {"-h", "-o"},
+    "apply": {"-h", "-o", "--also"},
     "noise": {"-h", "-o", "--json", "--plot"},
     "batch": {"-h", "-o", "--quiet", "--scheduler", "--workers", "--force", "--no-report",
               "--outlier-z"},
