@@ -355,15 +355,23 @@ def test_apply_writes_every_sensor_beside_the_first(unit: dict[str, Path], tmp_p
     assert "one coefficient file per sensor" in capsys.readouterr().err
 
 
-def test_exports_that_carry_one_sensor_refuse_another(unit: dict[str, Path], tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]
-                                                      ) -> None:
-    """A gyroscope's file is not written as an autopilot's accelerometer parameters."""
+def test_autopilot_exports_write_a_gyroscope_as_gyroscope_parameters(
+        unit: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A gyroscope's file becomes the firmware's gyro parameters, never its accelerometer's."""
     g = tmp_path / "g.json"
     write_coefficients(fit_files([unit["rt"]], FitOptions(sensor="gyroscope", mcmc=False)), g)
-    for fmt in ("px4", "ardupilot", "vectornav"):
-        assert main(["export", str(g), "--format", fmt, "-o", str(tmp_path / fmt)]) == 2
-        assert "is a gyroscope's" in capsys.readouterr().err
-        assert not (tmp_path / fmt).exists()
+    coeffs = json.loads(g.read_text())["coefficients"]
+    k = float(np.mean([abs(coeffs[f"S_{a}"][0]) for a in "XYZ"]))  # counts per rad/s
+    expected = {"px4": ("CAL_GYRO0_XOFF", "CAL_ACC"), "ardupilot": ("INS_GYROFFS_X", "INS_ACC"),
+                "vectornav": ("$VNWRG,84,", "$VNWRG,25,")}
+    for fmt, (gyro_name, accel_name) in expected.items():
+        out = tmp_path / fmt
+        args = ["export", str(g), "--format", fmt, "-o", str(out)]
+        extra = (["--device-id", "1246474"] if fmt == "px4" else []) + ["--nominal-scale", repr(k)]
+        assert main(args + extra) == 0, \
+            capsys.readouterr().err
+        text = out.read_text()
+        assert gyro_name in text and accel_name not in text
+    capsys.readouterr()
     assert main(["export", str(g), "--format", "csv", "-o", str(tmp_path / "g.csv")]) == 0
     assert "counts/(rad/s)" in (tmp_path / "g.csv").read_text()

@@ -31,6 +31,8 @@ __all__ = ["SCALE_FACTOR", "TEMP_REFERENCE", "loss", "parse", "render", "shifted
 
 NAME = "ardupilot"
 SUFFIX = ".parm"
+#: The sensors this format writes parameters for (contract section 5).
+SENSORS = ("accelerometer", "gyroscope", "magnetometer")
 SUMMARY = ("ArduPilot .parm: INS_ACC*/INS_TCALn_ACC*, INS_GYR*/INS_TCALn_GYR* or COMPASS_* "
            "(by sensor_type)")
 OPTIONS = frozenset({"nominal_scale", "temperature_c", "temperature_range_c", "instance"})

@@ -36,6 +36,8 @@ from calibfit.outputs.export._px4_common import INT32, UNKNOWN_DEVICE
 
 NAME = "px4"
 SUFFIX = ".params"
+#: The sensors this format writes parameters for (contract section 5).
+SENSORS = ("accelerometer", "gyroscope", "magnetometer")
 SUMMARY = ("PX4 QGroundControl .params: CAL_ACCn/TC_An, CAL_GYROn/TC_Gn or CAL_MAGn "
            "(by sensor_type)")
 OPTIONS = frozenset(

@@ -41,6 +41,8 @@ from calibfit.outputs.export._loss import Loss, compute_loss, nonzero_terms
 
 NAME = "vectornav"
 SUFFIX = ".txt"
+#: The sensors this format writes parameters for (contract section 5).
+SENSORS = ("accelerometer", "gyroscope", "magnetometer")
 SUMMARY = ("VectorNav $VNWRG,25/84/23 command (accelerometer/gyro/magnetometer compensation "
            "C·(x − B)), no thermal terms")
 OPTIONS = frozenset({"nominal_scale", "temperature_c", "frame_rotation"})
