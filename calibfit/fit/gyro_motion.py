@@ -1,0 +1,458 @@
+"""Gyroscope from a hand tumble: the method of Tedaldi et al. (ICRA 2014), done as maximum likelihood.
+
+Given the static windows the accelerometer found and gravity's direction in
+each (:mod:`calibfit.fit.gravity_directions`), the gyroscope's ``M``, ``S`` and
+``B`` (frame ``accelerometer``) are the values for which
+
+- the corrected rate is the Earth's rate (or zero) in every static window, and
+- the corrected rate, integrated over each motion on SO(3) with the sample
+  times of ``time`` (:mod:`calibfit.fit.so3`), carries gravity's direction of
+  one window onto the next,
+
+weighted by the full covariance of those residuals (:mod:`calibfit.fit.gyro_model`).
+Steps: start values (bias from the static means, one scale by a grid over the
+motions' angles, the signs of ``S`` tried), damped Gauss–Newton with exact
+Jacobians, covariance from the curvature ``(JᵀΣ⁻¹J)⁻¹`` (widened by χ²/dof
+when the χ² test fails), and outlier motions (a bump, a slipped hold) found by
+their leverage-corrected χ²(2) and dropped one at a time with a warning.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg, optimize, stats
+
+from calibfit.core.errors import FitQualityWarning, IdentifiabilityError
+from calibfit.fit import gyro_model as gm
+from calibfit.fit.gravity_directions import GravityDirections
+from calibfit.fit.gyro_earth import EARTH_RATE, earth_in_windows
+
+__all__ = ["GyroFitOptions", "GyroMotionFit", "build_problem", "crlb", "fit_gyro_motion"]
+
+
+@dataclass(frozen=True)
+class GyroFitOptions:
+    """Options of the hand-tumble gyroscope fit.
+
+    Attributes
+    ----------
+    drop_outliers : bool
+        Drop outlier motions (leverage-corrected χ²(2) p-value below
+        ``outlier_alpha / M``, only while the global χ² test fails).
+    outlier_alpha : float
+    max_outlier_fraction : float
+        At most this fraction of the motions is dropped.
+    chi2_p_warn : float
+        Warn (and widen the covariance by χ²/dof) when the χ² test's p-value is below this.
+    min_motions : int
+        Fewer usable motions than this is refused.
+    """
+
+    drop_outliers: bool = True
+    outlier_alpha: float = 0.01
+    max_outlier_fraction: float = 0.25
+    chi2_p_warn: float = 1e-3
+    min_motions: int = 6
+
+
+@dataclass(frozen=True)
+class GyroMotionFit:
+    """Result of a hand-tumble gyroscope fit.
+
+    Attributes
+    ----------
+    values : ndarray, shape (12,)
+        ``M`` (6), ``S`` (raw units per rad/s), ``B`` (raw units).
+    covariance : ndarray, shape (12, 12)
+    p : ndarray, shape (12,)
+        ``(K, c)`` at the solution.
+    used, dropped : tuple of int
+        Motion indices.
+    motion_residual_deg : ndarray, shape (M,)
+        Angle between ``Rᵀu_i`` and ``u_j`` of every motion (dropped ones too).
+    motion_duration_s, motion_peak_dps : ndarray, shape (M,)
+    chi2, dof : float, int
+    covariance_scale : float
+    converged : bool
+    earth_rate : str
+        ``'none'``, or how the Earth's rate was removed.
+    heading_deg : float or None
+        Fitted heading of the first window (with the site).
+    bias_std_deg_h : ndarray, shape (3,)
+        The bias's standard deviation in °/h (what decides whether the Earth's rate is seen).
+    warnings : tuple of str
+    """
+
+    values: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+    p: NDArray[np.float64]
+    used: tuple[int, ...]
+    dropped: tuple[int, ...]
+    motion_residual_deg: NDArray[np.float64]
+    motion_duration_s: NDArray[np.float64]
+    motion_peak_dps: NDArray[np.float64]
+    chi2: float
+    dof: int
+    covariance_scale: float
+    converged: bool
+    earth_rate: str = "none"
+    heading_deg: float | None = None
+    bias_std_deg_h: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def std(self) -> NDArray[np.float64]:
+        """Standard deviation of each value."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+
+def build_problem(time: NDArray[np.float64], gyro: NDArray[np.float64],
+                  windows: Sequence[tuple[int, int]], dirs: GravityDirections, *,
+                  full_scale: float | None = None, b_d: NDArray[np.float64] | None = None,
+                  max_gap_s: float | None = None) -> tuple[gm.GyroProblem, list[str]]:
+    """Reduce a recording to static gyroscope means and the motions between windows.
+
+    Parameters
+    ----------
+    time : ndarray, shape (N,)
+    gyro : ndarray, shape (N, 3)
+        Raw gyroscope output.
+    windows : sequence of (int, int)
+        Static sample ranges (half-open), in time order, one per row of ``dirs.u``.
+    dirs : GravityDirections
+    full_scale : float, optional
+        Gyroscope saturation limit, raw units about ``b_d``: a motion that
+        reaches it cannot be integrated and is left out.
+    b_d : ndarray, shape (3,), optional
+    max_gap_s : float, optional
+        A motion with a time gap longer than this is left out (default: 5
+        median sample intervals).
+
+    Returns
+    -------
+    GyroProblem
+    list of str
+        Notes on motions left out.
+    """
+    t = np.asarray(time, dtype=float)
+    g = np.asarray(gyro, dtype=float)
+    bd = np.zeros(3) if b_d is None else np.broadcast_to(np.asarray(b_d, dtype=float), 3)
+    gap = max_gap_s if max_gap_s is not None else 5.0 * float(np.median(np.diff(t)))
+    means, covs, pooled, npool = [], [], np.zeros((3, 3)), 0
+    for a, b in windows:
+        seg = g[a:b]
+        means.append(seg.mean(axis=0))
+        c = np.cov(seg, rowvar=False)
+        covs.append(c / len(seg))
+        pooled += c * (len(seg) - 1)
+        npool += len(seg) - 1
+    means_a = np.array(means)
+    covs_a = np.array(covs)
+    motions, notes = [], []
+    for w in range(len(windows) - 1):
+        s, e = windows[w][1] - 1, windows[w + 1][0] + 1
+        tt, vv = t[s:e], g[s:e]
+        where = f"motion {w} (t = {t[s]:.2f}–{t[e - 1]:.2f} s)"
+        if full_scale is not None and np.any(np.abs(vv - bd) >= full_scale):
+            notes.append(f"{where}: the gyroscope saturates; left out")
+            continue
+        if len(tt) > 1 and np.max(np.diff(tt)) > gap:
+            notes.append(f"{where}: a time gap of {np.max(np.diff(tt)):.3f} s; left out")
+            continue
+        motions.append(gm.Motion(i=w, j=w + 1, time=tt, raw=vv))
+    prob = gm.GyroProblem(motions=tuple(motions), static_mean=means_a, static_cov=covs_a,
+                          sample_cov=pooled / max(npool, 1), tau2=np.zeros(3), dirs=dirs,
+                          earth=np.zeros((len(windows), 3)))
+    return prob, notes
+
+
+def _tau2(prob: gm.GyroProblem, p: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Bias wander between windows beyond white noise (method of moments), raw units²."""
+    K, _ = gm.split(p)
+    x = prob.static_mean + np.linalg.solve(K, prob.earth.T).T  # each an estimate of c
+    within = np.mean(np.diagonal(prob.static_cov, axis1=1, axis2=2), axis=0)
+    return np.clip(np.var(x, axis=0, ddof=1) - within, 0.0, None)
+
+
+def _motion_cost(p: NDArray[np.float64], prob: gm.GyroProblem) -> float:
+    u = prob.dirs.u
+    return float(sum(np.sum((u[m.j] - gm.motion_rotation(p, m).T @ u[m.i]) ** 2)
+                     for m in prob.motions))
+
+
+def _start(prob: gm.GyroProblem, scale_sign: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Start values: bias from the static means; one scale by a grid; signs of S tried."""
+    c0 = prob.static_mean.mean(axis=0)
+    u = prob.dirs.u
+    ratio = []
+    for m in prob.motions:
+        ang = np.arccos(np.clip(u[m.i] @ u[m.j], -1, 1))
+        path = np.sum(np.linalg.norm(c0 - m.raw, axis=1)[:-1] * np.diff(m.time))
+        if path > 0 and ang > np.radians(10):
+            ratio.append(ang / path)
+    k_low = float(np.median(ratio)) if ratio else 1.0
+
+    def p_of(k: float, sign: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.concatenate([(np.diag(sign) * k).ravel(), c0])
+
+    sign = np.asarray(scale_sign, dtype=float)
+    ks = k_low * np.geomspace(0.5, 4.0, 40)
+    costs = [_motion_cost(p_of(k, sign), prob) for k in ks]
+    k = float(ks[int(np.argmin(costs))])
+    signs = [np.array([sx, sy, sz], dtype=float) for sx in (1, -1) for sy in (1, -1)
+             for sz in (1, -1)]
+    sign = min(signs, key=lambda s: _motion_cost(p_of(k, s), prob))
+    res = optimize.minimize_scalar(lambda lk: _motion_cost(p_of(np.exp(lk), sign), prob),
+                                   bounds=(np.log(k) - 0.12, np.log(k) + 0.12), method="bounded")
+    return p_of(float(np.exp(res.x)), sign)
+
+
+def _whitened(p: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.bool_]
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                         NDArray[np.float64]]:
+    r, J, extra = gm.residuals(p, prob, active)
+    assert J is not None
+    L = linalg.cholesky(gm.residual_covariance(p, prob, active, extra), lower=True)
+    return r, J, L, linalg.solve_triangular(L, J, lower=True)
+
+
+def _solve(p0: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.bool_],
+           max_iter: int = 40) -> tuple[NDArray[np.float64], bool]:
+    """Damped Gauss–Newton (Levenberg–Marquardt), the covariance re-evaluated at each step."""
+    p, lam, converged = p0.copy(), 1e-3, False
+    for _ in range(max_iter):
+        r, J, L, Jw = _whitened(p, prob, active)
+        rw = linalg.solve_triangular(L, r, lower=True)
+        cost = rw @ rw
+        d = np.linalg.norm(Jw, axis=0)
+        d[d == 0] = 1.0
+        A = (Jw / d).T @ (Jw / d)
+        g = (Jw / d).T @ rw
+        while True:
+            step = -np.linalg.solve(A + lam * np.eye(12), g) / d
+            r_new, _, _ = gm.residuals(p + step, prob, active, jac=False)
+            rw_new = linalg.solve_triangular(L, r_new, lower=True)
+            if rw_new @ rw_new <= cost or lam > 1e8:
+                break
+            lam *= 10.0
+        if lam > 1e8:
+            break
+        p = p + step
+        lam = max(lam / 10.0, 1e-9)
+        if np.max(np.abs(step * d)) < 1e-8 or cost - rw_new @ rw_new < 1e-10 * (1 + cost):
+            converged = True
+            break
+    return p, converged
+
+
+def _angles(p: NDArray[np.float64], prob: gm.GyroProblem) -> NDArray[np.float64]:
+    u = prob.dirs.u
+    return np.array([np.degrees(np.arccos(np.clip((gm.motion_rotation(p, m).T @ u[m.i]) @ u[m.j],
+                                                  -1.0, 1.0))) for m in prob.motions])
+
+
+def _motion_pvalues(r: NDArray[np.float64], J: NDArray[np.float64], L: NDArray[np.float64],
+                    W: int) -> NDArray[np.float64]:
+    """Leverage-corrected χ²(2) p-value of each active motion's residual."""
+    S = L @ L.T
+    Jw = linalg.solve_triangular(L, J, lower=True)
+    cov_p = np.linalg.inv(Jw.T @ Jw)
+    V = S - J @ cov_p @ J.T
+    out = []
+    for k in range((len(r) - 3 * W) // 2):
+        s = slice(3 * W + 2 * k, 3 * W + 2 * k + 2)
+        out.append(stats.chi2.sf(float(r[s] @ np.linalg.solve(V[s, s], r[s])), 2))
+    return np.array(out)
+
+
+def crlb(p_true: NDArray[np.float64], prob: gm.GyroProblem, b_d: NDArray[np.float64]
+         ) -> NDArray[np.float64]:
+    """Cramér–Rao bound of ``(M, S, B)``: ``Jv·(JᵀΣ⁻¹J)⁻¹·Jvᵀ`` at ``p_true``, all motions.
+
+    Parameters
+    ----------
+    p_true : ndarray, shape (12,)
+    prob : GyroProblem
+    b_d : ndarray, shape (3,)
+
+    Returns
+    -------
+    ndarray, shape (12, 12)
+    """
+    active = np.ones(len(prob.motions), dtype=bool)
+    _, _, _, Jw = _whitened(p_true, prob, active)
+    Jv = gm.jacobian_values(p_true)
+    return Jv @ np.linalg.inv(Jw.T @ Jw) @ Jv.T
+
+
+def _check_identifiable(p: NDArray[np.float64], prob: gm.GyroProblem, where: str) -> None:
+    active = np.ones(len(prob.motions), dtype=bool)
+    _, _, _, Jw = _whitened(p, prob, active)
+    d = np.linalg.norm(Jw, axis=0)
+    ev, vec = np.linalg.eigh((Jw / d).T @ (Jw / d))
+    if ev[0] < 1e-10 * ev[-1]:
+        names = [f"K_{'XYZ'[i // 3]}{'XYZ'[i % 3]}" for i in range(9)] + ["B_X", "B_Y", "B_Z"]
+        weak = [names[i] for i in np.argsort(-np.abs(vec[:, 0]))[:3]]
+        raise IdentifiabilityError(
+            f"{where}: the motions do not determine {', '.join(weak)} (rotations about "
+            "too few axes; turn the board about all three axes between holds)")
+
+
+def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
+                    windows: Sequence[tuple[int, int]], dirs: GravityDirections, *,
+                    b_d: NDArray[np.float64] | None = None,
+                    scale_sign: NDArray[np.float64] | None = None,
+                    latitude_deg: float | None = None, full_scale: float | None = None,
+                    options: GyroFitOptions | None = None, where: str = "gyroscope"
+                    ) -> GyroMotionFit:
+    """Fit the gyroscope's M, S and B from the holds and motions of a hand tumble.
+
+    Parameters
+    ----------
+    time : ndarray, shape (N,)
+        Sample times, s (the integrator uses them, not the nominal rate).
+    gyro : ndarray, shape (N, 3)
+        Raw gyroscope output.
+    windows : sequence of (int, int)
+        The accelerometer's static windows, in time order.
+    dirs : GravityDirections
+        Gravity's direction in each window and the joint covariance.
+    b_d : ndarray, shape (3,), optional
+        The gyroscope's fixed offset.
+    scale_sign : ndarray, shape (3,), optional
+        Start signs of ``S`` (the motions determine them; default −1).
+    latitude_deg : float, optional
+        Site latitude: the Earth's rate is removed.
+    full_scale : float, optional
+        Saturation limit (raw units about ``b_d``).
+    options : GyroFitOptions, optional
+    where : str
+        Names the recording in messages.
+
+    Returns
+    -------
+    GyroMotionFit
+
+    Raises
+    ------
+    IdentifiabilityError
+        Too few usable motions, or motions about too few axes.
+    """
+    opts = options or GyroFitOptions()
+    bd = np.zeros(3) if b_d is None else np.broadcast_to(np.asarray(b_d, dtype=float), 3)
+    sign = -np.ones(3) if scale_sign is None else np.broadcast_to(np.asarray(scale_sign), 3)
+    prob, notes = build_problem(time, gyro, windows, dirs, full_scale=full_scale, b_d=bd)
+    if len(prob.motions) < opts.min_motions:
+        raise IdentifiabilityError(
+            f"{where}: {len(prob.motions)} usable motions between static windows; at least "
+            f"{opts.min_motions} are needed (12 coefficients, 2 equations per motion)")
+    lat = None if latitude_deg is None else np.radians(latitude_deg)
+    if lat is not None:
+        prob = _with_earth(prob, lat, None)
+    p = _start(prob, sign)
+    prob = _replace(prob, tau2=_tau2(prob, p))
+    _check_identifiable(p, prob, where)
+    active = np.ones(len(prob.motions), dtype=bool)
+    p, converged = _solve(p, prob, active)
+    heading = None
+    if lat is not None:
+        prob, heading = _with_earth(prob, lat, p), _heading(prob, lat, p)
+        prob = _with_earth(prob, lat, p, heading)
+    prob = _replace(prob, tau2=_tau2(prob, p))
+    p, converged = _solve(p, prob, active)
+    while opts.drop_outliers:
+        r, J, L, Jw = _whitened(p, prob, active)
+        rw = linalg.solve_triangular(L, r, lower=True)
+        dof = len(r) - 12
+        if stats.chi2.sf(rw @ rw, dof) >= opts.chi2_p_warn:
+            break
+        n_active = int(active.sum())
+        if (len(active) - n_active + 1 > opts.max_outlier_fraction * len(active)
+                or n_active - 1 < opts.min_motions):
+            break
+        pv = _motion_pvalues(r, J, L, prob.n_windows)
+        k = int(np.argmin(pv))
+        if pv[k] >= opts.outlier_alpha / n_active:
+            break
+        idx = np.flatnonzero(active)[k]
+        m = prob.motions[idx]
+        ang = _angles(p, prob)[idx]
+        notes.append(f"{where}: motion from window {m.i} to {m.j} (t = {m.time[0]:.2f} s) "
+                     f"dropped as an outlier: rotation residual {ang:.2f}° (p = {pv[k]:.1e}); "
+                     "a bump or a hold that slipped")
+        active[idx] = False
+        p, converged = _solve(p, prob, active)
+    return _result(p, prob, active, converged, notes, opts, bd, lat, heading, where)
+
+
+def _replace(prob: gm.GyroProblem, **kw: object) -> gm.GyroProblem:
+    return replace(prob, **kw)  # type: ignore[arg-type]
+
+
+def _with_earth(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64] | None,
+                heading: float | None = None) -> gm.GyroProblem:
+    chain = None if p is None else [gm.motion_rotation(p, m) for m in prob.motions]
+    pairs = None if p is None else [(m.i, m.j) for m in prob.motions]
+    return _replace(prob, earth=earth_in_windows(prob.dirs.u, lat, chain, pairs, heading))
+
+
+def _heading(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64]) -> float | None:
+    """Heading of window 0 that best explains the static means (grid over 360°)."""
+    K, _ = gm.split(p)
+    best, best_cost = None, np.inf
+    for psi in np.radians(np.arange(0.0, 360.0, 5.0)):
+        e = _with_earth(prob, lat, p, psi).earth
+        x = prob.static_mean + np.linalg.solve(K, e.T).T
+        cost = float(np.sum((x - x.mean(axis=0)) ** 2 / np.diagonal(prob.static_cov, axis1=1,
+                                                                     axis2=2)))
+        if cost < best_cost:
+            best, best_cost = float(psi), cost
+    return best
+
+
+def _result(p: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.bool_],
+            converged: bool, notes: list[str], opts: GyroFitOptions, bd: NDArray[np.float64],
+            lat: float | None, heading: float | None, where: str) -> GyroMotionFit:
+    r, J, L, Jw = _whitened(p, prob, active)
+    rw = linalg.solve_triangular(L, r, lower=True)
+    chi2, dof = float(rw @ rw), len(r) - 12
+    Jv = gm.jacobian_values(p)
+    cov = Jv @ np.linalg.inv(Jw.T @ Jw) @ Jv.T
+    scale = 1.0
+    msgs = list(notes)
+    if stats.chi2.sf(chi2, dof) < opts.chi2_p_warn:
+        scale = chi2 / dof
+        msgs.append(f"{where}: χ²/dof = {chi2 / dof:.2f} of the gyroscope fit is far above 1 "
+                    "(motions or holds the model does not explain); covariance widened by it")
+    cov = cov * scale
+    K, _ = gm.split(p)
+    bias_std = np.sqrt(np.diag(cov)[9:12]) * np.abs(np.diag(K)) * 180 / np.pi * 3600
+    earth_dh = EARTH_RATE * 180 / np.pi * 3600
+    if lat is None and np.min(bias_std) < earth_dh / 3:
+        msgs.append(f"{where}: the gyroscope's bias is determined to {np.min(bias_std):.1f} °/h, "
+                    f"finer than the Earth's rate ({earth_dh:.1f} °/h): give the site's "
+                    "latitude_deg so that it is removed")
+    if not converged:
+        msgs.append(f"{where}: the gyroscope fit did not converge")
+    for msg in msgs:
+        warnings.warn(msg, FitQualityWarning, stacklevel=3)
+    peak = np.array([np.degrees(np.max(np.linalg.norm((gm.split(p)[1] - m.raw) @ K.T, axis=1)))
+                     for m in prob.motions])
+    earth = "none" if lat is None else (
+        "vertical from gravity, horizontal with a fitted heading" if heading is not None
+        else "vertical from gravity")
+    return GyroMotionFit(
+        values=gm.values_from_p(p, bd), covariance=cov, p=p,
+        used=tuple(int(i) for i in np.flatnonzero(active)),
+        dropped=tuple(int(i) for i in np.flatnonzero(~active)),
+        motion_residual_deg=_angles(p, prob),
+        motion_duration_s=np.array([m.duration_s for m in prob.motions]),
+        motion_peak_dps=peak, chi2=chi2, dof=dof, covariance_scale=scale, converged=converged,
+        earth_rate=earth, heading_deg=None if heading is None else float(np.degrees(heading)),
+        bias_std_deg_h=bias_std, warnings=tuple(msgs))
+
