@@ -118,6 +118,8 @@ class HandTumble:
         True body-to-NED rotation.
     holds : ndarray, shape (H, 2)
         Sample ranges (half-open) of the holds.
+    rate_bias : ndarray, shape (N, 3)
+        The Gauss–Markov rate bias (bias instability) added to each sample, rad/s.
     """
 
     time: NDArray[np.float64]
@@ -127,6 +129,16 @@ class HandTumble:
     rate: NDArray[np.float64]
     attitude: NDArray[np.float64]
     holds: NDArray[np.int64]
+    rate_bias: NDArray[np.float64]
+
+    def bias_during(self, gyro_terms: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The gyroscope's bias ``B`` over this tumble: ``B − S·M⁻¹·mean(rate_bias)``, raw units.
+
+        The unit's own ``B`` is its long-run value; a tumble sees it offset by
+        the bias instability's state, which no fit of one tumble can separate.
+        """
+        M, S, B = model.unpack(gyro_terms[:, 0])
+        return B - S * np.linalg.solve(M, self.rate_bias.mean(axis=0))
 
 
 def hold_directions(n: int, rng: np.random.Generator) -> NDArray[np.float64]:
@@ -274,7 +286,8 @@ def hand_tumble(spec: MotionSpec, accel_terms: NDArray[np.float64], gyro_terms: 
     dt = 1.0 / spec.rate_hz
     arw = np.radians(spec.arw_deg_rt_h) / 60.0  # rad/√s
     rate_meas += rng.normal(0.0, arw * np.sqrt(spec.rate_hz), (n, 3))
-    rate_meas += _gauss_markov(n, dt, spec.bias_instability_deg_h * _DEG_H, spec.bias_tau_s, rng)
+    drift = _gauss_markov(n, dt, spec.bias_instability_deg_h * _DEG_H, spec.bias_tau_s, rng)
+    rate_meas += drift
     gyro = model.inverse(rate_meas, gyro_terms, None, gyro_b_d)
     a_sigma = spec.accel_noise_mg * 9.80665e-3 * np.sqrt(spec.rate_hz / 2.0)
     accel = model.inverse(f_body + rng.normal(0.0, a_sigma, (n, 3)), accel_terms, None, accel_b_d)
@@ -285,7 +298,7 @@ def hand_tumble(spec: MotionSpec, accel_terms: NDArray[np.float64], gyro_terms: 
     if spec.gyro_full_scale is not None:
         gyro = np.clip(gyro, gyro_b_d - spec.gyro_full_scale, gyro_b_d + spec.gyro_full_scale)
     return HandTumble(time=t, accel_raw=accel, gyro_raw=gyro, pose=pose, rate=rate,
-                      attitude=att, holds=np.array(ranges, dtype=np.int64))
+                      attitude=att, holds=np.array(ranges, dtype=np.int64), rate_bias=drift)
 
 
 def draw_gyro_terms(rng: np.random.Generator, *, lsb_per_dps: float = 16.4,

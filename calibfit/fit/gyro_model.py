@@ -12,6 +12,10 @@ residual, stacked static windows first:
   rad), ``R`` the product of exponentials of the corrected rate over the
   motion (:func:`calibfit.fit.so3.rate_sensitivity`), ``u`` the accelerometer's
   up directions, ``T`` an orthonormal basis of the plane normal to ``u_j``.
+  The gyroscope integrates the rotation against inertial space; the
+  accelerometer sees it against the Earth, which turned by ``e_i·Δt`` under
+  the motion: ``Rᵀ`` is applied to ``exp(Δt·e_i)·u_i`` (only the horizontal
+  part of ``e_i`` moves ``u_i``).
 
 The residuals' covariance ``Σ`` holds the gyroscope's white noise integrated
 through the motion (``Σ_k G_k·K·Σ_V·Kᵀ·G_kᵀ``), the bias wander over a motion,
@@ -107,10 +111,12 @@ def basis_normal(u: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.stack([e1, np.cross(u, e1)], axis=1)
 
 
-def motion_rotation(p: NDArray[np.float64], m: Motion) -> NDArray[np.float64]:
-    """``R`` of one motion under parameters ``p``."""
+def motion_rotation(p: NDArray[np.float64], m: Motion,
+                    earth: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """``R`` of one motion under parameters ``p``; against the Earth when its rate ``e_i`` is given."""
     K, c = split(p)
-    return so3.integrate_rate(m.time, (c - m.raw) @ K.T)
+    R = so3.integrate_rate(m.time, (c - m.raw) @ K.T)
+    return R if earth is None else so3.exp(-earth[m.i] * m.duration_s) @ R
 
 
 def residuals(p: NDArray[np.float64], prob: GyroProblem, active: NDArray[np.bool_],
@@ -159,7 +165,8 @@ def residuals(p: NDArray[np.float64], prob: GyroProblem, active: NDArray[np.bool
             R, G = so3.rate_sensitivity(m.time, rate)
         else:
             R = so3.integrate_rate(m.time, rate)
-        v = R.T @ u[m.i]
+        Ei = so3.exp(prob.earth[m.i] * m.duration_s)  # the Earth turned under the motion
+        v = R.T @ Ei @ u[m.i]
         rows.append(T.T @ (u[m.j] - v))
         if jac:
             dr_de = -T.T @ so3.hat(v)
@@ -168,7 +175,8 @@ def residuals(p: NDArray[np.float64], prob: GyroProblem, active: NDArray[np.bool
             jrows.append(dr_de @ np.concatenate([de_dK, sumGK], axis=1))
             GK = G @ K
             extra.append(np.stack([np.vstack([dr_de, np.zeros(3)]), sumGK,
-                                   np.einsum("kij,jl,kml->im", GK, prob.sample_cov, GK), R]))
+                                   np.einsum("kij,jl,kml->im", GK, prob.sample_cov, GK),
+                                   Ei.T @ R]))
     r = np.concatenate(rows)
     return r, (np.concatenate(jrows) if jac else None), extra
 

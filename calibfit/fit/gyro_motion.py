@@ -32,7 +32,8 @@ from calibfit.fit import gyro_model as gm
 from calibfit.fit.gravity_directions import GravityDirections
 from calibfit.fit.gyro_earth import EARTH_RATE, earth_in_windows
 
-__all__ = ["GyroFitOptions", "GyroMotionFit", "build_problem", "crlb", "fit_gyro_motion"]
+__all__ = ["GyroFitOptions", "GyroMotionFit", "build_problem", "crlb", "fit_gyro_motion",
+           "start_values"]
 
 
 @dataclass(frozen=True)
@@ -185,8 +186,23 @@ def _motion_cost(p: NDArray[np.float64], prob: gm.GyroProblem) -> float:
                      for m in prob.motions))
 
 
-def _start(prob: gm.GyroProblem, scale_sign: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Start values: bias from the static means; one scale by a grid; signs of S tried."""
+def start_values(prob: gm.GyroProblem, scale_sign: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Start values of ``p = (K, c)``: bias from the static means, one scale, the signs of S.
+
+    The scale is the best of a grid over the motions' angles (from the lower
+    bound angle(u_i, u_j)/path), the 8 sign patterns are tried at it, and it
+    is refined by a bounded 1-D search.
+
+    Parameters
+    ----------
+    prob : GyroProblem
+    scale_sign : ndarray, shape (3,)
+        Signs tried first.
+
+    Returns
+    -------
+    ndarray, shape (12,)
+    """
     c0 = prob.static_mean.mean(axis=0)
     u = prob.dirs.u
     ratio = []
@@ -201,7 +217,7 @@ def _start(prob: gm.GyroProblem, scale_sign: NDArray[np.float64]) -> NDArray[np.
         return np.concatenate([(np.diag(sign) * k).ravel(), c0])
 
     sign = np.asarray(scale_sign, dtype=float)
-    ks = k_low * np.geomspace(0.5, 4.0, 40)
+    ks = k_low * np.geomspace(0.5, 4.0, 28)
     costs = [_motion_cost(p_of(k, sign), prob) for k in ks]
     k = float(ks[int(np.argmin(costs))])
     signs = [np.array([sx, sy, sz], dtype=float) for sx in (1, -1) for sy in (1, -1)
@@ -252,7 +268,8 @@ def _solve(p0: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.boo
 
 def _angles(p: NDArray[np.float64], prob: gm.GyroProblem) -> NDArray[np.float64]:
     u = prob.dirs.u
-    return np.array([np.degrees(np.arccos(np.clip((gm.motion_rotation(p, m).T @ u[m.i]) @ u[m.j],
+    return np.array([np.degrees(np.arccos(np.clip(
+        (gm.motion_rotation(p, m, prob.earth).T @ u[m.i]) @ u[m.j],
                                                   -1.0, 1.0))) for m in prob.motions])
 
 
@@ -354,7 +371,7 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
     lat = None if latitude_deg is None else np.radians(latitude_deg)
     if lat is not None:
         prob = _with_earth(prob, lat, None)
-    p = _start(prob, sign)
+    p = start_values(prob, sign)
     prob = _replace(prob, tau2=_tau2(prob, p))
     _check_identifiable(p, prob, where)
     active = np.ones(len(prob.motions), dtype=bool)
@@ -396,7 +413,7 @@ def _replace(prob: gm.GyroProblem, **kw: object) -> gm.GyroProblem:
 
 def _with_earth(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64] | None,
                 heading: float | None = None) -> gm.GyroProblem:
-    chain = None if p is None else [gm.motion_rotation(p, m) for m in prob.motions]
+    chain = None if p is None else [gm.motion_rotation(p, m, prob.earth) for m in prob.motions]
     pairs = None if p is None else [(m.i, m.j) for m in prob.motions]
     return _replace(prob, earth=earth_in_windows(prob.dirs.u, lat, chain, pairs, heading))
 
@@ -404,9 +421,11 @@ def _with_earth(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64] | None,
 def _heading(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64]) -> float | None:
     """Heading of window 0 that best explains the static means (grid over 360°)."""
     K, _ = gm.split(p)
+    chain = [gm.motion_rotation(p, m, prob.earth) for m in prob.motions]
+    pairs = [(m.i, m.j) for m in prob.motions]
     best, best_cost = None, np.inf
     for psi in np.radians(np.arange(0.0, 360.0, 5.0)):
-        e = _with_earth(prob, lat, p, psi).earth
+        e = earth_in_windows(prob.dirs.u, lat, chain, pairs, psi)
         x = prob.static_mean + np.linalg.solve(K, e.T).T
         cost = float(np.sum((x - x.mean(axis=0)) ** 2 / np.diagonal(prob.static_cov, axis1=1,
                                                                      axis2=2)))
