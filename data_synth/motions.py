@@ -22,7 +22,8 @@ recorded ``time`` is the true time of each sample.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,9 +31,10 @@ from numpy.typing import NDArray
 from calibfit.core import model
 from calibfit.fit import so3
 from calibfit.fit.gyro_earth import EARTH_RATE
+from data_synth.imu import ImuTruth, Recorded, draw_imu, write_imu
 
-__all__ = ["HandTumble", "MotionSpec", "draw_gyro_terms", "hand_tumble",
-           "hold_directions"]
+__all__ = ["HandTumble", "MotionSpec", "draw_gyro_terms", "hand_tumble", "hand_tumble_imu",
+           "hold_directions", "write_hand_tumble_imu"]
 
 _DEG_H = np.pi / 180.0 / 3600.0  # 1 °/h in rad/s
 
@@ -332,3 +334,67 @@ def draw_gyro_terms(rng: np.random.Generator, *, lsb_per_dps: float = 16.4,
     terms = np.zeros((12, 4))
     terms[:, 0] = model.pack(M, S, B)
     return terms
+
+
+def hand_tumble_imu(unit_seed: int, seed: int, spec: MotionSpec | None = None, *,
+                    field_ut: float = 49.5, dip_deg: float = 64.0, mag_noise_ut: float = 0.25,
+                    name: str = "tumble") -> tuple[Recorded, ImuTruth]:
+    """One unit's whole IMU in a hand tumble: ``raw``, ``gyro`` and ``mag`` on one time base.
+
+    The accelerometer and magnetometer truths are those of
+    :func:`data_synth.imu.draw_imu`; the gyroscope's is drawn by
+    :func:`draw_gyro_terms` (a ±2000 °/s part, 16.4 counts per °/s, so the
+    motions do not saturate it), frame ``accelerometer``.
+
+    Parameters
+    ----------
+    unit_seed : int
+        Draws the unit.
+    seed : int
+        Draws the procedure and the noise.
+    spec : MotionSpec, optional
+        Default: 18 holds, latitude 48°.
+    field_ut, dip_deg, mag_noise_ut : float
+        The local field (µT, inclination positive down) and the
+        magnetometer's white noise per sample (µT).
+    name : str
+
+    Returns
+    -------
+    Recorded
+        Datasets ``time``, ``raw``, ``gyro``, ``mag``, ``pose``; attributes
+        as :func:`data_synth.imu.static_tumble` writes them.
+    ImuTruth
+    """
+    spec = spec or MotionSpec(latitude_deg=48.0)
+    base = draw_imu(unit_seed)
+    gyro_terms = draw_gyro_terms(np.random.default_rng([unit_seed, 17]))
+    gyro = replace(base.gyro, terms=gyro_terms, fit={"simulated": "data_synth.motions"})
+    rng = np.random.default_rng([seed, 63])
+    ht = hand_tumble(spec, base.accel.terms, gyro_terms, rng, accel_b_d=0.0, gyro_b_d=0.0)
+    dip = np.radians(dip_deg)
+    f_ned = field_ut * np.array([np.cos(dip), 0.0, np.sin(dip)])
+    mag_true = np.einsum("kji,j->ki", ht.attitude, f_ned)
+    mag = model.inverse(mag_true + rng.normal(0.0, mag_noise_ut, mag_true.shape),
+                        base.mag.terms, None, base.mag.b_d)
+    arw = np.radians(spec.arw_deg_rt_h) / 60.0 * np.sqrt(spec.rate_hz)
+    sigma = {**base.sigma, "gyroscope": arw * np.abs(gyro_terms[6:9, 0]),
+             "accelerometer": spec.accel_noise_mg * 9.80665e-3 * np.sqrt(spec.rate_hz / 2)
+             * np.abs(base.accel.terms[6:9, 0]),
+             "magnetometer": mag_noise_ut * np.abs(base.mag.terms[6:9, 0])}
+    attrs = {"sensor_id": base.accel.sensor_id, "sample_rate_hz": spec.rate_hz,
+             "raw_units": "counts", "gyro_units": "counts", "mag_units": "counts",
+             "temperature_c": 25.0, "g_local": spec.g_local, "field_ut": field_ut,
+             "dip_deg": dip_deg}
+    if spec.latitude_deg is not None:
+        attrs["latitude_deg"] = spec.latitude_deg
+    datasets = {"time": ht.time, "raw": ht.accel_raw, "gyro": ht.gyro_raw,
+                "mag": np.round(mag), "pose": ht.pose.astype(np.int32)}
+    return Recorded(name, datasets, attrs), ImuTruth(base.accel, gyro, base.mag, sigma)
+
+
+def write_hand_tumble_imu(path: str | os.PathLike[str], *, seed: int = 0,
+                          unit_seed: int | None = None, spec: MotionSpec | None = None) -> None:
+    """Write a hand tumble of one unit (``OUT.h5``) and its three truths (``OUT.<sensor>.truth.json``)."""
+    rec, truth = hand_tumble_imu(seed if unit_seed is None else unit_seed, seed, spec)
+    write_imu(path, [rec], truth)

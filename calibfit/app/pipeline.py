@@ -22,6 +22,7 @@ import numpy as np
 
 from calibfit import __version__
 from calibfit.app.align import align_to_accelerometer
+from calibfit.app.hand_gyro import HandTumbleFit, fit_hand_tumble, is_hand_tumble
 from calibfit.checks.holdout import attach_holdout, split_windows
 from calibfit.checks.validate import check_units
 from calibfit.core import model
@@ -53,6 +54,7 @@ __all__ = [
     "file_sha256",
     "fit_files",
     "fit_found_windows",
+    "fit_imu_files",
     "fit_recordings",
     "fit_windows",
 ]  # fmt: skip
@@ -299,12 +301,37 @@ def fit_files(
         return {**prov, "reader": "streaming"} if stream else prov
 
     opts = options or FitOptions()
+    if opts.sensor == "gyroscope" and is_hand_tumble(inputs):
+        return fit_imu_files(inputs, opts).gyro
     sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples,
                            sensor=opts.sensor)
     cal = _fit_sources(sources, opts, provenance, buffer_samples=buffer_samples)
     if opts.sensor == "magnetometer" and opts.accel is not None:
         cal = align_to_accelerometer(cal, inputs, opts.accel)
     return cal
+
+
+def fit_imu_files(inputs: Sequence[str | os.PathLike[str]],
+                  options: FitOptions | None = None) -> HandTumbleFit:
+    """A hand tumble's gyroscope, and the accelerometer it is referred to (``fit --accel-out``).
+
+    Parameters
+    ----------
+    inputs : sequence of path
+        One recording with ``raw`` and ``gyro`` (no ``rate_reference``).
+    options : FitOptions, optional
+        With ``accel``, that accelerometer file is used; else the
+        accelerometer is fitted from the same recording first.
+
+    Returns
+    -------
+    HandTumbleFit
+    """
+    opts = replace(options or FitOptions(), sensor="gyroscope")
+    prov = {"calibfit_version": __version__, "options": as_record(opts), "seed": opts.seed,
+            "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
+    return fit_hand_tumble(inputs, opts, lambda recs, o: fit_recordings(recs, o, provenance=prov),
+                           collect_windows, prov)
 
 
 def apply_file(

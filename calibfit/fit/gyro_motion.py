@@ -77,6 +77,9 @@ class GyroMotionFit:
     motion_residual_deg : ndarray, shape (M,)
         Angle between ``Rᵀu_i`` and ``u_j`` of every motion (dropped ones too).
     motion_duration_s, motion_peak_dps : ndarray, shape (M,)
+    motion_windows : tuple of (int, int)
+        The windows ``(i, j)`` of each motion (a motion left out for saturation
+        or a time gap is absent).
     chi2, dof : float, int
     covariance_scale : float
     converged : bool
@@ -97,6 +100,7 @@ class GyroMotionFit:
     motion_residual_deg: NDArray[np.float64]
     motion_duration_s: NDArray[np.float64]
     motion_peak_dps: NDArray[np.float64]
+    motion_windows: tuple[tuple[int, int], ...]
     chi2: float
     dof: int
     covariance_scale: float
@@ -471,7 +475,7 @@ def _result(p: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.boo
         dropped=tuple(int(i) for i in np.flatnonzero(~active)),
         motion_residual_deg=_angles(p, prob),
         motion_duration_s=np.array([m.duration_s for m in prob.motions]),
-        motion_peak_dps=peak, chi2=chi2, dof=dof, covariance_scale=scale, converged=converged,
+        motion_peak_dps=peak, motion_windows=tuple((m.i, m.j) for m in prob.motions), chi2=chi2, dof=dof, covariance_scale=scale, converged=converged,
         earth_rate=earth, heading_deg=None if heading is None else float(np.degrees(heading)),
         bias_std_deg_h=bias_std, warnings=tuple(msgs))
 

@@ -122,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
     samples = options.thermal.samples if options.mcmc else None
     named = ("--samples" if getattr(args, "samples", None)
              else "--samples (default OUT.samples.h5; set --samples FILE or --no-samples)")
+    if options.accel_out is not None:
+        return _run_imu(args, options, out)
     plan = plan_outputs(inputs=[("INPUT", p) for p in args.inputs],
                         outputs=[("-o", out), (named, samples)])
     with plan.commit():  # the coefficient and samples files appear together
@@ -129,4 +131,28 @@ def run(args: argparse.Namespace) -> int:
         write_coefficients(cal, out)
     if not args.quiet:
         print(fit_summary(cal, str(out)))
+    return 0
+
+
+def _run_imu(args: argparse.Namespace, options: FitOptions, out: Path) -> int:
+    """``--sensor gyroscope --accel-out ACCEL.json``: both files of a hand tumble, as a set."""
+    from calibfit.app.jobs import fit_summary  # reason: fast --help
+    from calibfit.app.pipeline import fit_imu_files  # reason: fast --help
+    from calibfit.core.errors import CalibfitError  # reason: fast --help
+    from calibfit.io.coefficients import write_coefficients  # reason: fast --help
+
+    if options.sensor != "gyroscope" or options.accel is not None:
+        raise CalibfitError("--accel-out goes with --sensor gyroscope and without --accel (the "
+                            "accelerometer is then fitted from the same recording)",
+                            field="--accel-out")
+    accel_out = Path(options.accel_out or "")
+    plan = plan_outputs(inputs=[("INPUT", p) for p in args.inputs],
+                        outputs=[("-o", out), ("--accel-out", accel_out)])
+    with plan.commit():  # the two coefficient files appear together
+        both = fit_imu_files(args.inputs, options)
+        write_coefficients(both.gyro, out)
+        write_coefficients(both.accel, accel_out)
+    if not args.quiet:
+        print(fit_summary(both.accel, str(accel_out)))
+        print(fit_summary(both.gyro, str(out)))
     return 0

@@ -379,7 +379,13 @@ class FitOptions:
         ``'gyroscope'`` (``gyro``) or ``'magnetometer'`` (``mag``).
     accel : str or None
         An accelerometer coefficient file (``--accel``): a magnetometer fit is
-        then aligned to its frame (``frame: accelerometer``).
+        then aligned to its frame (``frame: accelerometer``); a hand-tumble
+        gyroscope fit is referred to it (else the accelerometer is fitted
+        from the same recording first).
+    accel_out : str or None
+        With ``sensor='gyroscope'`` on a hand tumble and no ``accel``: where
+        ``fit`` also writes the accelerometer calibration it fitted
+        (``--accel-out``).
 
     Raises
     ------
@@ -407,6 +413,11 @@ class FitOptions:
         record=False,
         help="accelerometer coefficient file that a gyroscope or magnetometer fit is "
              "referred to (frame 'accelerometer')"))
+    accel_out: str | None = field(default=None, metadata=opt(
+        conv=Text(path=True), flag="--accel-out", key="model.accel_out", metavar="ACCEL.json",
+        record=False,
+        help="hand-tumble gyroscope without --accel: also write the accelerometer calibration "
+             "fitted from the same recording (the frame the gyroscope is referred to)"))
 
     def __post_init__(self) -> None:
         for f in fields(self):
