@@ -26,10 +26,11 @@ Both estimators see the same data and the same accelerometer calibration
 The truth of ``B`` is the bias this tumble sees: the unit's long-run bias
 offset by the bias instability's state averaged over the tumble (no fit of
 one tumble can tell them apart; the turn-on and run-to-run spread is the
-Allan floor's business, not the fit's). The bound (CRLB) of each unit is ``(JᵀΣ⁻¹J)⁻¹`` of the motion-integration
-model at the truth, with the accelerometer's direction covariance
-propagated (:func:`calibfit.fit.gyro_motion.crlb`), the window-to-window bias
-wander ``τ²`` from the simulated path and the true Earth's rate in each window. Printed per coefficient:
+Allan floor's business, not the fit's). The bound (CRLB) of each unit is
+``(JᵀΣ⁻¹J)⁻¹`` of the motion-integration model at the truth, with the
+accelerometer's direction covariance propagated (:func:`calibfit.fit.gyro_motion.crlb`), the window-to-window bias
+wander ``τ²`` from the simulated path and the true Earth's rate in each
+window. Printed per coefficient:
 RMSE/CRLB = √(mean over units of (error/σ_CRLB)²), the coverage of calibfit's
 95 % intervals, and imu_tk's RMSE over calibfit's.
 
@@ -73,10 +74,10 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _qmat(q: np.ndarray) -> np.ndarray:
     w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)],
-                    axis=-2)
+    rows = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+    return np.stack([np.stack(r, -1) for r in rows], axis=-2)
 
 
 def rk4_rotations(rates: np.ndarray, dt: float) -> np.ndarray:
@@ -188,12 +189,15 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=5000, help="first unit's seed (default 5000)")
     ap.add_argument("--clock-ppm", type=float, default=0.0,
                     help="sensor clock error against the nominal rate (default 0)")
-    ap.add_argument("--jitter-us", type=float, default=0.0, help="sample-time jitter, µs (default 0)")
+    ap.add_argument("--jitter-us", type=float, default=0.0,
+                    help="sample-time jitter, µs (default 0)")
     ap.add_argument("--bias-instability", type=float, default=5.0,
                     help="gyroscope bias instability, °/h (default 5)")
-    ap.add_argument("--latitude", type=float, default=45.0, help="site latitude (default 45; nan: no Earth rate)")
+    ap.add_argument("--latitude", type=float, default=45.0,
+                    help="site latitude (default 45; nan: no Earth rate)")
     args = ap.parse_args()
-    spec = MotionSpec(bias_instability_deg_h=args.bias_instability, clock_ppm=args.clock_ppm, jitter_s=args.jitter_us * 1e-6,
+    spec = MotionSpec(bias_instability_deg_h=args.bias_instability, clock_ppm=args.clock_ppm,
+                      jitter_s=args.jitter_us * 1e-6,
                       latitude_deg=None if np.isnan(args.latitude) else args.latitude)
     t0 = time.perf_counter()
     rows = [run_unit(args.seed + k, spec) for k in range(args.units)]

@@ -33,8 +33,9 @@ from calibfit.fit import so3
 from calibfit.fit.gyro_earth import EARTH_RATE
 from data_synth.imu import ImuTruth, Recorded, draw_imu, write_imu
 
-__all__ = ["HandTumble", "MotionSpec", "draw_gyro_terms", "hand_tumble", "hand_tumble_imu",
-           "hold_directions", "write_hand_tumble_imu"]
+__all__ = ["IMU_SCENARIOS", "HandTumble", "MotionSpec", "draw_gyro_terms", "hand_tumble",
+           "hand_tumble_imu",
+           "hold_directions", "imu_spec", "write_hand_tumble_imu"]
 
 _DEG_H = np.pi / 180.0 / 3600.0  # 1 °/h in rad/s
 
@@ -203,12 +204,14 @@ def _motion(t: NDArray[np.float64], T: float, C0: NDArray[np.float64], C1: NDArr
 
 def _timeline(spec: MotionSpec, rng: np.random.Generator) -> tuple[NDArray[np.float64],
                                                                      list[float], list[float]]:
-    holds = [spec.first_hold_s] + list(rng.uniform(*spec.hold_s, spec.n_holds - 1))
+    holds = [spec.first_hold_s, *rng.uniform(*spec.hold_s, spec.n_holds - 1)]
     moves = list(rng.uniform(*spec.motion_s, spec.n_holds - 1))
     total = sum(holds) + sum(moves)
     dt = (1.0 + spec.clock_ppm * 1e-6) / spec.rate_hz
     n = int(total / dt)
-    t = np.arange(n) * dt + rng.normal(0.0, spec.jitter_s, n) if spec.jitter_s else np.arange(n) * dt
+    t = np.arange(n) * dt
+    if spec.jitter_s:
+        t = t + rng.normal(0.0, spec.jitter_s, n)
     return np.sort(t), holds, moves
 
 
@@ -395,6 +398,31 @@ def hand_tumble_imu(unit_seed: int, seed: int, spec: MotionSpec | None = None, *
 
 def write_hand_tumble_imu(path: str | os.PathLike[str], *, seed: int = 0,
                           unit_seed: int | None = None, spec: MotionSpec | None = None) -> None:
-    """Write a hand tumble of one unit (``OUT.h5``) and its three truths (``OUT.<sensor>.truth.json``)."""
+    """Write one unit's hand tumble (``OUT.h5``) and its truths (``OUT.<sensor>.truth.json``)."""
     rec, truth = hand_tumble_imu(seed if unit_seed is None else unit_seed, seed, spec)
     write_imu(path, [rec], truth)
+
+
+#: Whole-IMU scenarios of ``calibfit synth`` (three truth files, ``OUT.<sensor>.truth.json``).
+IMU_SCENARIOS = {
+    "hand-tumble-imu": "one unit's accelerometer, gyroscope and magnetometer in a hand tumble: "
+                       "18 holds, hand motions between them (1-3 s, up to a few hundred °/s), "
+                       "Earth's rate at latitude 48°, three truth files",
+}
+
+
+def imu_spec(options: dict[str, object]) -> MotionSpec:
+    """A :class:`MotionSpec` from ``--set NAME=VALUE`` options (its field names).
+
+    Raises
+    ------
+    ValueError
+        An unknown option name.
+    """
+    known = set(MotionSpec.__dataclass_fields__)
+    bad = sorted(set(options) - known)
+    if bad:
+        raise ValueError(f"unknown option(s) {', '.join(bad)} for hand-tumble-imu; known: "
+                         f"{', '.join(sorted(known))}")
+    opts = {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
+    return MotionSpec(**{"latitude_deg": 48.0, **opts})  # type: ignore[arg-type]

@@ -1,4 +1,4 @@
-"""A gyroscope from a hand tumble, referred to the accelerometer (contract §5, frame ``accelerometer``).
+"""A gyroscope from a hand tumble, referred to the accelerometer (contract §5).
 
 One recording holds the tumble: ``raw`` (accelerometer) and ``gyro`` on one
 ``time`` base, no ``rate_reference``. The accelerometer's static windows are

@@ -25,6 +25,8 @@ from calibfit.io.outputs import plan_outputs
 from calibfit.outputs.export import ExportResult, export_calibration, export_reads, format_module
 from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
 from data_synth.csv_out import recording_csv
+from data_synth.imu import imu_truth_paths
+from data_synth.motions import IMU_SCENARIOS, imu_spec, write_hand_tumble_imu
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.core.calibration import Calibration
@@ -152,6 +154,8 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
         (``--scenario options``) or an output folder that does not exist.
     """
     out = Path(output)
+    if scenario in IMU_SCENARIOS:
+        return _synthesize_imu(scenario, out, seed, unit_seed, options, csv)
     truth_file = ("companion OUT.truth.json", truth_path(out))
     plan = plan_outputs(outputs=[("-o", out), truth_file])
     if scenario not in SCENARIOS:
@@ -178,6 +182,26 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
     summary = (f"{scenario}: {len(scen.recordings)} recording(s), {n} samples, unit "
                f"{scen.truth.sensor_id} -> {', '.join(map(str, paths))}, {truth}")
     return Synthesized(written=tuple(paths), truth=truth, summary=summary)
+
+
+def _synthesize_imu(scenario: str, out: Path, seed: int, unit_seed: int | None,
+                    options: Mapping[str, object] | None, csv: bool) -> Synthesized:
+    """A whole-IMU scenario (:data:`data_synth.motions.IMU_SCENARIOS`): HDF5 and three truths."""
+    if csv:
+        raise CalibfitError(f"{scenario} holds gyro and mag datasets, which CSV does not carry; "
+                            "write HDF5", field="--csv")
+    try:
+        spec = imu_spec(dict(options or {}))
+    except (TypeError, ValueError) as exc:
+        raise CalibfitError(str(exc), field="--scenario options") from None
+    truths = imu_truth_paths(out)
+    plan = plan_outputs(outputs=[("-o", out), *((f"companion OUT.{s}.truth.json", p)
+                                                for s, p in truths.items())])
+    with plan.commit():
+        write_hand_tumble_imu(out, seed=seed, unit_seed=unit_seed, spec=spec)
+    summary = (f"{scenario}: 1 recording (raw, gyro, mag) -> {out}, "
+               f"{', '.join(str(p) for p in truths.values())}")
+    return Synthesized(written=(out,), truth=truths["gyroscope"], summary=summary)
 
 
 # ----------------------------------------------------------------------------- export

@@ -11,11 +11,14 @@ window fixes north in all of them (a gyrocompass over the whole tumble).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["EARTH_RATE", "earth_in_windows"]
+from calibfit.fit import gyro_model as gm
+
+__all__ = ["EARTH_RATE", "earth_in_windows", "fit_heading", "with_earth"]
 
 #: The Earth's rotation rate (WGS 84), rad/s.
 EARTH_RATE = 7.292115e-5
@@ -69,3 +72,34 @@ def earth_in_windows(u: NDArray[np.float64], latitude_rad: float,
         n = n - (n @ u[w]) * u[w]
         out[w] += EARTH_RATE * np.cos(latitude_rad) * n / np.linalg.norm(n)
     return out
+
+
+def with_earth(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64] | None,
+               heading: float | None = None) -> gm.GyroProblem:
+    """``prob`` with the Earth's rate of every window (vertical only without ``p`` and heading)."""
+    chain = None if p is None else [gm.motion_rotation(p, m, prob.earth) for m in prob.motions]
+    pairs = None if p is None else [(m.i, m.j) for m in prob.motions]
+    return replace(prob, earth=earth_in_windows(prob.dirs.u, lat, chain, pairs, heading))
+
+
+def fit_heading(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64]) -> float | None:
+    """Heading of window 0 that best explains the static means (grid over 360° in 5° steps).
+
+    With ``K`` fixed, each heading gives the Earth's rate in every window; the
+    static means, corrected by it, should agree on one bias: the heading
+    whose scatter (in units of the window noise) is least is returned. For a
+    gyroscope that does not resolve the horizontal Earth rate every heading
+    fits alike and the choice does not matter.
+    """
+    K, _ = gm.split(p)
+    chain = [gm.motion_rotation(p, m, prob.earth) for m in prob.motions]
+    pairs = [(m.i, m.j) for m in prob.motions]
+    best, best_cost = None, np.inf
+    for psi in np.radians(np.arange(0.0, 360.0, 5.0)):
+        e = earth_in_windows(prob.dirs.u, lat, chain, pairs, psi)
+        x = prob.static_mean + np.linalg.solve(K, e.T).T
+        cost = float(np.sum((x - x.mean(axis=0)) ** 2 / np.diagonal(prob.static_cov, axis1=1,
+                                                                     axis2=2)))
+        if cost < best_cost:
+            best, best_cost = float(psi), cost
+    return best

@@ -113,7 +113,7 @@ def basis_normal(u: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def motion_rotation(p: NDArray[np.float64], m: Motion,
                     earth: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-    """``R`` of one motion under parameters ``p``; against the Earth when its rate ``e_i`` is given."""
+    """``R`` of one motion under ``p``; against the Earth when its rates ``earth`` are given."""
     K, c = split(p)
     R = so3.integrate_rate(m.time, (c - m.raw) @ K.T)
     return R if earth is None else so3.exp(-earth[m.i] * m.duration_s) @ R

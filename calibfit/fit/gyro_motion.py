@@ -1,4 +1,4 @@
-"""Gyroscope from a hand tumble: the method of Tedaldi et al. (ICRA 2014), done as maximum likelihood.
+"""Gyroscope from a hand tumble: Tedaldi et al. (ICRA 2014), done as maximum likelihood.
 
 Given the static windows the accelerometer found and gravity's direction in
 each (:mod:`calibfit.fit.gravity_directions`), the gyroscope's ``M``, ``S`` and
@@ -27,13 +27,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, optimize, stats
 
+from calibfit.core import model
 from calibfit.core.errors import FitQualityWarning, IdentifiabilityError
 from calibfit.fit import gyro_model as gm
 from calibfit.fit.gravity_directions import GravityDirections
-from calibfit.fit.gyro_earth import EARTH_RATE, earth_in_windows
+from calibfit.fit.gyro_earth import EARTH_RATE, fit_heading, with_earth
 
 __all__ = ["GyroFitOptions", "GyroMotionFit", "build_problem", "crlb", "fit_gyro_motion",
-           "start_values"]
+           "held_out_residuals", "start_values"]
 
 
 @dataclass(frozen=True)
@@ -246,7 +247,7 @@ def _solve(p0: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.boo
     """Damped Gauss–Newton (Levenberg–Marquardt), the covariance re-evaluated at each step."""
     p, lam, converged = p0.copy(), 1e-3, False
     for _ in range(max_iter):
-        r, J, L, Jw = _whitened(p, prob, active)
+        r, _, L, Jw = _whitened(p, prob, active)
         rw = linalg.solve_triangular(L, r, lower=True)
         cost = rw @ rw
         d = np.linalg.norm(Jw, axis=0)
@@ -374,20 +375,20 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
             f"{opts.min_motions} are needed (12 coefficients, 2 equations per motion)")
     lat = None if latitude_deg is None else np.radians(latitude_deg)
     if lat is not None:
-        prob = _with_earth(prob, lat, None)
+        prob = with_earth(prob, lat, None)
     p = start_values(prob, sign)
-    prob = _replace(prob, tau2=_tau2(prob, p))
+    prob = replace(prob, tau2=_tau2(prob, p))
     _check_identifiable(p, prob, where)
     active = np.ones(len(prob.motions), dtype=bool)
     p, converged = _solve(p, prob, active)
     heading = None
     if lat is not None:
-        prob, heading = _with_earth(prob, lat, p), _heading(prob, lat, p)
-        prob = _with_earth(prob, lat, p, heading)
-    prob = _replace(prob, tau2=_tau2(prob, p))
+        prob, heading = with_earth(prob, lat, p), fit_heading(prob, lat, p)
+        prob = with_earth(prob, lat, p, heading)
+    prob = replace(prob, tau2=_tau2(prob, p))
     p, converged = _solve(p, prob, active)
     while opts.drop_outliers:
-        r, J, L, Jw = _whitened(p, prob, active)
+        r, J, L, _ = _whitened(p, prob, active)
         rw = linalg.solve_triangular(L, r, lower=True)
         dof = len(r) - 12
         if stats.chi2.sf(rw @ rw, dof) >= opts.chi2_p_warn:
@@ -411,37 +412,10 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
     return _result(p, prob, active, converged, notes, opts, bd, lat, heading, where)
 
 
-def _replace(prob: gm.GyroProblem, **kw: object) -> gm.GyroProblem:
-    return replace(prob, **kw)  # type: ignore[arg-type]
-
-
-def _with_earth(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64] | None,
-                heading: float | None = None) -> gm.GyroProblem:
-    chain = None if p is None else [gm.motion_rotation(p, m, prob.earth) for m in prob.motions]
-    pairs = None if p is None else [(m.i, m.j) for m in prob.motions]
-    return _replace(prob, earth=earth_in_windows(prob.dirs.u, lat, chain, pairs, heading))
-
-
-def _heading(prob: gm.GyroProblem, lat: float, p: NDArray[np.float64]) -> float | None:
-    """Heading of window 0 that best explains the static means (grid over 360°)."""
-    K, _ = gm.split(p)
-    chain = [gm.motion_rotation(p, m, prob.earth) for m in prob.motions]
-    pairs = [(m.i, m.j) for m in prob.motions]
-    best, best_cost = None, np.inf
-    for psi in np.radians(np.arange(0.0, 360.0, 5.0)):
-        e = earth_in_windows(prob.dirs.u, lat, chain, pairs, psi)
-        x = prob.static_mean + np.linalg.solve(K, e.T).T
-        cost = float(np.sum((x - x.mean(axis=0)) ** 2 / np.diagonal(prob.static_cov, axis1=1,
-                                                                     axis2=2)))
-        if cost < best_cost:
-            best, best_cost = float(psi), cost
-    return best
-
-
 def _result(p: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.bool_],
             converged: bool, notes: list[str], opts: GyroFitOptions, bd: NDArray[np.float64],
             lat: float | None, heading: float | None, where: str) -> GyroMotionFit:
-    r, J, L, Jw = _whitened(p, prob, active)
+    r, _, L, Jw = _whitened(p, prob, active)
     rw = linalg.solve_triangular(L, r, lower=True)
     chi2, dof = float(rw @ rw), len(r) - 12
     Jv = gm.jacobian_values(p)
@@ -475,7 +449,51 @@ def _result(p: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.boo
         dropped=tuple(int(i) for i in np.flatnonzero(~active)),
         motion_residual_deg=_angles(p, prob),
         motion_duration_s=np.array([m.duration_s for m in prob.motions]),
-        motion_peak_dps=peak, motion_windows=tuple((m.i, m.j) for m in prob.motions), chi2=chi2, dof=dof, covariance_scale=scale, converged=converged,
+        motion_peak_dps=peak, motion_windows=tuple((m.i, m.j) for m in prob.motions),
+        chi2=chi2, dof=dof, covariance_scale=scale, converged=converged,
         earth_rate=earth, heading_deg=None if heading is None else float(np.degrees(heading)),
         bias_std_deg_h=bias_std, warnings=tuple(msgs))
 
+
+
+def held_out_residuals(time: NDArray[np.float64], gyro: NDArray[np.float64],
+                       windows: Sequence[tuple[int, int]], dirs: GravityDirections,
+                       values: NDArray[np.float64], b_d: NDArray[np.float64], *,
+                       latitude_deg: float | None = None, full_scale: float | None = None
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """A calibration's residuals on a tumble it did not see.
+
+    Parameters
+    ----------
+    time, gyro : ndarray
+        The held-out recording's time and raw gyroscope output.
+    windows : sequence of (int, int)
+        Its static windows (from its accelerometer), in time order.
+    dirs : GravityDirections
+        Gravity's direction in each (through the accelerometer calibration
+        the gyroscope was referred to).
+    values : ndarray, shape (12,)
+        The gyroscope's coefficients (M, S, B).
+    b_d : ndarray, shape (3,)
+    latitude_deg : float, optional
+        The site: the Earth's rate is removed (heading fitted, as in the fit).
+    full_scale : float, optional
+
+    Returns
+    -------
+    rotation_deg : ndarray, shape (M,)
+        Angle between ``Rᵀ·u_i`` and ``u_j`` of each motion.
+    rate_dps : ndarray, shape (W,)
+        ``|ω̄_w − e_w|`` of each static window, °/s.
+    """
+    bd = np.broadcast_to(np.asarray(b_d, dtype=float), 3)
+    M, S, B = model.unpack(values)
+    p = np.concatenate([model.k_from_ms(M, S).ravel(), bd + B])
+    prob, _ = build_problem(time, gyro, windows, dirs, full_scale=full_scale, b_d=bd)
+    if latitude_deg is not None:
+        lat = np.radians(latitude_deg)
+        prob = with_earth(prob, lat, None)
+        prob = with_earth(prob, lat, p, fit_heading(prob, lat, p))
+    K, c = gm.split(p)
+    rate = np.linalg.norm((c - prob.static_mean) @ K.T - prob.earth, axis=1)
+    return _angles(p, prob), np.degrees(rate)

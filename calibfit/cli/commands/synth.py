@@ -129,9 +129,11 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 def listing() -> str:
     """One line per scenario: name and description."""
     from data_synth import SCENARIOS  # reason: fast --help
+    from data_synth.motions import IMU_SCENARIOS  # reason: fast --help
 
-    width = max(len(n) for n in SCENARIOS)
-    return "\n".join(f"{n:<{width}}  {s.description}" for n, s in SCENARIOS.items())
+    rows = {**{n: s.description for n, s in SCENARIOS.items()}, **IMU_SCENARIOS}
+    width = max(len(n) for n in rows)
+    return "\n".join(f"{n:<{width}}  {d}" for n, d in rows.items())
 
 
 def run(args: argparse.Namespace) -> int:
