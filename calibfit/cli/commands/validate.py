@@ -13,9 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
 
 from calibfit.cli.commands._common import float_list
 from calibfit.core.errors import CalibfitError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from calibfit.core.calibration import Calibration
 
 HELP = "check coefficients on held-out recordings: residuals in mg, acceptance, drift"
 #: ``--detect``, ``--trim``, ``--min-duration`` first in ``--help``, as in ``fit``.
@@ -68,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
         raise CalibfitError("--nominal is used by the drift check; give --attitude too",
                             field="--nominal")
     cal = read_coefficients(args.coeffs)
+    if cal.fit.get("method") == "hand-tumble":
+        return _run_hand_gyro(cal, args)
     nominal = read_coefficients(args.nominal) if args.nominal else None
     # the drift check needs the samples in memory; validation alone reads long files in chunks
     recs = read_recordings(args.inputs) if args.attitude is not None else ()
@@ -111,3 +117,27 @@ def run(args: argparse.Namespace) -> int:
             print()
             print(format_drift(d))
     return 1 if args.strict and not result.passed else 0
+
+
+def _run_hand_gyro(cal: Calibration, args: argparse.Namespace) -> int:
+    """A hand-tumble gyroscope: rotation residuals of held-out motions (checks.hand_gyro)."""
+    from calibfit.app.pipeline import collect_windows  # reason: fast --help
+    from calibfit.checks.hand_gyro import format_hand_gyro, validate_hand_gyro  # reason: fast --help
+    from calibfit.cli.options import options_from_args  # reason: fast --help
+    from calibfit.core.options import ValidateOptions  # reason: fast --help
+    from calibfit.io.coefficients import jsonable  # reason: fast --help
+
+    if args.attitude is not None:
+        raise CalibfitError("--attitude (the drift check) is for accelerometers", field="--attitude")
+    opts = options_from_args(ValidateOptions, args)
+    doc = validate_hand_gyro(cal, args.inputs, collect_windows, opts.windows,
+                             opts.limits.noise_factor)
+    doc["coefficients"] = {"path": str(args.coeffs), "sensor_id": cal.sensor_id,
+                           "frame": cal.frame, "sensor_type": cal.sensor_type}
+    if args.json:
+        print(json.dumps(jsonable(doc), indent=2, allow_nan=False))
+    else:
+        print(f"coefficients {args.coeffs} (gyroscope {cal.sensor_id}, frame {cal.frame}, "
+              "hand tumble)")
+        print(format_hand_gyro(doc))
+    return 1 if args.strict and not doc["overall"]["pass"] else 0
