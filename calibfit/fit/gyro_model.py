@@ -4,10 +4,12 @@ Parameters ``p = (K, c)``: ``K = M·diag(1/S)`` (9 numbers, row-major) and
 ``c = B_D + B`` (3), so the calibrated rate is ``ω = K·(c − V)``. Two kinds of
 residual, stacked static windows first:
 
-- static window ``w``: ``K·(c − m_w) − e_w`` (rad/s), ``m_w`` the raw window
-  mean and ``e_w`` the Earth's rate in the body (zero when the site is not
-  given); covariance ``K·(Σ_m,w + τ²·I)·Kᵀ``, ``τ²`` the bias wander between
-  windows beyond white noise.
+- static window ``w``: ``c − m_w − K⁻¹·e_w`` (raw units: the rate
+  ``K·(c − m_w)`` should be the Earth's ``e_w``), ``m_w`` the raw window mean
+  and ``e_w`` the Earth's rate in the body (zero when the site is not given);
+  covariance ``Σ_m,w + τ²·I``, ``τ²`` the bias wander between windows beyond
+  white noise. In raw units the covariance does not depend on ``K``, so
+  the weights cannot reward shrinking the scale.
 - motion from window ``i`` to window ``j``: ``Tᵀ·(u_j − Rᵀ·u_i)`` (2 numbers,
   rad), ``R`` the product of exponentials of the corrected rate over the
   motion (:func:`calibfit.fit.so3.rate_sensitivity`), ``u`` the accelerometer's
@@ -143,16 +145,17 @@ def residuals(p: NDArray[np.float64], prob: GyroProblem, active: NDArray[np.bool
     """
     K, c = split(p)
     W = prob.n_windows
-    d = c - prob.static_mean
-    r_s = d @ K.T - prob.earth
+    Ki = np.linalg.inv(K)
+    y = prob.earth @ Ki.T  # K⁻¹·e_w: the Earth's rate in raw units
+    r_s = c - prob.static_mean - y
     rows = [r_s.ravel()]
     jrows = []
     extra: list[NDArray[np.float64]] = []
     if jac:
         Js = np.zeros((W, 3, 12))
-        for a in range(3):
-            Js[:, a, 3 * a:3 * a + 3] = d
-        Js[:, :, 9:] = K
+        for a in range(3):  # ∂(−K⁻¹e)/∂K_ab = K⁻¹[:, a]·y_b
+            Js[:, :, 3 * a:3 * a + 3] = Ki[None, :, a, None] * y[:, None, :]
+        Js[:, :, 9:] = np.eye(3)
         jrows.append(Js.reshape(3 * W, 12))
     u = prob.dirs.u
     for m, on in zip(prob.motions, active, strict=True):
@@ -197,14 +200,13 @@ def residual_covariance(p: NDArray[np.float64], prob: GyroProblem, active: NDArr
     -------
     ndarray, shape (3W + 2M, 3W + 2M)
     """
-    K, _ = split(p)
     W = prob.n_windows
     motions = [m for m, on in zip(prob.motions, active, strict=True) if on]
     n = 3 * W + 2 * len(motions)
     S = np.zeros((n, n))
     tau = np.diag(prob.tau2)
     for w in range(W):
-        S[3 * w:3 * w + 3, 3 * w:3 * w + 3] = K @ (prob.static_cov[w] + tau) @ K.T
+        S[3 * w:3 * w + 3, 3 * w:3 * w + 3] = prob.static_cov[w] + tau
     Ju = np.zeros((n, 3 * W))
     u = prob.dirs.u
     for k, (m, ex) in enumerate(zip(motions, extra, strict=True)):

@@ -25,16 +25,20 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg, optimize, stats
+from scipy import linalg, stats
 
 from calibfit.core import model
 from calibfit.core.errors import FitQualityWarning, IdentifiabilityError
 from calibfit.fit import gyro_model as gm
 from calibfit.fit.gravity_directions import GravityDirections
 from calibfit.fit.gyro_earth import EARTH_RATE, fit_heading, with_earth
+from calibfit.fit.gyro_problem import build_problem, start_values, tau2
 
-__all__ = ["GyroFitOptions", "GyroMotionFit", "build_problem", "crlb", "fit_gyro_motion",
-           "held_out_residuals", "start_values"]
+#: A motion must tilt gravity's direction by more than this to count towards the minimum.
+MIN_TILT_DEG = 10.0
+
+__all__ = ["MIN_TILT_DEG", "GyroFitOptions", "GyroMotionFit", "build_problem", "crlb",
+           "fit_gyro_motion", "held_out_residuals", "start_values"]
 
 
 @dataclass(frozen=True)
@@ -117,122 +121,6 @@ class GyroMotionFit:
         return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
 
 
-def build_problem(time: NDArray[np.float64], gyro: NDArray[np.float64],
-                  windows: Sequence[tuple[int, int]], dirs: GravityDirections, *,
-                  full_scale: float | None = None, b_d: NDArray[np.float64] | None = None,
-                  max_gap_s: float | None = None) -> tuple[gm.GyroProblem, list[str]]:
-    """Reduce a recording to static gyroscope means and the motions between windows.
-
-    Parameters
-    ----------
-    time : ndarray, shape (N,)
-    gyro : ndarray, shape (N, 3)
-        Raw gyroscope output.
-    windows : sequence of (int, int)
-        Static sample ranges (half-open), in time order, one per row of ``dirs.u``.
-    dirs : GravityDirections
-    full_scale : float, optional
-        Gyroscope saturation limit, raw units about ``b_d``: a motion that
-        reaches it cannot be integrated and is left out.
-    b_d : ndarray, shape (3,), optional
-    max_gap_s : float, optional
-        A motion with a time gap longer than this is left out (default: 5
-        median sample intervals).
-
-    Returns
-    -------
-    GyroProblem
-    list of str
-        Notes on motions left out.
-    """
-    t = np.asarray(time, dtype=float)
-    g = np.asarray(gyro, dtype=float)
-    bd = np.zeros(3) if b_d is None else np.broadcast_to(np.asarray(b_d, dtype=float), 3)
-    gap = max_gap_s if max_gap_s is not None else 5.0 * float(np.median(np.diff(t)))
-    means, covs, pooled, npool = [], [], np.zeros((3, 3)), 0
-    for a, b in windows:
-        seg = g[a:b]
-        means.append(seg.mean(axis=0))
-        c = np.cov(seg, rowvar=False)
-        covs.append(c / len(seg))
-        pooled += c * (len(seg) - 1)
-        npool += len(seg) - 1
-    means_a = np.array(means)
-    covs_a = np.array(covs)
-    motions, notes = [], []
-    for w in range(len(windows) - 1):
-        s, e = windows[w][1] - 1, windows[w + 1][0] + 1
-        tt, vv = t[s:e], g[s:e]
-        where = f"motion {w} (t = {t[s]:.2f}–{t[e - 1]:.2f} s)"
-        if full_scale is not None and np.any(np.abs(vv - bd) >= full_scale):
-            notes.append(f"{where}: the gyroscope saturates; left out")
-            continue
-        if len(tt) > 1 and np.max(np.diff(tt)) > gap:
-            notes.append(f"{where}: a time gap of {np.max(np.diff(tt)):.3f} s; left out")
-            continue
-        motions.append(gm.Motion(i=w, j=w + 1, time=tt, raw=vv))
-    prob = gm.GyroProblem(motions=tuple(motions), static_mean=means_a, static_cov=covs_a,
-                          sample_cov=pooled / max(npool, 1), tau2=np.zeros(3), dirs=dirs,
-                          earth=np.zeros((len(windows), 3)))
-    return prob, notes
-
-
-def _tau2(prob: gm.GyroProblem, p: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Bias wander between windows beyond white noise (method of moments), raw units²."""
-    K, _ = gm.split(p)
-    x = prob.static_mean + np.linalg.solve(K, prob.earth.T).T  # each an estimate of c
-    within = np.mean(np.diagonal(prob.static_cov, axis1=1, axis2=2), axis=0)
-    return np.clip(np.var(x, axis=0, ddof=1) - within, 0.0, None)
-
-
-def _motion_cost(p: NDArray[np.float64], prob: gm.GyroProblem) -> float:
-    u = prob.dirs.u
-    return float(sum(np.sum((u[m.j] - gm.motion_rotation(p, m).T @ u[m.i]) ** 2)
-                     for m in prob.motions))
-
-
-def start_values(prob: gm.GyroProblem, scale_sign: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Start values of ``p = (K, c)``: bias from the static means, one scale, the signs of S.
-
-    The scale is the best of a grid over the motions' angles (from the lower
-    bound angle(u_i, u_j)/path), the 8 sign patterns are tried at it, and it
-    is refined by a bounded 1-D search.
-
-    Parameters
-    ----------
-    prob : GyroProblem
-    scale_sign : ndarray, shape (3,)
-        Signs tried first.
-
-    Returns
-    -------
-    ndarray, shape (12,)
-    """
-    c0 = prob.static_mean.mean(axis=0)
-    u = prob.dirs.u
-    ratio = []
-    for m in prob.motions:
-        ang = np.arccos(np.clip(u[m.i] @ u[m.j], -1, 1))
-        path = np.sum(np.linalg.norm(c0 - m.raw, axis=1)[:-1] * np.diff(m.time))
-        if path > 0 and ang > np.radians(10):
-            ratio.append(ang / path)
-    k_low = float(np.median(ratio)) if ratio else 1.0
-
-    def p_of(k: float, sign: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.concatenate([(np.diag(sign) * k).ravel(), c0])
-
-    sign = np.asarray(scale_sign, dtype=float)
-    ks = k_low * np.geomspace(0.5, 4.0, 28)
-    costs = [_motion_cost(p_of(k, sign), prob) for k in ks]
-    k = float(ks[int(np.argmin(costs))])
-    signs = [np.array([sx, sy, sz], dtype=float) for sx in (1, -1) for sy in (1, -1)
-             for sz in (1, -1)]
-    sign = min(signs, key=lambda s: _motion_cost(p_of(k, s), prob))
-    res = optimize.minimize_scalar(lambda lk: _motion_cost(p_of(np.exp(lk), sign), prob),
-                                   bounds=(np.log(k) - 0.12, np.log(k) + 0.12), method="bounded")
-    return p_of(float(np.exp(res.x)), sign)
-
-
 def _whitened(p: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.bool_]
               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
                          NDArray[np.float64]]:
@@ -242,13 +130,47 @@ def _whitened(p: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.b
     return r, J, L, linalg.solve_triangular(L, J, lower=True)
 
 
+def _cost(p: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.bool_],
+          L: NDArray[np.float64]) -> float:
+    """Whitened cost at ``p`` (infinite where ``K`` is singular: a step there is refused)."""
+    K, _ = gm.split(p)
+    if not np.all(np.isfinite(p)) or np.linalg.cond(K) > 1e8:
+        return np.inf
+    r, _, _ = gm.residuals(p, prob, active, jac=False)
+    rw = linalg.solve_triangular(L, r, lower=True)
+    return float(rw @ rw)
+
+
 def _solve(p0: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.bool_],
-           max_iter: int = 40) -> tuple[NDArray[np.float64], bool]:
-    """Damped Gauss–Newton (Levenberg–Marquardt), the covariance re-evaluated at each step."""
-    p, lam, converged = p0.copy(), 1e-3, False
+           max_iter: int = 40, max_outer: int = 6) -> tuple[NDArray[np.float64], bool]:
+    """Levenberg–Marquardt with the residual covariance held fixed, re-evaluated between solves.
+
+    Within a solve the weights ``chol(Σ)`` are those of the solve's start, so a
+    step cannot lower the cost by inflating ``Σ`` (the gyroscope noise
+    integrated over a motion grows with ``K``); ``Σ`` is re-evaluated at each
+    solve's result until the parameters settle.
+    """
+    p, converged = p0.copy(), False
+    for _ in range(max_outer):
+        _, _, L, _ = _whitened(p, prob, active)
+        p_new, inner_ok = _lm(p, prob, active, L, max_iter)
+        d = np.linalg.norm(_whitened(p_new, prob, active)[3], axis=0)
+        moved = np.max(np.abs((p_new - p) * d))
+        p = p_new
+        if inner_ok and moved < 1e-6:
+            converged = True
+            break
+    return p, converged
+
+
+def _lm(p0: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.bool_],
+        L: NDArray[np.float64], max_iter: int) -> tuple[NDArray[np.float64], bool]:
+    p, lam = p0.copy(), 1e-3
     for _ in range(max_iter):
-        r, _, L, Jw = _whitened(p, prob, active)
+        r, J, _ = gm.residuals(p, prob, active)
+        assert J is not None
         rw = linalg.solve_triangular(L, r, lower=True)
+        Jw = linalg.solve_triangular(L, J, lower=True)
         cost = rw @ rw
         d = np.linalg.norm(Jw, axis=0)
         d[d == 0] = 1.0
@@ -256,19 +178,17 @@ def _solve(p0: NDArray[np.float64], prob: gm.GyroProblem, active: NDArray[np.boo
         g = (Jw / d).T @ rw
         while True:
             step = -np.linalg.solve(A + lam * np.eye(12), g) / d
-            r_new, _, _ = gm.residuals(p + step, prob, active, jac=False)
-            rw_new = linalg.solve_triangular(L, r_new, lower=True)
-            if rw_new @ rw_new <= cost or lam > 1e8:
+            new = _cost(p + step, prob, active, L)
+            if new <= cost or lam > 1e8:
                 break
             lam *= 10.0
         if lam > 1e8:
-            break
+            return p, True  # no step lowers the cost: at the minimum (to rounding)
         p = p + step
         lam = max(lam / 10.0, 1e-9)
-        if np.max(np.abs(step * d)) < 1e-8 or cost - rw_new @ rw_new < 1e-10 * (1 + cost):
-            converged = True
-            break
-    return p, converged
+        if np.max(np.abs(step * d)) < 1e-9 or cost - new < 1e-12 * (1 + cost):
+            return p, True
+    return p, False
 
 
 def _angles(p: NDArray[np.float64], prob: gm.GyroProblem) -> NDArray[np.float64]:
@@ -369,15 +289,19 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
     bd = np.zeros(3) if b_d is None else np.broadcast_to(np.asarray(b_d, dtype=float), 3)
     sign = -np.ones(3) if scale_sign is None else np.broadcast_to(np.asarray(scale_sign), 3)
     prob, notes = build_problem(time, gyro, windows, dirs, full_scale=full_scale, b_d=bd)
-    if len(prob.motions) < opts.min_motions:
+    u = dirs.u
+    tilting = sum(u[m.i] @ u[m.j] < np.cos(np.radians(MIN_TILT_DEG)) for m in prob.motions)
+    if tilting < opts.min_motions:
         raise IdentifiabilityError(
-            f"{where}: {len(prob.motions)} usable motions between static windows; at least "
-            f"{opts.min_motions} are needed (12 coefficients, 2 equations per motion)")
+            f"{where}: {tilting} of {len(prob.motions)} usable motions between static windows "
+            f"turn gravity's direction by more than {MIN_TILT_DEG:g}°; at least "
+            f"{opts.min_motions} are needed (a turn about the vertical carries gravity onto "
+            "itself and determines nothing; turn the board from face to face)")
     lat = None if latitude_deg is None else np.radians(latitude_deg)
     if lat is not None:
         prob = with_earth(prob, lat, None)
     p = start_values(prob, sign)
-    prob = replace(prob, tau2=_tau2(prob, p))
+    prob = replace(prob, tau2=tau2(prob, p))
     _check_identifiable(p, prob, where)
     active = np.ones(len(prob.motions), dtype=bool)
     p, converged = _solve(p, prob, active)
@@ -385,7 +309,7 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
     if lat is not None:
         prob, heading = with_earth(prob, lat, p), fit_heading(prob, lat, p)
         prob = with_earth(prob, lat, p, heading)
-    prob = replace(prob, tau2=_tau2(prob, p))
+    prob = replace(prob, tau2=tau2(prob, p))
     p, converged = _solve(p, prob, active)
     while opts.drop_outliers:
         r, J, L, _ = _whitened(p, prob, active)

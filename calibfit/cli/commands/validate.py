@@ -122,15 +122,16 @@ def run(args: argparse.Namespace) -> int:
 def _run_hand_gyro(cal: Calibration, args: argparse.Namespace) -> int:
     """A hand-tumble gyroscope: rotation residuals of held-out motions (checks.hand_gyro)."""
     from calibfit.app.pipeline import collect_windows  # reason: fast --help
-    from calibfit.checks.hand_gyro import format_hand_gyro, validate_hand_gyro  # reason: fast --help
+    from calibfit.checks import hand_gyro  # reason: fast --help
     from calibfit.cli.options import options_from_args  # reason: fast --help
     from calibfit.core.options import ValidateOptions  # reason: fast --help
     from calibfit.io.coefficients import jsonable  # reason: fast --help
 
     if args.attitude is not None:
-        raise CalibfitError("--attitude (the drift check) is for accelerometers", field="--attitude")
+        raise CalibfitError("--attitude (the drift check) is for accelerometers",
+                            field="--attitude")
     opts = options_from_args(ValidateOptions, args)
-    doc = validate_hand_gyro(cal, args.inputs, collect_windows, opts.windows,
+    doc = hand_gyro.validate_hand_gyro(cal, args.inputs, collect_windows, opts.windows,
                              opts.limits.noise_factor)
     doc["coefficients"] = {"path": str(args.coeffs), "sensor_id": cal.sensor_id,
                            "frame": cal.frame, "sensor_type": cal.sensor_type}
@@ -139,5 +140,5 @@ def _run_hand_gyro(cal: Calibration, args: argparse.Namespace) -> int:
     else:
         print(f"coefficients {args.coeffs} (gyroscope {cal.sensor_id}, frame {cal.frame}, "
               "hand tumble)")
-        print(format_hand_gyro(doc))
+        print(hand_gyro.format_hand_gyro(doc))
     return 1 if args.strict and not doc["overall"]["pass"] else 0
