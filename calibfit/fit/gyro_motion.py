@@ -296,7 +296,8 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
             f"{where}: {tilting} of {len(prob.motions)} usable motions between static windows "
             f"turn gravity's direction by more than {MIN_TILT_DEG:g}°; at least "
             f"{opts.min_motions} are needed (a turn about the vertical carries gravity onto "
-            "itself and determines nothing; turn the board from face to face)")
+            "itself and determines nothing; turn the board from face to face)"
+            + (f"; {len(notes)} left out, e.g. {notes[0]}" if notes else ""))
     lat = None if latitude_deg is None else np.radians(latitude_deg)
     if lat is not None:
         prob = with_earth(prob, lat, None)

@@ -17,7 +17,11 @@ from scipy import optimize
 from calibfit.fit import gyro_model as gm
 from calibfit.fit.gravity_directions import GravityDirections
 
-__all__ = ["build_problem", "start_values", "tau2"]
+__all__ = ["STILL_SIGMA", "build_problem", "start_values", "tau2"]
+
+#: A motion whose gyroscope samples all stay within this many noise σ of the
+#: bias saw no rotation: if gravity turned, the recording was spliced.
+STILL_SIGMA = 8.0
 
 
 def build_problem(time: NDArray[np.float64], gyro: NDArray[np.float64],
@@ -63,6 +67,8 @@ def build_problem(time: NDArray[np.float64], gyro: NDArray[np.float64],
     means_a = np.array(means)
     covs_a = np.array(covs)
     motions, notes = [], []
+    sigma = np.sqrt(np.diag(pooled / max(npool, 1)))
+    bias = means_a.mean(axis=0)
     for w in range(len(windows) - 1):
         s, e = windows[w][1] - 1, windows[w + 1][0] + 1
         tt, vv = t[s:e], g[s:e]
@@ -72,6 +78,12 @@ def build_problem(time: NDArray[np.float64], gyro: NDArray[np.float64],
             continue
         if len(tt) > 1 and np.max(np.diff(tt)) > gap:
             notes.append(f"{where}: a time gap of {np.max(np.diff(tt)):.3f} s; left out")
+            continue
+        tilt = np.degrees(np.arccos(np.clip(dirs.u[w] @ dirs.u[w + 1], -1.0, 1.0)))
+        if tilt > 5.0 and np.max(np.abs(vv - bias) / np.maximum(sigma, 1e-12)) < STILL_SIGMA:
+            notes.append(f"{where}: gravity turns by {tilt:.0f}° but the gyroscope reads only "
+                         "noise (segments spliced together, or the gyroscope not sampled?); "
+                         "left out")
             continue
         motions.append(gm.Motion(i=w, j=w + 1, time=tt, raw=vv))
     prob = gm.GyroProblem(motions=tuple(motions), static_mean=means_a, static_cov=covs_a,
