@@ -23,7 +23,8 @@ recorded ``time`` is the true time of each sample.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,9 +34,8 @@ from calibfit.fit import so3
 from calibfit.fit.gyro_earth import EARTH_RATE
 from data_synth.imu import ImuTruth, Recorded, draw_imu, write_imu
 
-__all__ = ["IMU_SCENARIOS", "HandTumble", "MotionSpec", "draw_gyro_terms", "hand_tumble",
-           "hand_tumble_imu",
-           "hold_directions", "imu_spec", "write_hand_tumble_imu"]
+__all__ = ["HandTumble", "MotionSpec", "draw_gyro_terms", "hand_tumble", "hand_tumble_imu",
+           "hold_directions", "write_hand_tumble_imu"]
 
 _DEG_H = np.pi / 180.0 / 3600.0  # 1 °/h in rad/s
 
@@ -339,27 +339,30 @@ def draw_gyro_terms(rng: np.random.Generator, *, lsb_per_dps: float = 16.4,
     return terms
 
 
-def hand_tumble_imu(unit_seed: int, seed: int, spec: MotionSpec | None = None, *,
-                    field_ut: float = 49.5, dip_deg: float = 64.0, mag_noise_ut: float = 0.25,
-                    name: str = "tumble") -> tuple[Recorded, ImuTruth]:
+def hand_tumble_imu(truth: ImuTruth, seed: int, *, n_holds: int = 18, rate_hz: float = 200.0,
+                    latitude_deg: float | None = 48.0, bias_instability_deg_h: float = 5.0,
+                    clock_ppm: float = 0.0, slip_holds: Sequence[int] = (),
+                    field_ut: float = 49.5, dip_deg: float = 64.0,
+                    name: str = "tumble") -> Recorded:
     """One unit's whole IMU in a hand tumble: ``raw``, ``gyro`` and ``mag`` on one time base.
 
-    The accelerometer and magnetometer truths are those of
-    :func:`data_synth.imu.draw_imu`; the gyroscope's is drawn by
-    :func:`draw_gyro_terms` (a ±2000 °/s part, 16.4 counts per °/s, so the
-    motions do not saturate it), frame ``accelerometer``.
+    The board is turned by hand between ``n_holds`` holds (:func:`hand_tumble`);
+    the white noise of each triad is the unit's (``truth.sigma``: the
+    gyroscope's sets the angle random walk, the accelerometer's its noise
+    density), the gyroscope also has a Gauss–Markov bias of
+    ``bias_instability_deg_h`` (so its ``B`` over one tumble differs from the
+    truth file's long-run ``B`` by that much). Nothing is clipped.
 
     Parameters
     ----------
-    unit_seed : int
-        Draws the unit.
+    truth : ImuTruth
+        :func:`data_synth.imu.draw_imu`.
     seed : int
         Draws the procedure and the noise.
-    spec : MotionSpec, optional
-        Default: 18 holds, latitude 48°.
-    field_ut, dip_deg, mag_noise_ut : float
-        The local field (µT, inclination positive down) and the
-        magnetometer's white noise per sample (µT).
+    n_holds, rate_hz, latitude_deg, bias_instability_deg_h, clock_ppm, slip_holds
+        Of :class:`MotionSpec` (``latitude_deg=None``: no Earth's rate).
+    field_ut, dip_deg : float
+        The local field (µT, inclination positive down).
     name : str
 
     Returns
@@ -367,62 +370,41 @@ def hand_tumble_imu(unit_seed: int, seed: int, spec: MotionSpec | None = None, *
     Recorded
         Datasets ``time``, ``raw``, ``gyro``, ``mag``, ``pose``; attributes
         as :func:`data_synth.imu.static_tumble` writes them.
-    ImuTruth
     """
-    spec = spec or MotionSpec(latitude_deg=48.0)
-    base = draw_imu(unit_seed)
-    gyro_terms = draw_gyro_terms(np.random.default_rng([unit_seed, 17]))
-    gyro = replace(base.gyro, terms=gyro_terms, fit={"simulated": "data_synth.motions"})
+    s_g = np.abs(truth.gyro.terms[6:9, 0])
+    s_a = np.abs(truth.accel.terms[6:9, 0])
+    arw = float(np.mean(truth.sigma["gyroscope"] / s_g)) / np.sqrt(rate_hz)  # rad/√s
+    nd = float(np.mean(truth.sigma["accelerometer"] / s_a)) / np.sqrt(rate_hz / 2) / 9.80665e-3
+    spec = MotionSpec(n_holds=n_holds, rate_hz=rate_hz, latitude_deg=latitude_deg,
+                      bias_instability_deg_h=bias_instability_deg_h, clock_ppm=clock_ppm,
+                      slip_holds=tuple(slip_holds), arw_deg_rt_h=float(np.degrees(arw)) * 60.0,
+                      accel_noise_mg=nd)
     rng = np.random.default_rng([seed, 63])
-    ht = hand_tumble(spec, base.accel.terms, gyro_terms, rng, accel_b_d=0.0, gyro_b_d=0.0)
+    ht = hand_tumble(spec, truth.accel.terms, truth.gyro.terms, rng,
+                     accel_b_d=0.0, gyro_b_d=0.0)
     dip = np.radians(dip_deg)
     f_ned = field_ut * np.array([np.cos(dip), 0.0, np.sin(dip)])
     mag_true = np.einsum("kji,j->ki", ht.attitude, f_ned)
-    mag = model.inverse(mag_true + rng.normal(0.0, mag_noise_ut, mag_true.shape),
-                        base.mag.terms, None, base.mag.b_d)
-    arw = np.radians(spec.arw_deg_rt_h) / 60.0 * np.sqrt(spec.rate_hz)
-    sigma = {**base.sigma, "gyroscope": arw * np.abs(gyro_terms[6:9, 0]),
-             "accelerometer": spec.accel_noise_mg * 9.80665e-3 * np.sqrt(spec.rate_hz / 2)
-             * np.abs(base.accel.terms[6:9, 0]),
-             "magnetometer": mag_noise_ut * np.abs(base.mag.terms[6:9, 0])}
-    attrs = {"sensor_id": base.accel.sensor_id, "sample_rate_hz": spec.rate_hz,
+    s_m = np.abs(truth.mag.terms[6:9, 0])
+    mag = model.inverse(mag_true + rng.normal(0.0, 1.0, mag_true.shape)
+                        * (truth.sigma["magnetometer"] / s_m), truth.mag.terms, None,
+                        truth.mag.b_d)
+    attrs = {"sensor_id": truth.accel.sensor_id, "sample_rate_hz": rate_hz,
              "raw_units": "counts", "gyro_units": "counts", "mag_units": "counts",
              "temperature_c": 25.0, "g_local": spec.g_local, "field_ut": field_ut,
              "dip_deg": dip_deg}
-    if spec.latitude_deg is not None:
-        attrs["latitude_deg"] = spec.latitude_deg
+    if latitude_deg is not None:
+        attrs["latitude_deg"] = latitude_deg
     datasets = {"time": ht.time, "raw": ht.accel_raw, "gyro": ht.gyro_raw,
                 "mag": np.round(mag), "pose": ht.pose.astype(np.int32)}
-    return Recorded(name, datasets, attrs), ImuTruth(base.accel, gyro, base.mag, sigma)
+    return Recorded(name, datasets, attrs)
 
 
 def write_hand_tumble_imu(path: str | os.PathLike[str], *, seed: int = 0,
-                          unit_seed: int | None = None, spec: MotionSpec | None = None) -> None:
-    """Write one unit's hand tumble (``OUT.h5``) and its truths (``OUT.<sensor>.truth.json``)."""
-    rec, truth = hand_tumble_imu(seed if unit_seed is None else unit_seed, seed, spec)
-    write_imu(path, [rec], truth)
+                          unit_seed: int | None = None, **options: object) -> None:
+    """Write one unit's hand tumble (``OUT.h5``) and its truths (``OUT.<sensor>.truth.json``).
 
-
-#: Whole-IMU scenarios of ``calibfit synth`` (three truth files, ``OUT.<sensor>.truth.json``).
-IMU_SCENARIOS = {
-    "hand-tumble-imu": "one unit's accelerometer, gyroscope and magnetometer in a hand tumble: "
-                       "18 holds, hand motions between them (1-3 s, up to a few hundred °/s), "
-                       "Earth's rate at latitude 48°, three truth files",
-}
-
-
-def imu_spec(options: dict[str, object]) -> MotionSpec:
-    """A :class:`MotionSpec` from ``--set NAME=VALUE`` options (its field names).
-
-    Raises
-    ------
-    ValueError
-        An unknown option name.
+    ``options`` are those of :func:`hand_tumble_imu`.
     """
-    known = set(MotionSpec.__dataclass_fields__)
-    bad = sorted(set(options) - known)
-    if bad:
-        raise ValueError(f"unknown option(s) {', '.join(bad)} for hand-tumble-imu; known: "
-                         f"{', '.join(sorted(known))}")
-    opts = {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
-    return MotionSpec(**{"latitude_deg": 48.0, **opts})  # type: ignore[arg-type]
+    truth = draw_imu(seed if unit_seed is None else unit_seed)
+    write_imu(path, [hand_tumble_imu(truth, seed, **options)], truth)  # type: ignore[arg-type]

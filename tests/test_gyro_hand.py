@@ -82,7 +82,7 @@ def _tumble(seed: int, **spec_kw: object):
 
 
 def test_recovers_truth_within_its_uncertainty_and_the_earth_rate_is_removed() -> None:
-    ht, wins, dirs, truth, spec = _tumble(11, latitude_deg=45.0)
+    ht, wins, dirs, truth, _ = _tumble(11, latitude_deg=45.0)
     fit = fit_gyro_motion(ht.time, ht.gyro_raw, wins, dirs, latitude_deg=45.0)
     z = (fit.values - truth) / fit.std
     assert np.all(np.abs(z) < Z), z
@@ -186,7 +186,7 @@ def test_cli_accel_out_with_accel_is_a_usage_error(cli, imu_files: Path, tmp_pat
 
 
 def test_synth_scenario_writes_three_truths(cli, tmp_path: Path) -> None:
-    status, out, err = cli("synth", "--scenario", "hand-tumble-imu", "-o", tmp_path / "s.h5",
+    status, _, err = cli("synth", "--scenario", "hand-tumble-imu", "-o", tmp_path / "s.h5",
                            "--set", "n_holds=12")
     assert status == 0, err
     for s in ("accelerometer", "gyroscope", "magnetometer"):

@@ -175,3 +175,101 @@ def test_three_headers_compile_together(unit: dict[str, Path], tmp_path: Path) -
                                   check=True).stdout.split(), dtype=float)
     want = model.forward(raw, cal.terms, 25.0, cal.b_d)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+
+
+def _thermal_tables(tmp_path: Path) -> tuple[list[Path], imu.ImuTruth]:
+    truth = imu.draw_imu(5, thermal=True)
+    paths = []
+    for k, temp in enumerate((-10.0, 5.0, 20.0, 35.0, 50.0)):
+        p = tmp_path / f"rt{k}.h5"
+        imu.write_imu(p, [imu.rate_table(truth, k, temperature_c=temp, name=f"rt_{k}",
+                                         hold_s=5.0)], truth)
+        paths.append(p)
+    return paths, truth
+
+
+def test_rate_table_thermal_cubic(tmp_path: Path) -> None:
+    """Five chamber temperatures on the table: every one of the 48 terms within 4.5σ."""
+    paths, truth = _thermal_tables(tmp_path)
+    cal = fit_files(paths, FitOptions(sensor="gyroscope", mcmc=False))
+    assert cal.is_thermal and cal.valid_temperature_c == pytest.approx((-10.0, 50.0), abs=0.1)
+    free = cal.std > 0
+    z = (cal.terms[free] - truth.gyro.terms[free]) / cal.std[free]
+    assert z.size == 48 and np.max(np.abs(z)) < Z_MAX
+
+
+@pytest.mark.slow
+def test_rate_table_thermal_mcmc(tmp_path: Path) -> None:
+    paths, truth = _thermal_tables(tmp_path)
+    cal = fit_files(paths, FitOptions(sensor="gyroscope", mcmc=True, seed=1))
+    assert cal.uncertainty_method == "mcmc" and cal.sensor_type == "gyroscope"
+    z = (cal.terms - truth.gyro.terms) / cal.std
+    assert np.max(np.abs(z)) < Z_MAX
+
+
+def test_report_per_sensor(unit: dict[str, Path], tmp_path: Path,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    g, m = tmp_path / "g.json", tmp_path / "m.json"
+    assert main(["fit", str(unit["rt"]), "--sensor", "gyroscope", "--no-mcmc", "-o", str(g)]) == 0
+    assert main(["fit", str(unit["tb"]), "--sensor", "magnetometer", "--no-mcmc", "--accel",
+                 str(unit["accel"]), "-o", str(m)]) == 0
+    assert main(["report", str(g), "--data", str(unit["rt"]), "--validate", str(unit["rt2"]),
+                 "-o", str(tmp_path / "g.html")]) == 0
+    html = (tmp_path / "g.html").read_text()
+    assert "counts/(rad/s)" in html and "RMS |Ω−ω| (°/s)" in html and "m/s^2" not in html
+    assert main(["report", str(m), "--data", str(unit["tb"]), "--validate", str(unit["tb2"]),
+                 "-o", str(tmp_path / "m.html")]) == 0
+    html = (tmp_path / "m.html").read_text()
+    assert "counts/(uT)" in html and "RMS dip residual (°)" in html
+    capsys.readouterr()
+    assert main(["report", str(g)]) == 0
+    text = capsys.readouterr().out
+    assert "RMS reference residual (°/s)" in text and "RMS norm residual" not in text
+
+
+def test_batch_unit_fits_the_asked_sensor(unit: dict[str, Path], tmp_path: Path) -> None:
+    """A batch unit (the Dask task, run here directly) reads and fits the --sensor triad."""
+    from calibfit.app.batch.scan import scan_inputs  # reason: batch pulls in dask
+    from calibfit.app.batch.unit import fit_unit  # reason: batch pulls in dask
+
+    (spec,) = scan_inputs([unit["rt"]])
+    res = fit_unit(spec, FitOptions(sensor="gyroscope", mcmc=False, progress=False),
+                   str(tmp_path), report=False)
+    assert res.status == "ok", res.error
+    cal = read_coefficients(tmp_path / spec.folder / "coefficients.json")
+    assert cal.sensor_type == "gyroscope" and cal.frame == "reference"
+
+
+def test_batch_refuses_accel(unit: dict[str, Path], tmp_path: Path,
+                             capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["batch", str(unit["tb"]), "-o", str(tmp_path / "out"), "--sensor",
+                 "magnetometer", "--accel", str(unit["accel"])]) == 2
+    assert "--accel" in capsys.readouterr().err
+
+
+def test_synth_imu_scenarios_end_to_end(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """calibfit synth → fit (three sensors) → validate, from the command line alone."""
+    rt, tb, tb2 = tmp_path / "rt.h5", tmp_path / "tb.h5", tmp_path / "tb2.h5"
+    assert main(["synth", "--scenario", "imu-rate-table", "-o", str(rt), "--unit-seed", "9",
+                 "--seed", "1"]) == 0
+    assert main(["synth", "--scenario", "imu-tumble", "-o", str(tb), "--unit-seed", "9",
+                 "--seed", "2"]) == 0
+    assert main(["synth", "--scenario", "imu-tumble", "-o", str(tb2), "--unit-seed", "9",
+                 "--seed", "3"]) == 0
+    for s in ("accelerometer", "gyroscope", "magnetometer"):
+        assert (tmp_path / f"rt.{s}.truth.json").exists()
+    assert read_coefficients(tmp_path / "rt.truth.json").sensor_type == "gyroscope"
+    a, g, m = (tmp_path / f"{k}.json" for k in "agm")
+    assert main(["fit", str(tb), "--no-mcmc", "-o", str(a)]) == 0
+    assert main(["fit", str(rt), "--sensor", "gyroscope", "--no-mcmc", "-o", str(g)]) == 0
+    assert main(["fit", str(tb), "--sensor", "magnetometer", "--accel", str(a), "--no-mcmc",
+                 "-o", str(m)]) == 0
+    truth = read_coefficients(tmp_path / "tb.magnetometer.truth.json")
+    assert np.max(np.abs(_z(read_coefficients(m), truth))) < Z_MAX
+    capsys.readouterr()
+    assert main(["validate", str(m), str(tb2)]) == 0
+    out = capsys.readouterr().out
+    assert "dip residual" in out and "PASS" in out
+    assert main(["synth", "--scenario", "imu-tumble", "-o", str(tmp_path / "x.csv"),
+                 "--csv"]) == 2

@@ -9,7 +9,6 @@ imported at the top: the verbs import this module in ``run`` only.
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 from collections.abc import Mapping
@@ -18,15 +17,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from calibfit.core.errors import CalibfitError
-from calibfit.core.gravity import MG
 from calibfit.io.atomic import atomic_write_text
 from calibfit.io.coefficients import read_coefficients, write_coefficients
 from calibfit.io.outputs import plan_outputs
 from calibfit.outputs.export import ExportResult, export_calibration, export_reads, format_module
 from data_synth import SCENARIOS, make_scenario, truth_path, write_scenario
 from data_synth.csv_out import recording_csv
-from data_synth.imu import imu_truth_paths
-from data_synth.motions import IMU_SCENARIOS, imu_spec, write_hand_tumble_imu
+from data_synth.imu import imu_truth_paths, write_imu
+from data_synth.imu_scenarios import IMU_SCENARIOS, make_imu_scenario
 
 if TYPE_CHECKING:  # pragma: no cover
     from calibfit.core.calibration import Calibration
@@ -85,11 +83,12 @@ def fit_summary(cal: Calibration, output: str) -> str:
     if fit.get("n_temperatures") is not None:
         parts.append(f"{fit['n_temperatures']} temperature(s)")
     rms = fit.get("norm_residual_mg_rms")
-    ref = fit.get("reference_residual_mg_rms")
-    if cal.sensor_type == "gyroscope" and isinstance(ref, int | float):  # kept in mg of 1 rad/s
-        parts.append(f"rate residual {ref * MG * 180 / math.pi:.3g} °/s RMS")
-    elif cal.sensor_type == "magnetometer" and isinstance(rms, int | float):
-        parts.append(f"norm residual {rms * MG:.3g} µT RMS")
+    if cal.sensor_type == "gyroscope" and isinstance(fit.get("rate_residual_dps_rms"),
+                                                     int | float):
+        parts.append(f"rate residual {fit['rate_residual_dps_rms']:.3g} °/s RMS")
+    elif cal.sensor_type == "magnetometer" and isinstance(fit.get("norm_residual_ut_rms"),
+                                                          int | float):
+        parts.append(f"norm residual {fit['norm_residual_ut_rms']:.3g} µT RMS")
         if "alignment" in fit:
             al = fit["alignment"]
             parts.append(f"dip {al['dip_deg']:.3f}° (residual {al['dip_residual_deg_rms']:.3g}° "
@@ -159,7 +158,8 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
     truth_file = ("companion OUT.truth.json", truth_path(out))
     plan = plan_outputs(outputs=[("-o", out), truth_file])
     if scenario not in SCENARIOS:
-        raise CalibfitError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}",
+        known = ", ".join([*SCENARIOS, *IMU_SCENARIOS])
+        raise CalibfitError(f"unknown scenario {scenario!r}; known: {known}",
                             field="--scenario")
     try:
         scen = make_scenario(scenario, seed=seed, unit_seed=unit_seed, **dict(options or {}))
@@ -186,22 +186,26 @@ def synthesize(scenario: str, output: str | os.PathLike[str], *, seed: int = 0,
 
 def _synthesize_imu(scenario: str, out: Path, seed: int, unit_seed: int | None,
                     options: Mapping[str, object] | None, csv: bool) -> Synthesized:
-    """A whole-IMU scenario (:data:`data_synth.motions.IMU_SCENARIOS`): HDF5 and three truths."""
+    """An IMU scenario (:mod:`data_synth.imu_scenarios`): one HDF5 file, four truth files."""
     if csv:
-        raise CalibfitError(f"{scenario} holds gyro and mag datasets, which CSV does not carry; "
-                            "write HDF5", field="--csv")
-    try:
-        spec = imu_spec(dict(options or {}))
-    except (TypeError, ValueError) as exc:
-        raise CalibfitError(str(exc), field="--scenario options") from None
+        raise CalibfitError(f"{scenario} records a gyroscope or a magnetometer, which CSV does "
+                            "not carry: write HDF5", field="--csv")
     truths = imu_truth_paths(out)
-    plan = plan_outputs(outputs=[("-o", out), *((f"companion OUT.{s}.truth.json", p)
-                                                for s, p in truths.items())])
+    plan = plan_outputs(outputs=[("-o", out), ("companion OUT.truth.json", truth_path(out)),
+                                 *((f"companion OUT.{s}.truth.json", p)
+                                   for s, p in truths.items())])
+    try:
+        rec, truth, primary = make_imu_scenario(scenario, seed=seed, unit_seed=unit_seed,
+                                                options=options)
+    except ValueError as exc:
+        raise CalibfitError(str(exc), field="--scenario options") from None
     with plan.commit():
-        write_hand_tumble_imu(out, seed=seed, unit_seed=unit_seed, spec=spec)
-    summary = (f"{scenario}: 1 recording (raw, gyro, mag) -> {out}, "
-               f"{', '.join(str(p) for p in truths.values())}")
-    return Synthesized(written=(out,), truth=truths["gyroscope"], summary=summary)
+        write_imu(out, [rec], truth)
+        write_coefficients(truth.of(primary), truth_path(out))
+    n = int(rec.datasets["time"].shape[0])
+    summary = (f"{scenario}: 1 recording, {n} samples, unit {truth.accel.sensor_id} -> {out}, "
+               f"{truth_path(out)} ({primary}), " + ", ".join(str(p) for p in truths.values()))
+    return Synthesized(written=(out,), truth=truth_path(out), summary=summary)
 
 
 # ----------------------------------------------------------------------------- export
