@@ -29,8 +29,9 @@ one tumble can tell them apart; the turn-on and run-to-run spread is the
 Allan floor's business, not the fit's). The bound (CRLB) of each unit is
 ``(JᵀΣ⁻¹J)⁻¹`` of the motion-integration model at the truth, with the
 accelerometer's direction covariance propagated
-(:func:`calibfit.fit.gyro_motion.crlb`), the window-to-window bias ``τ²`` from the simulated path and the true Earth's rate in each
-window. Printed per coefficient:
+(:func:`calibfit.fit.gyro_motion.crlb`), the window-to-window bias wander
+``τ²`` from the simulated path and the true Earth's rate in each window.
+Printed per coefficient:
 RMSE/CRLB = √(mean over units of (error/σ_CRLB)²), the coverage of calibfit's
 95 % intervals, and imu_tk's RMSE over calibfit's.
 
