@@ -136,8 +136,13 @@ def imu_tk_gyro(prob: gm.GyroProblem, first: np.ndarray, p_start: np.ndarray, ra
 
 
 # --------------------------------------------------------------- one unit
-def run_unit(seed: int, spec: MotionSpec) -> dict[str, np.ndarray]:
-    """Simulate one unit and fit it both ways; errors, calibfit std and the CRLB std."""
+def default_spec(**kw: object) -> MotionSpec:
+    """The experiment's procedure: 18 holds, MEMS noise, the Earth's rate at 45°."""
+    return MotionSpec(**{"latitude_deg": 45.0, **kw})  # type: ignore[arg-type]
+
+
+def run_unit(seed: int, spec: MotionSpec, *, imu_tk: bool = True) -> dict[str, np.ndarray]:
+    """Simulate one unit and fit it (both ways); errors, calibfit std and the CRLB std."""
     rng = np.random.default_rng(seed)
     acc = draw_truth(rng, frame="sensor-x-xy", thermal=False, sensor_id=f"HG-{seed}")
     gt = draw_gyro_terms(rng)
@@ -167,9 +172,11 @@ def run_unit(seed: int, spec: MotionSpec) -> dict[str, np.ndarray]:
         w_e = 7.292115e-5 * np.array([np.cos(lat), 0.0, -np.sin(lat)])
         prob = replace(prob, earth=np.array([ht.attitude[(a + b) // 2].T @ w_e for a, b in ranges]))
     bound = np.sqrt(np.diag(crlb(p_true, prob, np.zeros(3))))
-    first = prob.static_mean[0]
-    p_imu = imu_tk_gyro(prob, first, start_values(prob, -np.ones(3)), spec.rate_hz)
-    imu = gm.values_from_p(p_imu, np.zeros(3))
+    imu = np.full(12, np.nan)
+    if imu_tk:
+        first = prob.static_mean[0]
+        p_imu = imu_tk_gyro(prob, first, start_values(prob, -np.ones(3)), spec.rate_hz)
+        imu = gm.values_from_p(p_imu, np.zeros(3))
     return {"err": fit.values - truth, "std": fit.std, "crlb": bound, "err_imu": imu - truth,
             "S": S, "dropped": np.array([len(fit.dropped)])}
 
@@ -197,9 +204,9 @@ def main() -> int:
     ap.add_argument("--latitude", type=float, default=45.0,
                     help="site latitude (default 45; nan: no Earth rate)")
     args = ap.parse_args()
-    spec = MotionSpec(bias_instability_deg_h=args.bias_instability, clock_ppm=args.clock_ppm,
-                      jitter_s=args.jitter_us * 1e-6,
-                      latitude_deg=None if np.isnan(args.latitude) else args.latitude)
+    spec = default_spec(bias_instability_deg_h=args.bias_instability, clock_ppm=args.clock_ppm,
+                        jitter_s=args.jitter_us * 1e-6,
+                        latitude_deg=None if np.isnan(args.latitude) else args.latitude)
     t0 = time.perf_counter()
     rows = [run_unit(args.seed + k, spec) for k in range(args.units)]
     el = time.perf_counter() - t0

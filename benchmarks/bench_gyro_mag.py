@@ -22,6 +22,13 @@ unit's seed returning that unit's errors in CRLB units and its coverage):
     coefficients, the 9 free accelerometer coefficients, the dip and the
     orientation of every hold (3 each) — so the accelerometer's uncertainty
     is in it.
+``hand-tumble``
+    A hand tumble (18 holds, hand motions between them; see
+    ``bench_gyro_hand.py``, which prints this experiment with imu_tk's
+    published method side by side): the accelerometer fitted first, the
+    gyroscope from the holds and motions, frame ``accelerometer``. The
+    bound: the motion-integration model's Fisher information with the
+    accelerometer's direction uncertainty propagated.
 
 Printed per coefficient: ``RMSE/CRLB`` = √(mean over units of (error/σ_CRLB)²)
 (1 is efficient) and the coverage of the reported 95 % intervals
@@ -176,9 +183,19 @@ def mag_aligned(seed: int, work: Path) -> UnitResult:
 
 #: The experiments: name → (one unit's result from its seed and a work folder, description).
 #: ``handgyro`` adds the hand-tumble gyroscope here.
+def hand_tumble(seed: int, work: Path) -> UnitResult:
+    """The hand-tumble gyroscope of ``bench_gyro_hand.py`` (its unit, without imu_tk's fit)."""
+    import bench_gyro_hand
+
+    r = bench_gyro_hand.run_unit(seed, bench_gyro_hand.default_spec(), imu_tk=False)
+    return _result(r["err"], r["std"], np.zeros(12), r["crlb"], np.ones(12, dtype=bool))
+
+
 EXPERIMENTS: dict[str, tuple[Callable[[int, Path], UnitResult], str]] = {
     "rate-table": (rate_table, "gyroscope on a rate table, 19 holds, known rates"),
     "mag-aligned": (mag_aligned, "magnetometer tumble (24 holds), aligned to the accelerometer"),
+    "hand-tumble": (hand_tumble, "hand tumble (18 holds, motions between them): gyroscope "
+                    "referred to the accelerometer (imu_tk side by side: bench_gyro_hand.py)"),
 }
 
 
