@@ -83,7 +83,11 @@ def fit_summary(cal: Calibration, output: str) -> str:
     if fit.get("n_temperatures") is not None:
         parts.append(f"{fit['n_temperatures']} temperature(s)")
     rms = fit.get("norm_residual_mg_rms")
-    if cal.sensor_type == "gyroscope" and isinstance(fit.get("rate_residual_dps_rms"),
+    if fit.get("method") == "hand-tumble":
+        used = sum(1 for m in fit.get("motions", ()) if m.get("used"))
+        parts.append(f"{len(fit.get('windows', ()))} holds, {used} motions, rotation residual "
+                     f"{fit['rotation_residual_deg_rms']:.3g}° RMS")
+    elif cal.sensor_type == "gyroscope" and isinstance(fit.get("rate_residual_dps_rms"),
                                                      int | float):
         parts.append(f"rate residual {fit['rate_residual_dps_rms']:.3g} °/s RMS")
     elif cal.sensor_type == "magnetometer" and isinstance(fit.get("norm_residual_ut_rms"),

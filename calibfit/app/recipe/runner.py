@@ -15,14 +15,17 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+from calibfit.app.hand_gyro import is_hand_tumble
 from calibfit.app.jobs import check_samples_folder, export_file, fit_summary, synthesize
-from calibfit.app.pipeline import collect_windows, file_sha256, fit_recordings
+from calibfit.app.pipeline import collect_windows, file_sha256, fit_imu_files, fit_recordings
 from calibfit.app.recipe.document import Recipe
 from calibfit.app.recipe.inputs import apply_metadata, expand_inputs
 from calibfit.app.recipe.options import given_values, options_of
 from calibfit.app.recipe.schema import RecipeError
 from calibfit.app.recipe.steps import ExportSpec, Step, SynthSpec, as_list, plan
+from calibfit.checks.hand_gyro import format_hand_gyro, is_hand_tumble_gyro, validate_hand_gyro
 from calibfit.checks.holdout import split_windows
 from calibfit.checks.validate import (
     ValidationResult,
@@ -141,6 +144,8 @@ def _planned_files(r: Recipe, synth: bool) -> tuple[list[Named], list[Named]]:
                        ("mcmc.samples (default)", coeffs.with_name(coeffs.stem + ".samples.h5")))
     written += [(f"outputs.{k}", r.resolve(str(outs[k])))
                 for k in ("validation", "report") if k in outs]
+    if "accel_out" in r.section("model"):
+        written.append(("model.accel_out", r.resolve(str(r.section("model")["accel_out"]))))
     exports = list(enumerate(outs.get("exports", [])))
     written += [(f"outputs.exports[{i}].path", r.resolve(str(e["path"]))) for i, e in exports]
     synthetic = {os.path.realpath(p) for _, p in made}
@@ -189,11 +194,29 @@ def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Ca
                             outputs=[("outputs.coefficients", out), ("mcmc.samples", samples)])
     prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in step.inputs],
             "recipe": {**recipe.provenance(), "metadata": recipe.section("metadata")}}
+    if options.sensor == "gyroscope" and is_hand_tumble(step.inputs):
+        return _fit_hand_gyro(step, options, out, say)
     with fit_plan.commit():  # the coefficient and samples files appear together
         cal = fit_recordings(recs, options, provenance=prov)
         write_coefficients(cal, out)
     say(fit_summary(cal, str(out)))
     return cal
+
+
+def _fit_hand_gyro(step: Step, options: FitOptions, out: Path, say: Echo) -> Calibration:
+    """A hand tumble's gyroscope (and, with ``model.accel_out``, its accelerometer file)."""
+    accel_out = None if options.accel_out is None else Path(options.accel_out)
+    fit_plan = plan_outputs(inputs=[("inputs.fit", Path(p)) for p in step.inputs],
+                            outputs=[("outputs.coefficients", out), ("model.accel_out", accel_out)])
+    with fit_plan.commit():  # the two coefficient files appear together
+        both = fit_imu_files(step.inputs, options)
+        write_coefficients(both.gyro, out)
+        if accel_out is not None:
+            write_coefficients(both.accel, accel_out)
+    if accel_out is not None:
+        say(fit_summary(both.accel, str(accel_out)))
+    say(fit_summary(both.gyro, str(out)))
+    return both.gyro
 
 
 def _holdout_check(cal: Calibration, recs: Sequence[Recording], options: FitOptions,
@@ -206,14 +229,14 @@ def _holdout_check(cal: Calibration, recs: Sequence[Recording], options: FitOpti
                             temperature_tolerance_c=options.holdout.tolerance_c)
 
 
-def _validation_json(result: ValidationResult | None, holdout: ValidationResult | None,
-                     cal: Calibration, coeffs: str) -> str:
+def _validation_json(result: ValidationResult | dict[str, Any] | None,
+                     holdout: ValidationResult | None, cal: Calibration, coeffs: str) -> str:
     doc: dict[str, object] = {"coefficients": {
         "path": coeffs, "sensor_id": cal.sensor_id, "frame": cal.frame,
         "valid_temperature_c": None if cal.valid_temperature_c is None
         else list(cal.valid_temperature_c)}}
     if result is not None:
-        doc.update(result.to_dict())
+        doc.update(result if isinstance(result, dict) else result.to_dict())
     if holdout is not None:
         doc["holdout"] = holdout.to_dict()
     return json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
@@ -232,6 +255,7 @@ class _Run:
     written: list[Path] = field(default_factory=list)
     checks: list[bool] = field(default_factory=list)
     validation: ValidationResult | None = None
+    motion_check: dict[str, Any] | None = None
 
     @property
     def coeffs(self) -> str:
@@ -242,6 +266,12 @@ class _Run:
         opts = step.spec
         assert isinstance(opts, ValidateOptions)
         self.say(f"calibfit run: validate: {step.command()}")
+        if is_hand_tumble_gyro(cal):  # held-out motions: checks.hand_gyro
+            self.motion_check = validate_hand_gyro(cal, self.held_files, collect_windows,
+                                                   opts.windows, opts.limits.noise_factor)
+            self.say(format_hand_gyro(self.motion_check))
+            self.checks.append(bool(self.motion_check["overall"]["pass"]))
+            return
         self.held_recs = apply_metadata(read_recordings(self.held_files),
                                         self.recipe.section("metadata"), self.recipe.where)
         self.validation = validate_recordings(
@@ -255,7 +285,8 @@ class _Run:
         spec = step.spec
         assert isinstance(spec, ExportSpec)
         self.say(f"calibfit run: {step.name}: {step.command()}")
-        export_file(self.coeffs, spec.format, step.output, spec.options)
+        export_file(step.inputs[0] if step.inputs else self.coeffs, spec.format, step.output,
+                    spec.options)
         self.written.append(Path(step.output))
 
     def report(self, step: Step, cal: Calibration) -> None:
@@ -336,11 +367,12 @@ def run_recipe(recipe: Recipe, *, synth: bool = True, echo: Echo | None = print)
             run.report(s, cal)
         done.append(s)
     outs = recipe.section("outputs")
-    if "validation" in outs and (run.validation is not None or holdout is not None):
+    check = run.validation if run.motion_check is None else run.motion_check
+    if "validation" in outs and (check is not None or holdout is not None):
         vpath = recipe.resolve(str(outs["validation"]))
         plan_outputs(inputs=[("outputs.coefficients", Path(run.coeffs))],
                      outputs=[("outputs.validation", vpath)])
-        atomic_write_text(vpath, _validation_json(run.validation, holdout, cal, run.coeffs))
+        atomic_write_text(vpath, _validation_json(check, holdout, cal, run.coeffs))
         run.written.append(vpath)
     passed = all(run.checks) if run.checks else None
     status = 1 if passed is False and recipe.section("acceptance").get("strict", True) else 0

@@ -18,6 +18,7 @@ from calibfit.core.errors import CalibfitError
 from calibfit.core.options import ExportOptions, FitOptions, ValidateOptions, leaves
 from calibfit.windows.detect import analyse_static
 from data_synth import OPTIONS, SCENARIOS
+from data_synth.imu_scenarios import IMU_SCENARIOS
 
 __all__ = [
     "EXPORT_KEYS",
@@ -105,7 +106,8 @@ SCHEMA: dict[str, dict[str, tuple[str, ...]]] = {
     section: {**own, **_OPTION_KEYS.get(section, {})} for section, own in _OWN.items()}
 #: Keys of one ``[[outputs.exports]]`` entry.
 EXPORT_KEYS: dict[str, tuple[str, ...]] = {
-    "format": ("string",), "path": ("string",), **_OPTION_KEYS[EXPORT_SECTION]}
+    "format": ("string",), "path": ("string",), "coefficients": ("string",),
+    **_OPTION_KEYS[EXPORT_SECTION]}
 #: Keys of one ``[synth.NAME]`` table besides the scenario options of data_synth.
 SYNTH_KEYS: dict[str, tuple[str, ...]] = {
     "scenario": ("string",), "output": ("string",), "seed": ("integer",),
@@ -162,9 +164,12 @@ def _check_synth(name: str, table: object, path: object) -> None:
     prefix = f"synth.{name}"
     if not isinstance(table, dict):
         raise RecipeError(f"expected table, got {type_name(table)}", file=path, field=prefix)
+    imu = table.get("scenario") in IMU_SCENARIOS  # its options are checked when it runs
     for key, value in table.items():
         if key in SYNTH_KEYS:
             _check_value(value, SYNTH_KEYS[key], f"{prefix}.{key}", path)
+        elif imu:
+            continue
         elif key not in OPTIONS:
             known = ", ".join([*SYNTH_KEYS, *sorted(OPTIONS)])
             raise RecipeError(f"unknown key: neither a synth key nor a data_synth option "
@@ -174,9 +179,10 @@ def _check_synth(name: str, table: object, path: object) -> None:
     for key in ("scenario", "output"):
         if key not in table:
             raise RecipeError("is required", file=path, field=f"{prefix}.{key}")
-    if table["scenario"] not in SCENARIOS:
+    if table["scenario"] not in SCENARIOS and not imu:
         raise RecipeError(f"unknown scenario {table['scenario']!r}; known: "
-                          f"{', '.join(SCENARIOS)}", file=path, field=f"{prefix}.scenario")
+                          f"{', '.join([*SCENARIOS, *IMU_SCENARIOS])}", file=path,
+                          field=f"{prefix}.scenario")
 
 
 def _check_detector(table: Mapping[str, object], path: object) -> None:

@@ -23,7 +23,7 @@ from calibfit.app.recipe.options import (
     given_values,
     options_of,
 )
-from calibfit.app.recipe.schema import SYNTH_KEYS, Value
+from calibfit.app.recipe.schema import SYNTH_KEYS, RecipeError, Value
 from calibfit.core.options import ExportOptions, FitOptions, ValidateOptions
 from calibfit.core.options.table import argv_of
 
@@ -136,13 +136,27 @@ def _validate_step(r: Recipe, heldout: Sequence[str]) -> Step:
                 tuple(heldout))
 
 
+def _export_source(r: Recipe, i: int, e: Mapping[str, Value]) -> str:
+    """The coefficient file an export reads: the fit's, or (``coefficients = "accel"``) the
+    accelerometer file a hand-tumble gyroscope fit also wrote (``model.accel_out``)."""
+    which = e.get("coefficients", "fit")
+    if which == "fit":
+        return _coefficients(r)
+    accel_out = r.section("model").get("accel_out")
+    if which != "accel" or accel_out is None:
+        raise RecipeError("must be 'fit' (default) or 'accel' (with model.accel_out)",
+                          file=r.where, field=f"outputs.exports[{i}].coefficients")
+    return str(r.resolve(str(accel_out)))
+
+
 def _export_step(r: Recipe, i: int, e: Mapping[str, Value]) -> Step:
     given = export_values(r, i, e)
     opts = options_of(ExportOptions, given, r, export_key(i))
     out = str(r.resolve(str(e["path"])))
-    argv = (_coefficients(r), "-o", out, f"--format={e['format']}",
-            *argv_of(ExportOptions, given))
-    return Step(f"export[{i}]", "export", argv, ExportSpec(str(e["format"]), opts), output=out)
+    src = _export_source(r, i, e)
+    argv = (src, "-o", out, f"--format={e['format']}", *argv_of(ExportOptions, given))
+    return Step(f"export[{i}]", "export", argv, ExportSpec(str(e["format"]), opts),
+                inputs=(src,), output=out)
 
 
 def plan(recipe: Recipe, *, synth: bool = True,
