@@ -47,8 +47,9 @@ IMU_SCENARIOS: dict[str, ImuScenario] = {
         "field_ut, --set disturbed=1 for a hold near steel)", "accelerometer", static_tumble),
     "hand-tumble-imu": ImuScenario(
         "hand tumble of a whole IMU, 18 holds, hand motions between them (1-3 s, up to a few "
-        "hundred °/s, coning; raw, gyro, mag; Earth's rate at latitude 48°, bias instability "
-        "5 °/h; --set slip_holds=[8] for a hold that slips)", "gyroscope", hand_tumble_imu),
+        "hundred °/s, coning; raw, gyro, mag; Earth's rate at latitude 48°; --set "
+        "bias_instability_deg_h=5 for a wandering bias, slip_holds=[8] for a hold that slips)",
+        "gyroscope", hand_tumble_imu),
 }
 
 

@@ -340,7 +340,7 @@ def draw_gyro_terms(rng: np.random.Generator, *, lsb_per_dps: float = 16.4,
 
 
 def hand_tumble_imu(truth: ImuTruth, seed: int, *, n_holds: int = 18, rate_hz: float = 200.0,
-                    latitude_deg: float | None = 48.0, bias_instability_deg_h: float = 5.0,
+                    latitude_deg: float | None = 48.0, bias_instability_deg_h: float = 0.0,
                     clock_ppm: float = 0.0, slip_holds: Sequence[int] = (),
                     field_ut: float = 49.5, dip_deg: float = 64.0,
                     name: str = "tumble") -> Recorded:
@@ -349,9 +349,11 @@ def hand_tumble_imu(truth: ImuTruth, seed: int, *, n_holds: int = 18, rate_hz: f
     The board is turned by hand between ``n_holds`` holds (:func:`hand_tumble`);
     the white noise of each triad is the unit's (``truth.sigma``: the
     gyroscope's sets the angle random walk, the accelerometer's its noise
-    density), the gyroscope also has a Gauss–Markov bias of
-    ``bias_instability_deg_h`` (so its ``B`` over one tumble differs from the
-    truth file's long-run ``B`` by that much). Nothing is clipped.
+    density). With ``bias_instability_deg_h`` > 0 the gyroscope also has a
+    Gauss–Markov bias (100 s), so its ``B`` over one tumble differs from the
+    truth file's long-run ``B`` by about that much (the benchmark compares
+    with the bias the tumble saw, :meth:`HandTumble.bias_during`). Nothing is
+    clipped.
 
     Parameters
     ----------

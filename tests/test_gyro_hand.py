@@ -150,7 +150,7 @@ def test_cli_fit_writes_both_files_and_validates_held_out_motions(cli, imu_files
     assert (gyro.sensor_type, gyro.frame, accel.sensor_type) == (
         "gyroscope", "accelerometer", "accelerometer")
     truth = read_coefficients(imu_files / "fit.gyroscope.truth.json")
-    z = (gyro.terms[:9, 0] - truth.terms[:9, 0]) / gyro.std[:9, 0]  # B: bias instability
+    z = (gyro.terms[:, 0] - truth.terms[:, 0]) / gyro.std[:, 0]
     assert np.all(np.abs(z) < Z), z
     assert gyro.fit["method"] == "hand-tumble" and len(gyro.fit["motions"]) == 17
     status, out, err = cli("validate", g, imu_files / "held.h5", "--json")
@@ -174,7 +174,7 @@ def test_cli_fit_with_an_accelerometer_file(cli, imu_files: Path, tmp_path: Path
     gyro = read_coefficients(g)
     assert gyro.fit["accelerometer"]["source"] == str(a)
     truth = read_coefficients(imu_files / "fit.gyroscope.truth.json")
-    assert np.all(np.abs((gyro.terms[:9, 0] - truth.terms[:9, 0]) / gyro.std[:9, 0]) < Z)
+    assert np.all(np.abs((gyro.terms[:, 0] - truth.terms[:, 0]) / gyro.std[:, 0]) < Z)
 
 
 def test_cli_accel_out_with_accel_is_a_usage_error(cli, imu_files: Path, tmp_path: Path) -> None:

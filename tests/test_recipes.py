@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import warnings
 from pathlib import Path
 
@@ -114,8 +115,9 @@ def test_recipe_end_to_end(name: str, tmp_path: Path) -> None:
     for e in outs.get("exports", []):
         out = tmp_path / e["path"]
         assert out.is_file()
-        if e["format"] == "c-header":
-            assert "void calibfit_correct(const double raw[3]" in out.read_text()
+        if e["format"] == "c-header":  # calibfit_correct, or its gyro / mag name (contract §5)
+            assert re.search(r"void calibfit_correct(_gyro|_mag)?\(const double raw\[3\]",
+                             out.read_text())
 
 
 def test_demo_is_the_whole_procedure() -> None:

@@ -126,6 +126,7 @@ def _diagnostics(fit: GyroMotionFit, g: Recording, windows: Sequence[StaticWindo
                     for w in windows],
         "motions": motions,
         "rotation_residual_deg_rms": float(np.sqrt(np.mean(res**2))),
+        "temperature_c": _temperature(windows),
         "chi2": fit.chi2, "dof": fit.dof, "covariance_scale": fit.covariance_scale,
         "converged": fit.converged, "earth_rate": fit.earth_rate,
         "heading_deg": fit.heading_deg, "bias_std_deg_h": fit.bias_std_deg_h.tolist(),

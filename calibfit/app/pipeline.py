@@ -312,7 +312,8 @@ def fit_files(
 
 
 def fit_imu_files(inputs: Sequence[str | os.PathLike[str]],
-                  options: FitOptions | None = None) -> HandTumbleFit:
+                  options: FitOptions | None = None, *,
+                  provenance: dict[str, Any] | None = None) -> HandTumbleFit:
     """A hand tumble's gyroscope, and the accelerometer it is referred to (``fit --accel-out``).
 
     Parameters
@@ -322,6 +323,8 @@ def fit_imu_files(inputs: Sequence[str | os.PathLike[str]],
     options : FitOptions, optional
         With ``accel``, that accelerometer file is used; else the
         accelerometer is fitted from the same recording first.
+    provenance : dict, optional
+        Merged into both calibrations' provenance (a recipe's).
 
     Returns
     -------
@@ -329,7 +332,8 @@ def fit_imu_files(inputs: Sequence[str | os.PathLike[str]],
     """
     opts = replace(options or FitOptions(), sensor="gyroscope")
     prov = {"calibfit_version": __version__, "options": as_record(opts), "seed": opts.seed,
-            "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs]}
+            "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs],
+            **(provenance or {})}
     return fit_hand_tumble(inputs, opts, lambda recs, o: fit_recordings(recs, o, provenance=prov),
                            collect_windows, prov)
 

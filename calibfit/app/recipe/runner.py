@@ -195,7 +195,7 @@ def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Ca
     prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in step.inputs],
             "recipe": {**recipe.provenance(), "metadata": recipe.section("metadata")}}
     if options.sensor == "gyroscope" and is_hand_tumble(step.inputs):
-        return _fit_hand_gyro(step, options, out, say)
+        return _fit_hand_gyro(step, options, out, say, prov)
     with fit_plan.commit():  # the coefficient and samples files appear together
         cal = fit_recordings(recs, options, provenance=prov)
         write_coefficients(cal, out)
@@ -203,13 +203,14 @@ def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Ca
     return cal
 
 
-def _fit_hand_gyro(step: Step, options: FitOptions, out: Path, say: Echo) -> Calibration:
+def _fit_hand_gyro(step: Step, options: FitOptions, out: Path, say: Echo,
+                   prov: dict[str, Any]) -> Calibration:
     """A hand tumble's gyroscope (and, with ``model.accel_out``, its accelerometer file)."""
     accel_out = None if options.accel_out is None else Path(options.accel_out)
     fit_plan = plan_outputs(inputs=[("inputs.fit", Path(p)) for p in step.inputs],
                             outputs=[("outputs.coefficients", out), ("model.accel_out", accel_out)])
     with fit_plan.commit():  # the two coefficient files appear together
-        both = fit_imu_files(step.inputs, options)
+        both = fit_imu_files(step.inputs, options, provenance=prov)
         write_coefficients(both.gyro, out)
         if accel_out is not None:
             write_coefficients(both.accel, accel_out)
