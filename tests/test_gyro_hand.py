@@ -191,3 +191,14 @@ def test_synth_scenario_writes_three_truths(cli, tmp_path: Path) -> None:
     assert status == 0, err
     for s in ("accelerometer", "gyroscope", "magnetometer"):
         assert (tmp_path / f"s.{s}.truth.json").exists()
+
+
+def test_recipe_export_of_the_accelerometer_needs_accel_out(tmp_path: Path) -> None:
+    from calibfit.app.recipe import RecipeError, check_recipe, load_recipe
+
+    path = tmp_path / "r.toml"
+    path.write_text('[inputs]\nfit = "d.h5"\n[model]\nsensor = "gyroscope"\n[outputs]\n'
+                    'coefficients = "g.json"\n[[outputs.exports]]\nformat = "c-header"\n'
+                    'path = "a.h"\ncoefficients = "accel"\n')
+    with pytest.raises(RecipeError, match=r"outputs\.exports\[0\]\.coefficients"):
+        check_recipe(load_recipe(path), synth=False)
