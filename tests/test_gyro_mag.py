@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import warnings
 from pathlib import Path
 
 import h5py
@@ -83,9 +84,13 @@ def test_rates_about_one_axis_are_refused(tmp_path: Path) -> None:
     assert "platform x" in str(info.value) and "rate_reference" in str(info.value)
 
 
-def test_gyroscope_without_a_table_is_refused(unit: dict[str, Path]) -> None:
-    with pytest.raises(IdentifiabilityError, match="needs a rate table"):
-        fit_files([unit["tb"]], FitOptions(sensor="gyroscope", mcmc=False))
+def test_gyroscope_without_a_table_takes_the_hand_tumble_method(unit: dict[str, Path]) -> None:
+    # no rate_reference: the rotations between the holds (docs/hand-tumble-gyro.md); this
+    # tumble's constant-rate moves start and stop between samples, so only the route is checked
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = fit_files([unit["tb"]], FitOptions(sensor="gyroscope", mcmc=False))
+    assert cal.fit["method"] == "hand-tumble" and cal.frame == "accelerometer"
 
 
 def test_missing_dataset_and_field_are_named(unit: dict[str, Path], tmp_path: Path,
