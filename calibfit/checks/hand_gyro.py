@@ -130,15 +130,20 @@ def validate_hand_gyro(cal: Calibration, inputs: Sequence[str | os.PathLike[str]
     }
 
 
+def _f(x: float | None, fmt: str) -> str:
+    return "—" if x is None else format(x, fmt)
+
+
 def format_hand_gyro(doc: dict[str, Any]) -> str:
     """The text table of :func:`validate_hand_gyro`."""
     lines = [f"{'recording':20s} {'poses':>5s} {'motions':>7s} {'rotation °':>11s} "
              f"{'rate °/s':>9s}"]
     for name, d in doc["recordings"].items():
         lines.append(f"{name:20s} {d['poses']:5d} {d['motions']:7d} "
-                     f"{d['rotation_residual_deg_rms']:11.4f} {d['rate_residual_dps_rms']:9.5f}")
+                     f"{_f(d['rotation_residual_deg_rms'], '11.4f')} "
+                     f"{_f(d['rate_residual_dps_rms'], '9.5f')}")
     o = doc["overall"]
-    lines.append(f"overall rotation residual {o['rotation_residual_deg_rms']:.4f}° RMS "
+    lines.append(f"overall rotation residual {_f(o['rotation_residual_deg_rms'], '.4f')}° RMS "
                  f"(fit {o['fit_rotation_residual_deg_rms']:.4f}°, limit {o['limit_deg']:.4f}°): "
                  + ("pass" if o["pass"] else "FAIL"))
     return "\n".join(lines)

@@ -289,6 +289,7 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
     bd = np.zeros(3) if b_d is None else np.broadcast_to(np.asarray(b_d, dtype=float), 3)
     sign = -np.ones(3) if scale_sign is None else np.broadcast_to(np.asarray(scale_sign), 3)
     prob, notes = build_problem(time, gyro, windows, dirs, full_scale=full_scale, b_d=bd)
+    notes = [f"{where}: {n}" for n in notes]
     u = dirs.u
     tilting = sum(u[m.i] @ u[m.j] < np.cos(np.radians(MIN_TILT_DEG)) for m in prob.motions)
     if tilting < opts.min_motions:
@@ -297,7 +298,7 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
             f"turn gravity's direction by more than {MIN_TILT_DEG:g}°; at least "
             f"{opts.min_motions} are needed (a turn about the vertical carries gravity onto "
             "itself and determines nothing; turn the board from face to face)"
-            + (f"; {len(notes)} left out, e.g. {notes[0]}" if notes else ""))
+            + (f"; {len(notes)} left out, e.g. {notes[0][len(where) + 2:]}" if notes else ""))
     lat = None if latitude_deg is None else np.radians(latitude_deg)
     if lat is not None:
         prob = with_earth(prob, lat, None)
@@ -308,7 +309,7 @@ def fit_gyro_motion(time: NDArray[np.float64], gyro: NDArray[np.float64],
     p, converged = _solve(p, prob, active)
     heading = None
     if lat is not None:
-        prob, heading = with_earth(prob, lat, p), fit_heading(prob, lat, p)
+        heading = fit_heading(prob, lat, p)
         prob = with_earth(prob, lat, p, heading)
     prob = replace(prob, tau2=tau2(prob, p))
     p, converged = _solve(p, prob, active)
