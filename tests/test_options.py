@@ -180,7 +180,7 @@ def test_schema_has_exactly_the_table_s_keys() -> None:
     for section in ("windows", "model", "mcmc", "holdout"):
         assert SCHEMA[section] == table[section], section
     assert set(SCHEMA["acceptance"]) == set(table["acceptance"]) | {"strict"}
-    assert set(EXPORT_KEYS) == set(table["outputs.exports"]) | {"format", "path"}
+    assert set(EXPORT_KEYS) == set(table["outputs.exports"]) | {"format", "path", "coefficients"}
 
 
 # ----------------------------------------------------------------------------- round trips
