@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 
 import data_synth.imu as imu
-from calibfit.app.pipeline import fit_files
+from calibfit.app.pipeline import apply_file, fit_files
 from calibfit.cli import main
 from calibfit.core import model
 from calibfit.core.errors import IdentifiabilityError, RecordingError
-from calibfit.core.options import FitOptions
+from calibfit.core.options import FitOptions, HoldoutSpec
 from calibfit.io.coefficients import read_coefficients, write_coefficients
 from calibfit.io.readers import read_recordings
 
@@ -278,3 +278,97 @@ def test_synth_imu_scenarios_end_to_end(tmp_path: Path,
     assert "dip residual" in out and "PASS" in out
     assert main(["synth", "--scenario", "imu-tumble", "-o", str(tmp_path / "x.csv"),
                  "--csv"]) == 2
+
+
+def test_thermal_magnetometer_aligned(tmp_path: Path) -> None:
+    """Five temperatures: the aligned magnetometer's 48 terms within 4.5σ, χ² near its dof."""
+    truth = imu.draw_imu(6, thermal=True)
+    paths = []
+    for k, temp in enumerate((-10.0, 5.0, 20.0, 35.0, 50.0)):
+        p = tmp_path / f"tb{k}.h5"
+        imu.write_imu(p, [imu.static_tumble(truth, k, temperature_c=temp, name=f"tb_{k}",
+                                            hold_s=3.0)], truth)
+        paths.append(p)
+    write_coefficients(fit_files(paths, FitOptions(mcmc=False)), tmp_path / "a.json")
+    cal = fit_files(paths, FitOptions(sensor="magnetometer", accel=str(tmp_path / "a.json")))
+    assert cal.frame == "accelerometer" and cal.is_thermal
+    assert cal.uncertainty_method == "laplace"  # no MCMC for an aligned magnetometer
+    al = cal.fit["alignment"]
+    assert al["order"] == 3 and abs(al["chi2"] / al["dof"] - 1) < 0.35  # ~4σ of χ²(191)
+    free = cal.std > 0
+    z = (cal.terms[free] - truth.mag.terms[free]) / cal.std[free]
+    assert z.size == 48 and np.max(np.abs(z)) < Z_MAX
+
+
+def test_accel_option_where_it_has_no_use(unit: dict[str, Path], tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "x.json"
+    assert main(["fit", str(unit["tb"]), "--accel", str(unit["accel"]), "-o", str(out)]) == 2
+    assert main(["fit", str(unit["rt"]), "--sensor", "gyroscope", "--no-mcmc", "--accel",
+                 str(unit["accel"]), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("calibfit: error:") == 2 and "rate table fixes" in err
+    assert not out.exists()
+
+
+def test_gyroscope_holdout_inside_fit(unit: dict[str, Path]) -> None:
+    cal = fit_files([unit["rt"]], FitOptions(sensor="gyroscope", mcmc=False,
+                                             holdout=HoldoutSpec(every=4)))
+    ov = cal.fit["holdout"]["validation"]["overall"]
+    assert ov["pass"] and ov["rate_residual_dps_rms"] < 3 * ov["expected_rate_residual_dps_rms"]
+    assert ov["norm_residual_mg_rms"] is None
+
+
+def test_streamed_equals_in_memory(unit: dict[str, Path], tmp_path: Path) -> None:
+    """The chunked reader reads the sensor's dataset too: same fit, same apply, bit for bit."""
+    opts = FitOptions(sensor="gyroscope", mcmc=False)
+    whole = fit_files([unit["rt"]], opts, streaming=False)
+    parts = fit_files([unit["rt"]], opts, streaming=True, chunk_samples=1000)
+    assert np.array_equal(whole.terms, parts.terms) and np.array_equal(whole.std, parts.std)
+    write_coefficients(whole, tmp_path / "g.json")
+    apply_file(tmp_path / "g.json", unit["rt2"], tmp_path / "a.h5", streaming=False)
+    apply_file(tmp_path / "g.json", unit["rt2"], tmp_path / "b.h5", streaming=True,
+               chunk_samples=777)
+    with h5py.File(tmp_path / "a.h5", "r") as fa, h5py.File(tmp_path / "b.h5", "r") as fb:
+        ga, gb = fa["recordings/rate_table"], fb["recordings/rate_table"]
+        assert np.array_equal(ga["gyro"][()], gb["gyro"][()])
+        assert ga.attrs["units"] == "rad/s" and "rate_reference" in ga
+
+
+def test_apply_writes_every_sensor_beside_the_first(unit: dict[str, Path], tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    m = tmp_path / "m.json"
+    assert main(["fit", str(unit["tb"]), "--sensor", "magnetometer", "--no-mcmc", "--accel",
+                 str(unit["accel"]), "-o", str(m)]) == 0
+    out = tmp_path / "both.h5"
+    assert main(["apply", str(unit["accel"]), str(unit["tb2"]), "-o", str(out), "--also",
+                 str(m)]) == 0
+    with h5py.File(out, "r") as fh:
+        g = fh["recordings/tumble"]
+        accel, mag, pose = g["accel"][()], g["mag"][()], g["pose"][()]
+        assert g["accel"].attrs["units"] == "m/s^2" and g["mag"].attrs["units"] == "uT"
+        assert fh.attrs["calibfit_magnetometer_coefficients"] == str(m)
+    still = pose >= 0
+    assert abs(np.median(np.linalg.norm(accel[still], axis=1)) - 9.8089) < 0.01
+    # the field's angle to specific force is the site's: 90° + 64° of dip
+    cosang = np.einsum("ij,ij->i", accel[still], mag[still]) / (
+        np.linalg.norm(accel[still], axis=1) * np.linalg.norm(mag[still], axis=1))
+    assert abs(np.degrees(np.arccos(np.median(cosang))) - 154.0) < 0.1
+    capsys.readouterr()
+    assert main(["apply", str(m), str(unit["tb2"]), "-o", str(tmp_path / "x.h5"), "--also",
+                 str(m)]) == 2
+    assert "one coefficient file per sensor" in capsys.readouterr().err
+
+
+def test_exports_that_carry_one_sensor_refuse_another(unit: dict[str, Path], tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    """A gyroscope's file is not written as an autopilot's accelerometer parameters."""
+    g = tmp_path / "g.json"
+    write_coefficients(fit_files([unit["rt"]], FitOptions(sensor="gyroscope", mcmc=False)), g)
+    for fmt in ("px4", "ardupilot", "vectornav"):
+        assert main(["export", str(g), "--format", fmt, "-o", str(tmp_path / fmt)]) == 2
+        assert "is a gyroscope's" in capsys.readouterr().err
+        assert not (tmp_path / fmt).exists()
+    assert main(["export", str(g), "--format", "csv", "-o", str(tmp_path / "g.csv")]) == 0
+    assert "counts/(rad/s)" in (tmp_path / "g.csv").read_text()

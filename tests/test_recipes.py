@@ -109,7 +109,11 @@ def test_recipe_end_to_end(name: str, tmp_path: Path) -> None:
         doc = json.loads((tmp_path / outs["validation"]).read_text())
         if result.validation is not None:
             assert doc["overall"]["pass"] is True
-            assert doc["overall"]["norm_residual_mg_rms"] < doc["overall"]["norm_limit_mg"]
+            if cal.sensor_type == "gyroscope":  # contract §5: the rate residual, °/s
+                ov = doc["overall"]
+                assert ov["rate_residual_dps_rms"] < 3 * ov["expected_rate_residual_dps_rms"]
+            else:
+                assert doc["overall"]["norm_residual_mg_rms"] < doc["overall"]["norm_limit_mg"]
         if result.holdout is not None:
             assert doc["holdout"]["overall"]["pass"] is True
     for e in outs.get("exports", []):

@@ -164,12 +164,11 @@ def _check_synth(name: str, table: object, path: object) -> None:
     prefix = f"synth.{name}"
     if not isinstance(table, dict):
         raise RecipeError(f"expected table, got {type_name(table)}", file=path, field=prefix)
-    imu = table.get("scenario") in IMU_SCENARIOS  # its options are checked when it runs
     for key, value in table.items():
         if key in SYNTH_KEYS:
             _check_value(value, SYNTH_KEYS[key], f"{prefix}.{key}", path)
-        elif imu:
-            continue
+        elif table.get("scenario") in IMU_SCENARIOS:
+            continue  # the IMU scenarios check their own options when they run
         elif key not in OPTIONS:
             known = ", ".join([*SYNTH_KEYS, *sorted(OPTIONS)])
             raise RecipeError(f"unknown key: neither a synth key nor a data_synth option "
@@ -179,7 +178,7 @@ def _check_synth(name: str, table: object, path: object) -> None:
     for key in ("scenario", "output"):
         if key not in table:
             raise RecipeError("is required", file=path, field=f"{prefix}.{key}")
-    if table["scenario"] not in SCENARIOS and not imu:
+    if table["scenario"] not in SCENARIOS and table["scenario"] not in IMU_SCENARIOS:
         raise RecipeError(f"unknown scenario {table['scenario']!r}; known: "
                           f"{', '.join([*SCENARIOS, *IMU_SCENARIOS])}", file=path,
                           field=f"{prefix}.scenario")
