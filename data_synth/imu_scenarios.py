@@ -8,8 +8,9 @@ gyroscope's ``gyro``, ``pose``, ``rate_reference``) and
 ``OUT.magnetometer.truth.json``, and ``OUT.truth.json`` (the scenario's own
 sensor: the gyroscope for the rate table, the accelerometer for the tumble).
 The same ``--unit-seed`` is the same unit in both. Options (``--set NAME=VALUE``)
-are the keyword arguments of :func:`data_synth.imu.rate_table` and
-:func:`data_synth.imu.static_tumble`, and ``thermal`` (a unit with
+are the keyword arguments of :func:`data_synth.imu.rate_table`,
+:func:`data_synth.imu.static_tumble` and :func:`data_synth.motions.hand_tumble_imu`
+(``hand-tumble-imu``: its ``OUT.truth.json`` is the gyroscope's), and ``thermal`` (a unit with
 temperature coefficients, :func:`data_synth.imu.draw_imu`).
 """
 
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from data_synth.imu import ImuTruth, Recorded, draw_imu, rate_table, static_tumble
+from data_synth.motions import hand_tumble_imu
 
 __all__ = ["IMU_SCENARIOS", "ImuScenario", "make_imu_scenario"]
 
@@ -43,6 +45,11 @@ IMU_SCENARIOS: dict[str, ImuScenario] = {
     "imu-tumble": ImuScenario(
         "static tumble of a whole IMU, 24 holds, moves between them (raw, gyro, mag; "
         "field_ut, --set disturbed=1 for a hold near steel)", "accelerometer", static_tumble),
+    "hand-tumble-imu": ImuScenario(
+        "hand tumble of a whole IMU, 18 holds, hand motions between them (1-3 s, up to a few "
+        "hundred °/s, coning; raw, gyro, mag; Earth's rate at latitude 48°; --set "
+        "bias_instability_deg_h=5 for a wandering bias, slip_holds=[8] for a hold that slips)",
+        "gyroscope", hand_tumble_imu),
 }
 
 

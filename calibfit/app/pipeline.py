@@ -23,6 +23,7 @@ from calibfit import __version__
 from calibfit.app.align import aligned_if_asked, sensor_fit_options
 from calibfit.app.apply import APPLY_CHUNK_SAMPLES, apply_file
 from calibfit.app.flightlogs import check_poses
+from calibfit.app.hand_gyro import HandTumbleFit, fit_hand_tumble, is_hand_tumble
 from calibfit.checks.holdout import attach_holdout, split_windows
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, recorded_warnings, reissue
@@ -50,6 +51,7 @@ __all__ = [
     "file_sha256",
     "fit_files",
     "fit_found_windows",
+    "fit_imu_files",
     "fit_recordings",
     "fit_windows",
 ]  # fmt: skip
@@ -310,7 +312,36 @@ def fit_files(
         return {**prov, "reader": "streaming"} if stream else prov
 
     opts = sensor_fit_options(options or FitOptions())
+    if opts.sensor == "gyroscope" and is_hand_tumble(inputs):
+        return fit_imu_files(inputs, opts).gyro
     sources = open_sources(inputs, streaming=stream, chunk_samples=chunk_samples,
                            sensor=opts.sensor, log=opts.log)
     cal = _fit_sources(sources, opts, provenance, buffer_samples=buffer_samples)
     return aligned_if_asked(cal, inputs, opts)
+
+
+def fit_imu_files(inputs: Sequence[str | os.PathLike[str]],
+                  options: FitOptions | None = None, *,
+                  provenance: dict[str, Any] | None = None) -> HandTumbleFit:
+    """A hand tumble's gyroscope, and the accelerometer it is referred to (``fit --accel-out``).
+
+    Parameters
+    ----------
+    inputs : sequence of path
+        One recording with ``raw`` and ``gyro`` (no ``rate_reference``).
+    options : FitOptions, optional
+        With ``accel``, that accelerometer file is used; else the
+        accelerometer is fitted from the same recording first.
+    provenance : dict, optional
+        Merged into both calibrations' provenance (a recipe's).
+
+    Returns
+    -------
+    HandTumbleFit
+    """
+    opts = replace(options or FitOptions(), sensor="gyroscope")
+    prov = {"calibfit_version": __version__, "options": as_record(opts), "seed": opts.seed,
+            "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs],
+            **(provenance or {})}
+    return fit_hand_tumble(inputs, opts, lambda recs, o: fit_recordings(recs, o, provenance=prov),
+                           collect_windows, prov)

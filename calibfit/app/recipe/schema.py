@@ -106,7 +106,8 @@ SCHEMA: dict[str, dict[str, tuple[str, ...]]] = {
     section: {**own, **_OPTION_KEYS.get(section, {})} for section, own in _OWN.items()}
 #: Keys of one ``[[outputs.exports]]`` entry.
 EXPORT_KEYS: dict[str, tuple[str, ...]] = {
-    "format": ("string",), "path": ("string",), **_OPTION_KEYS[EXPORT_SECTION]}
+    "format": ("string",), "path": ("string",), "coefficients": ("string",),
+    **_OPTION_KEYS[EXPORT_SECTION]}
 #: Keys of one ``[synth.NAME]`` table besides the scenario options of data_synth.
 SYNTH_KEYS: dict[str, tuple[str, ...]] = {
     "scenario": ("string",), "output": ("string",), "seed": ("integer",),
