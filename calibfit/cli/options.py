@@ -72,6 +72,9 @@ def _add(target: Target, leaf: Leaf) -> None:
         kw["choices"] = conv.choices
     if conv.nargs is not None:
         kw["nargs"] = conv.nargs
+    if getattr(conv, "const", None) is not None:  # the flag alone means that choice
+        kw["nargs"] = "?"
+        kw["const"] = conv.const
     target.add_argument(opt.flag, **kw)
     if opt.off_flag is not None:
         target.add_argument(opt.off_flag, action="store_true", help=opt.off_help)

@@ -42,6 +42,7 @@ from calibfit.fit.polynomial import (
 )
 from calibfit.fit.stage1 import field_raw, single_orientation
 from calibfit.fit.stage2 import progress_bar
+from calibfit.fit.thermal_check import poly_check
 from calibfit.fit.thermal_result import ThermalFit
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.io.samples import CoefficientPosterior
@@ -188,7 +189,8 @@ def _sampled_axis(post: CoefficientPosterior, k: int, T: _F, base: TumbleFit, c:
 
 
 def _axis(j: int, k: int, dt: _F, y: _F, var: _F, base: TumbleFit, pb: _F, pg: _F, *,
-          settings: ThermalOptions, mcmc: bool, rng: np.random.Generator) -> _AxisFit:
+          settings: ThermalOptions, mcmc: bool, rng: np.random.Generator,
+          scatter: str = "auto", p_warn: float = 1e-3) -> _AxisFit:
     """The bias terms of axis ``j``: B = T·p + e0·B_b, p the soak polynomial of order ``k``."""
     c = 9 + j
     name = model.COEFF_NAMES[c]
@@ -196,13 +198,14 @@ def _axis(j: int, k: int, dt: _F, y: _F, var: _F, base: TumbleFit, pb: _F, pg: _
     T = np.eye(k + 1)
     T[0, :] -= pb[: k + 1]  # B0 = B_b + p0 − p(T_b)
     post = curve = None
+    check = poly_check(X, y[:, j], var[:, j], mode=scatter, p_warn=p_warn)
     if mcmc:
         draw = sample_linear(X, y[:, j], var[:, j], rng=rng, names=tuple(
-            f"{name}.{i}" for i in range(k + 1)), extra_scatter=settings.extra_scatter,
+            f"{name}.{i}" for i in range(k + 1)), extra_scatter=check.scatter,
             options=settings.mcmc_options(), label=name)
         terms, cov_p, p_hat, post, curve = _sampled_axis(draw, k, T, base, c, pg, rng)
     else:
-        p_hat, cov_p = wls(X, y[:, j], var[:, j])
+        p_hat, cov_p = wls(X, y[:, j], var[:, j] + check.s2)
         terms = T @ p_hat
         terms[0] += base.values[c]
     return _AxisFit(k, terms, T @ cov_p @ T.T, float(pb[: k + 1] @ p_hat), post, curve)
@@ -283,7 +286,8 @@ def fit_biases(
     grid = np.linspace(min(float(ts.min()), t_b), max(float(ts.max()), t_b), settings.band_points)
     pg = powers(grid - model.REFERENCE_TEMPERATURE_C, 3)
     fit = _fit_axes(sg, base, order, pg, settings=settings, mcmc=bool(mcmc), rng=rng,
-                    progress=progress, notes=notes)  # fmt: skip
+                    progress=progress, notes=notes, scatter=tumble.extra_scatter,
+                    p_warn=tumble.chi2_p_warn)  # fmt: skip
     return ThermalFit(
         terms=fit[0], std=np.sqrt(np.clip(np.diag(fit[1]), 0, None)).reshape(_NC, _NT),
         covariance=fit[1], frame=base.frame, grouping="plateaus", groups=(make_group(base_ws),),
@@ -297,7 +301,7 @@ def fit_biases(
 def _fit_axes(
     sg: list[SoakGroup], base: TumbleFit, order: int | str, pg: _F, *,
     settings: ThermalOptions, mcmc: bool, rng: np.random.Generator, progress: bool,
-    notes: list[str],
+    notes: list[str], scatter: str = "auto", p_warn: float = 1e-3,
 ) -> tuple[_F, _F, tuple[int, ...], dict[str, CoefficientPosterior], dict[str, _F], _F]:
     """The three bias axes: (terms, covariance, orders, posteriors, draws, v(T_b))."""
     ts = np.array([g.temperature_c for g in sg])
@@ -319,7 +323,8 @@ def _fit_axes(
     for j in range(3):
         c = 9 + j
         k = bic_order(dt, y[:, j], var[:, j], top) if order == "auto-bic" else int(order)
-        ax = _axis(j, k, dt, y, var, base, pb, pg, settings=settings, mcmc=mcmc, rng=rng)
+        ax = _axis(j, k, dt, y, var, base, pb, pg, settings=settings, mcmc=mcmc, rng=rng,
+                   scatter=scatter, p_warn=p_warn)
         orders[c] = k
         terms[c, : k + 1] = ax.terms
         if ax.posterior is not None and ax.curve is not None:

@@ -248,24 +248,34 @@ class Design:
         Known orientation (reference directions used).
     drift : BiasDrift
     field : FieldReference
+    extra : tuple of tuple of float, or None
+        A raw-unit covariance (3 × 3) added to every window's: the extra
+        scatter ``τ²·K⁻¹·K⁻ᵀ`` (:mod:`calibfit.fit.scatter`); None for none.
     """
 
     windows: tuple[StaticWindow, ...]
     known: bool
     drift: BiasDrift
     field: FieldReference = GRAVITY
+    extra: tuple[tuple[float, ...], ...] | None = None
 
     @staticmethod
     def of(windows: Sequence[StaticWindow], known: bool, bias_drift: str,
-           field: FieldReference = GRAVITY) -> Design:
+           field: FieldReference = GRAVITY,
+           extra: tuple[tuple[float, ...], ...] | None = None) -> Design:
         """The design of ``windows`` with the drift terms ``bias_drift`` asks for."""
         windows = tuple(windows)
-        return Design(windows, known, BiasDrift.of(windows, bias_drift), field)
+        return Design(windows, known, BiasDrift.of(windows, bias_drift), field, extra)
 
     def without(self, i: int) -> Design:
         """The same design with ``windows[i]`` left out (its drift terms re-derived)."""
         rest = tuple(w for j, w in enumerate(self.windows) if j != i)
-        return Design.of(rest, self.known, self.drift.mode, self.field)
+        return Design.of(rest, self.known, self.drift.mode, self.field, self.extra)
+
+    def with_extra(self, cov: NDArray[np.float64] | None) -> Design:
+        """The same windows with ``cov`` (3 × 3, raw units) added to every window covariance."""
+        extra = None if cov is None else tuple(tuple(float(x) for x in row) for row in cov)
+        return Design(self.windows, self.known, self.drift, self.field, extra)
 
     @property
     def q(self) -> int:
@@ -290,8 +300,11 @@ class Design:
 
     @cached_property
     def arrays(self) -> _Arrays:
-        """:func:`stack` of the windows."""
-        return stack(self.windows)
+        """:func:`stack` of the windows (their covariances with :attr:`extra` added)."""
+        means, covs, bd, g = stack(self.windows)
+        if self.extra is not None:
+            covs = covs + np.array(self.extra)[None, :, :]
+        return means, covs, bd, g
 
     def scales(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
         """Typical magnitude of every parameter: coefficients, and 1 residual unit/s for a drift."""

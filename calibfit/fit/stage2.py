@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,6 +24,7 @@ from calibfit.core import model
 from calibfit.core.options import ThermalOptions
 from calibfit.fit.mcmc import sample_linear, wls
 from calibfit.fit.polynomial import bic_order, powers
+from calibfit.fit.thermal_check import PolyCheck, poly_check
 from calibfit.fit.tumble import TumbleFit
 from calibfit.io.samples import CoefficientPosterior
 
@@ -57,6 +58,9 @@ class Stage2:
         Sampled curves C(T) on the band grid (empty without MCMC).
     notes : tuple of str
         The samplers' warnings.
+    checks : dict of str to PolyCheck
+        The χ² test of each polynomial about its stage-1 values and the
+        extra-scatter decision (:func:`calibfit.fit.thermal_check.poly_check`).
     """
 
     terms: _F
@@ -65,6 +69,7 @@ class Stage2:
     posteriors: dict[str, CoefficientPosterior]
     draws: dict[str, _F]
     notes: tuple[str, ...]
+    checks: dict[str, PolyCheck] = field(default_factory=dict)
 
 
 def progress_bar(total: int, enabled: bool) -> tqdm | None:
@@ -123,6 +128,7 @@ def _correlated(sand: _F, std: _F) -> _F:
 def fit_stage2(
     stage1: Sequence[TumbleFit], dt: _F, orders: Sequence[int], pg: _F, *,
     settings: ThermalOptions, mcmc: bool, rng: np.random.Generator, progress: bool,
+    scatter: str = "auto", p_warn: float = 1e-3,
 ) -> Stage2:
     """Fit every coefficient's polynomial through its stage-1 values.
 
@@ -142,6 +148,10 @@ def fit_stage2(
     rng : numpy.random.Generator
     progress : bool
         A progress bar on a terminal.
+    scatter : {'auto', 'on', 'off'}
+        ``TumbleOptions.extra_scatter``: an extra scatter per coefficient
+        ('auto': when its polynomial fails the χ² test at ``p_warn``).
+    p_warn : float
 
     Returns
     -------
@@ -154,16 +164,18 @@ def fit_stage2(
     posteriors: dict[str, CoefficientPosterior] = {}
     draws: dict[str, _F] = {}
     notes: list[str] = []
+    checks: dict[str, PolyCheck] = {}
     bar = progress_bar(sum(o >= 0 for o in orders), progress and mcmc)
     for c, name in enumerate(model.COEFF_NAMES):
         k = orders[c]
         if k < 0:
             continue
         X = powers(dt, k)
+        check = checks[name] = poly_check(X, vals[:, c], var[:, c], mode=scatter, p_warn=p_warn)
         if mcmc:
             post = sample_linear(X, vals[:, c], var[:, c], rng=rng,
                                  names=tuple(f"{name}.{j}" for j in range(k + 1)),
-                                 extra_scatter=settings.extra_scatter,
+                                 extra_scatter=check.scatter,
                                  options=settings.mcmc_options(), label=name)  # fmt: skip
             posteriors[name] = post
             notes.extend(post.warnings)
@@ -176,10 +188,10 @@ def fit_stage2(
             if bar is not None:
                 bar.update(1)
         else:
-            beta, cov = wls(X, vals[:, c], var[:, c])
+            beta, cov = wls(X, vals[:, c], var[:, c] + check.s2)
             terms[c, : k + 1] = beta
             std[c, : k + 1] = np.sqrt(np.diag(cov))
     if bar is not None:
         bar.close()
     covariance = _correlated(cross_covariance(dt, stage1, orders), std)
-    return Stage2(terms, std, covariance, posteriors, draws, tuple(notes))
+    return Stage2(terms, std, covariance, posteriors, draws, tuple(notes), checks)

@@ -228,7 +228,7 @@ def fit_thermal(
     pg = powers(grid - model.REFERENCE_TEMPERATURE_C, 3)
     use_mcmc = mcmc and estimate == "two-stage"
     s2 = fit_stage2(stage1, dt, orders, pg, settings=opts, mcmc=use_mcmc, rng=rng,
-                    progress=progress)
+                    progress=progress, scatter=tumble.extra_scatter, p_warn=tumble.chi2_p_warn)
     notes.extend(s2.notes)
     terms, std, covariance = s2.terms, s2.std, s2.covariance
     joint_fit = _joint(stage1, terms, orders, tumble, notes) if estimate == "joint" else None
@@ -281,7 +281,7 @@ def calibration_from_windows(
         warnings=[str(w.message) for w in caught],
         mcmc_rules={"tau_factor": topts.tau_factor, "max_steps": topts.max_steps,
                     "burn_in": "2·max τ", "thin": "max(1, min τ / 2)",
-                    "extra_scatter": topts.extra_scatter},
+                    "extra_scatter": opts.tumble.extra_scatter},
     )
     if fit.posteriors and topts.samples:
         write_samples(topts.samples, fit.posterior(rec0.sensor_id))

@@ -38,6 +38,7 @@ from calibfit.fit.design import Design, check_identifiable, is_known
 from calibfit.fit.fisher import check_covariances
 from calibfit.fit.outliers import Pruned, drop_outliers
 from calibfit.fit.solve import Solution, solve
+from calibfit.fit.tumble_scatter import ScatterFit, fit_scatter
 from calibfit.fit.window_model import information, invertible, residuals
 from calibfit.windows.static import StaticWindow
 
@@ -86,6 +87,9 @@ class TumbleFit:
     drift_recordings : tuple of str
     sensor : Sensor
         What was calibrated (the accelerometer).
+    extra_scatter : dict
+        The extra-scatter step (:class:`~calibfit.fit.tumble_scatter.ScatterFit`
+        diagnostics): mode, whether on and why, τ in the residual unit.
     """
 
     values: NDArray[np.float64]
@@ -107,6 +111,7 @@ class TumbleFit:
     drift_std: NDArray[np.float64] | None = None
     drift_recordings: tuple[str, ...] = ()
     sensor: Sensor = ACCELEROMETER
+    extra_scatter: dict[str, Any] = field(default_factory=dict)
 
     @property
     def std(self) -> NDArray[np.float64]:
@@ -139,6 +144,7 @@ class TumbleFit:
             "converged": self.converged,
             "warnings": list(self.warnings),
             "bias_drift": self._drift_diagnostics(),
+            "extra_scatter": self.extra_scatter,
         }
 
     def _drift_diagnostics(self) -> dict[str, Any]:
@@ -249,10 +255,21 @@ def _chi2_note(where: str, sol: Solution, chi2: float, norm_mg: NDArray[np.float
     )
 
 
+def _scatter_note(scat: ScatterFit, design: Design) -> str:
+    est = scat.estimate
+    if not scat.on or est is None:
+        return ""
+    unit = design.field.residual_unit
+    return (f"; an extra scatter τ = {est.tau / design.field.residual_scale:.3g} {unit} per "
+            "window was estimated and added to the weights and the covariance "
+            "(fit.extra_scatter)")
+
+
 def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> TumbleFit:
-    """Step 4: covariance, conditioning and the χ² test of the fit that was kept."""
-    sol = pruned.solution
-    design = sol.design
+    """Step 4: extra scatter, covariance, conditioning and the χ² test of the fit kept."""
+    scat = fit_scatter(pruned.solution, opts)
+    sol = scat.solution
+    design = pruned.solution.design  # the noise alone: the χ² test and the residuals
     notes = list(pruned.notes)
     norm_mg, ref_mg, stat = residuals(design, sol.values, sol.drift)
     u = _uncertainty(sol)
@@ -263,8 +280,9 @@ def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> 
     cov_scale = 1.0
     cov_all = u.cov_all
     if dof > 0 and stats.chi2_sf(chi2, dof) < opts.chi2_p_warn:
-        notes.append(_chi2_note(where, sol, chi2, norm_mg))
-        if opts.scale_covariance:
+        notes.append(_chi2_note(where, pruned.solution, chi2, norm_mg)
+                     + _scatter_note(scat, design))
+        if opts.scale_covariance and not scat.on:
             cov_scale = chi2 / dof
             cov_all = cov_all * cov_scale
     if not sol.converged:
@@ -283,7 +301,8 @@ def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> 
         covariance_scale=cov_scale, condition=u.condition, converged=sol.converged,
         warnings=tuple(notes), bias_drift=opts.bias_drift, drift=drift_rate,
         drift_std=drift_std, drift_recordings=tuple(r for _s, r in design.drift.keys),
-        sensor=sensor,
+        sensor=sensor, extra_scatter=scat.diagnostics(design.field.residual_scale,
+                                                      design.field.residual_unit),
     )
 
 

@@ -45,6 +45,7 @@ ORIENTATIONS = ("auto", "known", "unknown")
 BIAS_DRIFTS = ("none", "linear")
 GROUPINGS = ("auto", "plateaus", "bins")
 ESTIMATES = ("auto", "two-stage", "joint")
+SCATTERS = ("auto", "on", "off")
 ORDERS = ("auto", "auto-bic", "0", "1", "2", "3")
 
 
@@ -122,6 +123,14 @@ class TumbleOptions:
         (3 nuisance rates per recording with at least two windows); ``B`` is
         then the bias at the start of the recording's first window, and the
         covariance of the coefficients includes the rates' uncertainty.
+    extra_scatter : {'auto', 'on', 'off'}
+        Model error as a random effect: an extra scatter τ² added to every
+        window's covariance (isotropic in specific force), estimated by REML
+        with the coefficients and used in the weights and the covariance
+        (:mod:`calibfit.fit.scatter`); in a thermal fit also an extra
+        scatter per coefficient in stage 2 and the bias-only soak. 'auto':
+        only when the χ² test rejects at ``chi2_p_warn``; 'on': always;
+        'off': never (a failed χ² test then scales the covariance by χ²/dof).
     """
 
     orientation: str = field(default="auto", metadata=opt(
@@ -143,6 +152,17 @@ class TumbleOptions:
         help="'linear': fit a bias drifting linearly in time in each recording (3 nuisance "
         "rates per recording; B is then the bias at the recording's first window); 'none' "
         "(default): a constant bias"))
+    extra_scatter: str = field(default="auto", metadata=opt(
+        conv=Choice(choices=SCATTERS, kinds=("string", "boolean"), const="on", off="off"),
+        flag="--extra-scatter", key="model.extra_scatter",
+        help="model error as an extra per-window scatter τ (REML), in the weights and the "
+        "covariance: 'auto' (default: when the χ² test rejects), 'on' (also the flag alone), "
+        "'off'"))
+
+    def __post_init__(self) -> None:
+        if self.extra_scatter not in SCATTERS:
+            raise CalibfitError(f"must be one of {', '.join(SCATTERS)}, got "
+                                f"{self.extra_scatter!r}", field="--extra-scatter")
 
 
 @dataclass(frozen=True)
@@ -193,8 +213,6 @@ class ThermalOptions:
         ``auto`` calls the data plateaus when no plateau spans more than this.
     order : {'auto', 'auto-bic'} or int
     estimate : {'auto', 'two-stage', 'joint'}
-    extra_scatter : bool
-        Add an extra scatter term per coefficient to the stage-2 likelihood.
     bias_only : bool
         Base tumble plus single-orientation soak: thermal biases only.
     samples : str or None
@@ -245,9 +263,6 @@ class ThermalOptions:
         help="'two-stage' (tumble per temperature, then a polynomial per coefficient with "
         "MCMC), 'joint' (all terms on every window, Laplace covariance), 'auto' (default: "
         "two-stage for plateaus, joint for ramps)"))
-    extra_scatter: bool = field(default=False, metadata=opt(
-        conv=Switch(on=True), flag="--extra-scatter", key="model.extra_scatter",
-        help="add an extra scatter term per coefficient to the stage-2 likelihood"))
     bias_only: bool = field(default=False, metadata=opt(
         conv=Switch(on=True), flag="--bias-only", key="model.bias_only",
         help="base tumble + single-orientation soak: cubic biases, M and S constant"))

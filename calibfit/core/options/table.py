@@ -135,20 +135,30 @@ class Text(Conv):
 
 
 class Choice(Conv):
-    """One of a few spellings; ``cast`` turns the spelling into the field value."""
+    """One of a few spellings; ``cast`` turns the spelling into the field value.
 
-    __slots__ = ("cast",)
+    With ``const`` the flag alone (no value) means that spelling, and a
+    recipe's boolean means ``const`` (true) or ``off`` (false): a switch
+    turned into a choice keeps its old spellings.
+    """
+
+    __slots__ = ("cast", "const", "off")
     kinds_default = ("string",)
 
     def __init__(self, choices: tuple[str, ...], *, cast: Callable[[str], object] = str,
-                 kinds: tuple[str, ...] | None = None) -> None:
+                 kinds: tuple[str, ...] | None = None, const: str | None = None,
+                 off: str | None = None) -> None:
         super().__init__(choices=choices, kinds=kinds)
         self.cast = cast
+        self.const = const
+        self.off = off
 
     def from_cli(self, value: object) -> object:
         return self.cast(str(value))
 
     def from_toml(self, value: object) -> object:
+        if isinstance(value, bool) and self.const is not None and self.off is not None:
+            value = self.const if value else self.off
         text = str(value)
         if text not in (self.choices or ()):
             shown = ", ".join(repr(c) for c in self.choices or ())
