@@ -220,7 +220,7 @@ def test_no_drop_outliers_keeps_the_bump(cli, tmp_path: Path) -> None:
     assert "far above the noise" in stderr and "dropped" not in stderr
     cal = read_coefficients(out)
     assert cal.fit["windows_dropped"] == []
-    assert cal.fit["covariance_scale"] > 1.0
+    assert cal.fit["extra_scatter"]["on"] and cal.fit["extra_scatter"]["tau_mg"] > 0
 
 
 def test_hand_faces_trusted_as_exact_warns(cli, tmp_path: Path) -> None:
@@ -233,8 +233,13 @@ def test_hand_faces_trusted_as_exact_warns(cli, tmp_path: Path) -> None:
     assert len(stderr.strip().splitlines()) == 1
     cal = read_coefficients(out)
     assert cal.fit["chi2_per_dof"] > 100
-    assert cal.fit["covariance_scale"] == pytest.approx(cal.fit["chi2_per_dof"])
+    assert cal.fit["extra_scatter"]["on"] and cal.fit["covariance_scale"] == 1.0
     assert any("far above the noise" in w for w in cal.fit["warnings"])
+    status, _, stderr = cli("fit", path, "-o", out, "--extra-scatter", "off")
+    assert status == 0, stderr
+    cal = read_coefficients(out)
+    assert cal.fit["covariance_scale"] == pytest.approx(cal.fit["chi2_per_dof"])
+    assert cal.fit["extra_scatter"] == {**cal.fit["extra_scatter"], "mode": "off", "on": False}
 
 
 def test_saturated_samples_warned_and_recorded(cli, tmp_path: Path) -> None:

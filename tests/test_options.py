@@ -114,7 +114,8 @@ def test_provenance_record_keeps_its_layout() -> None:
     assert list(rec) == ["windows", "tumble", "thermal", "mcmc", "seed", "progress", "holdout"]
     assert list(rec["thermal"]) == [
         "enabled", "grouping", "temperature_bin_c", "plateau_gap_c", "plateau_span_c", "order",
-        "estimate", "extra_scatter", "bias_only", "samples", "n_walkers", "max_steps"]
+        "estimate", "bias_only", "samples", "n_walkers", "max_steps"]
+    assert rec["tumble"]["extra_scatter"] == "auto"  # moved from thermal: every stage uses it
     full = dataclasses.asdict(FitOptions())
     assert set(full["thermal"]) - set(rec["thermal"]) == {"tau_factor", "band_points"}
 

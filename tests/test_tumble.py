@@ -410,7 +410,11 @@ def test_outlier_kept_when_asked() -> None:
     with pytest.warns(FitQualityWarning, match="far above the noise"):
         fit = fit_tumble(ws, TumbleOptions(drop_outliers=False))
     assert fit.dropped == ()
-    assert fit.covariance_scale > 1.0
+    # the default extra scatter carries the misfit, not a χ²/dof scale
+    assert fit.covariance_scale == 1.0 and fit.extra_scatter["on"]
+    with pytest.warns(FitQualityWarning, match="far above the noise"):
+        off = fit_tumble(ws, TumbleOptions(drop_outliers=False, extra_scatter="off"))
+    assert off.covariance_scale > 1.0 and not off.extra_scatter["on"]
 
 
 def test_tilted_faces_trusted_as_exact_warn() -> None:
@@ -434,8 +438,12 @@ def test_tilted_faces_trusted_as_exact_warn() -> None:
         fit = fit_tumble(ws)
     assert any("trusted as exact" in str(w.message) for w in rec)
     assert fit.chi2_per_dof > 100
-    assert fit.covariance_scale == pytest.approx(fit.chi2_per_dof)
+    assert fit.extra_scatter["on"] and fit.extra_scatter["tau_mg"] > 1.0
+    assert fit.covariance_scale == 1.0
     assert fit.dropped == ()  # no single face is to blame; nothing dropped
+    with pytest.warns(FitQualityWarning, match="far above the noise"):
+        off = fit_tumble(ws, TumbleOptions(extra_scatter="off"))
+    assert off.covariance_scale == pytest.approx(off.chi2_per_dof)
 
 
 def test_poorly_conditioned_design_warns_and_names_coefficients() -> None:
@@ -595,7 +603,7 @@ def test_six_face_rig_bumped_face_is_detected_but_not_attributed() -> None:
         assert fit.dropped == ()
         assert any("cannot tell which" in m for m in msgs), msgs
         assert any("far above the noise" in m for m in msgs), msgs
-        assert fit.covariance_scale > 1
+        assert fit.extra_scatter["on"] and fit.extra_scatter["tau_mg"] > 0
 
 
 def test_bumped_hold_dropped_with_fewer_than_ten_windows() -> None:

@@ -42,7 +42,7 @@ from calibfit.fit.polynomial import (
 )
 from calibfit.fit.stage1 import field_raw, single_orientation
 from calibfit.fit.stage2 import progress_bar
-from calibfit.fit.thermal_check import poly_check
+from calibfit.fit.thermal_check import PolyCheck, poly_check
 from calibfit.fit.thermal_result import ThermalFit
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.io.samples import CoefficientPosterior
@@ -92,6 +92,7 @@ class _AxisFit:
     v_tb: float
     posterior: CoefficientPosterior | None
     curve: _F | None
+    check: PolyCheck | None = None
 
 
 def _split(windows: Sequence[StaticWindow]) -> tuple[list[StaticWindow], list[StaticWindow]]:
@@ -208,7 +209,7 @@ def _axis(j: int, k: int, dt: _F, y: _F, var: _F, base: TumbleFit, pb: _F, pg: _
         p_hat, cov_p = wls(X, y[:, j], var[:, j] + check.s2)
         terms = T @ p_hat
         terms[0] += base.values[c]
-    return _AxisFit(k, terms, T @ cov_p @ T.T, float(pb[: k + 1] @ p_hat), post, curve)
+    return _AxisFit(k, terms, T @ cov_p @ T.T, float(pb[: k + 1] @ p_hat), post, curve, check)
 
 
 def _soak_info(base: TumbleFit, sg: list[SoakGroup], v_tb: _F,
@@ -295,6 +296,7 @@ def fit_biases(
         uncertainty_method="mcmc" if mcmc else "laplace", posteriors=fit[3], joint=None,
         band=band(grid, fit[4]), warnings=tuple(notes), windows_used=(*base.windows, *soak),
         extra={"bias_only": _soak_info(base, sg, fit[5], soak), "n_temperatures": len(sg)},
+        scatter=fit[6],
     )
 
 
@@ -302,8 +304,9 @@ def _fit_axes(
     sg: list[SoakGroup], base: TumbleFit, order: int | str, pg: _F, *,
     settings: ThermalOptions, mcmc: bool, rng: np.random.Generator, progress: bool,
     notes: list[str], scatter: str = "auto", p_warn: float = 1e-3,
-) -> tuple[_F, _F, tuple[int, ...], dict[str, CoefficientPosterior], dict[str, _F], _F]:
-    """The three bias axes: (terms, covariance, orders, posteriors, draws, v(T_b))."""
+) -> tuple[_F, _F, tuple[int, ...], dict[str, CoefficientPosterior], dict[str, _F], _F,
+           dict[str, Any]]:
+    """The three bias axes: (terms, covariance, orders, posteriors, draws, v(T_b), checks)."""
     ts = np.array([g.temperature_c for g in sg])
     dt = ts - model.REFERENCE_TEMPERATURE_C
     y = np.array([g.mean for g in sg])
@@ -319,6 +322,7 @@ def _fit_axes(
     posteriors: dict[str, CoefficientPosterior] = {}
     draws: dict[str, _F] = {}
     v_tb = np.zeros(3)
+    checks: dict[str, Any] = {}
     bar = progress_bar(3, progress and mcmc)
     for j in range(3):
         c = 9 + j
@@ -334,6 +338,8 @@ def _fit_axes(
             if bar is not None:
                 bar.update(1)
         v_tb[j] = ax.v_tb
+        if ax.check is not None:
+            checks[model.COEFF_NAMES[c]] = ax.check.to_dict()
         sl = slice(c * _NT, c * _NT + k + 1)
         cov[sl, sl] += ax.cov
     if bar is not None:
@@ -342,4 +348,4 @@ def _fit_axes(
         for c in range(9, 12):
             blk = cov[c * _NT : (c + 1) * _NT, c * _NT : (c + 1) * _NT]
             draws[model.COEFF_NAMES[c]] = laplace_draws(pg, terms[c], blk)
-    return terms, cov, tuple(orders), posteriors, draws, v_tb
+    return terms, cov, tuple(orders), posteriors, draws, v_tb, checks

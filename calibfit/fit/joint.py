@@ -25,14 +25,15 @@ of the thermal model and the right one for ramps, where the windows of one
 temperature bin sit at different temperatures.
 
 :func:`thermal_fisher` gives the Fisher information of the 48 terms (the
-Cramér–Rao bound) by the independent numpy Jacobians of :mod:`calibfit.fit.fisher`.
+Cramér–Rao bound) by the independent numpy Jacobians of :mod:`calibfit.fit.fisher`
+(in :mod:`calibfit.fit.thermal_fisher`, re-exported here).
 """
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -41,7 +42,9 @@ from numpy.typing import NDArray
 from calibfit.core import model
 from calibfit.core import stats as stats
 from calibfit.core.errors import FitQualityWarning
-from calibfit.fit.fisher import jacobian_known, jacobian_norm
+from calibfit.core.gravity import MG
+from calibfit.fit.scatter import ScatterEstimate, reml_tau2, shape_raw
+from calibfit.fit.thermal_fisher import thermal_fisher
 from calibfit.windows.static import StaticWindow
 
 __all__ = ["JointFit", "WindowArrays", "fit_joint", "free_terms", "thermal_fisher"]
@@ -71,6 +74,10 @@ class JointFit:
     n_iterations : int
     converged : bool
     warnings : tuple of str
+    scatter : dict
+        ``fit.extra_scatter`` of the joint stage: mode, whether on and why, τ in mg.
+    arrays : WindowArrays or None
+        The windows as fitted (covariances with τ² added when on).
     """
 
     terms: NDArray[np.float64]
@@ -83,6 +90,8 @@ class JointFit:
     n_iterations: int
     converged: bool
     warnings: tuple[str, ...] = field(default=())
+    scatter: dict[str, Any] = field(default_factory=dict)
+    arrays: WindowArrays | None = None
 
     @property
     def std(self) -> NDArray[np.float64]:
@@ -99,6 +108,7 @@ class JointFit:
             "iterations": self.n_iterations,
             "converged": self.converged,
             "residuals": "window-mean (3 per window)" if self.known else "gravity norm",
+            "extra_scatter": self.scatter,
         }
 
 
@@ -144,6 +154,8 @@ class WindowArrays:
         Field magnitude of each window (local gravity).
     bd : ndarray, shape (W, 3)
         B_D of each window's recording.
+    gr : ndarray, shape (W, 3) or None
+        ``g_local · reference`` (known orientation), else None.
     """
 
     v: NDArray[np.float64]
@@ -151,6 +163,7 @@ class WindowArrays:
     dt: NDArray[np.float64]
     g: NDArray[np.float64]
     bd: NDArray[np.float64]
+    gr: NDArray[np.float64] | None = None
 
     @staticmethod
     def of(windows: Sequence[StaticWindow]) -> WindowArrays:
@@ -161,6 +174,8 @@ class WindowArrays:
             dt=np.array([w.temperature_c for w in windows]) - model.REFERENCE_TEMPERATURE_C,
             g=np.array([w.g_local for w in windows]),
             bd=np.array([w.b_d for w in windows]),
+            gr=np.array([w.g_local * w.reference for w in windows])
+            if all(w.reference is not None for w in windows) else None,
         )
 
 
@@ -284,18 +299,20 @@ def _lm_pass(evaluate: _Evaluate, theta: NDArray[np.float64], free: NDArray[np.i
 
 
 def _laplace(r: NDArray[np.float64], J: NDArray[np.float64], free: NDArray[np.int64], *,
-             chi2_p_warn: float, scale_covariance: bool
+             chi2_p_warn: float, scale_covariance: bool, chi2: float | None = None
              ) -> tuple[NDArray[np.float64], float, int, float, list[str]]:
     """The 48×48 Laplace covariance ``(JᵀJ)⁻¹`` (scaled by χ²/dof when the χ² test fails).
 
-    Returns (covariance, χ², dof, scale, notes).
+    ``chi2`` is the statistic tested (default ``r·r``; against the noise alone
+    when ``r`` is weighted with an extra scatter). Returns (covariance, χ²,
+    dof, scale, notes).
     """
     D = np.sqrt(np.sum(J**2, axis=0))
     D[D == 0] = 1.0
     Js = J / D
     cov_free = np.linalg.inv(Js.T @ Js) / np.outer(D, D)
     dof = int(r.size - free.size)
-    chi2 = float(r @ r)
+    chi2 = float(r @ r) if chi2 is None else chi2
     scale = 1.0
     notes = []
     if dof > 0 and stats.chi2_sf(chi2, dof) < chi2_p_warn:
@@ -308,6 +325,63 @@ def _laplace(r: NDArray[np.float64], J: NDArray[np.float64], free: NDArray[np.in
     return cov, chi2, dof, scale, notes
 
 
+def _solve(d: WindowArrays, theta: NDArray[np.float64], P: NDArray[np.float64],
+           free: NDArray[np.int64], known: bool, max_iterations: int
+           ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, bool]:
+    """The weighted fit with the covariances of ``d``: (θ, r, J, iterations, converged)."""
+    it_total = 0
+    if known:
+        gr = d.gr
+        assert gr is not None  # known orientation: every window has a reference
+        wh = np.linalg.inv(np.linalg.cholesky(d.cov))  # (W,3,3) L⁻¹
+
+        def evaluate(th: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+            r, J = _residuals_known(th, d, P, gr, wh)
+            return r, J[:, free]
+
+    for _ in range(1 if known else 3):
+        if not known:
+            sd = _norm_sd(theta, d, P)  # re-weighted between passes
+
+            def evaluate(th: NDArray[np.float64], sd: NDArray[np.float64] = sd
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                r, J = _residuals_norm(th, d, P, sd)
+                return r, J[:, free]
+
+        theta, r, J, n_it, converged = _lm_pass(evaluate, theta, free, max_iterations)
+        it_total += n_it
+    return theta, r, J, it_total, converged
+
+
+def _reml(theta: NDArray[np.float64], d: WindowArrays, P: NDArray[np.float64], known: bool,
+          free: NDArray[np.int64]) -> ScatterEstimate:
+    """REML τ² (:mod:`calibfit.fit.scatter`) at θ, ``d`` holding the noise alone."""
+    W = d.v.shape[0]
+    if known:
+        assert d.gr is not None  # known orientation: every window has a reference
+        C = np.linalg.cholesky(d.cov)
+        r, J = _residuals_known(theta, d, P, d.gr, np.linalg.inv(C))
+        e = np.einsum("wij,wj->wi", C, r.reshape(W, 3))
+        Ju = np.einsum("wij,wjp->wip", C, J[:, free].reshape(W, 3, -1))
+        return reml_tau2(e, Ju, d.cov, shape_raw(_values(theta, P)))
+    sd = _norm_sd(theta, d, P)
+    r, J = _residuals_norm(theta, d, P, sd)
+    return reml_tau2((r * sd)[:, None], (J[:, free] * sd[:, None])[:, None, :],
+                     (sd**2)[:, None, None], np.ones((W, 1, 1)))
+
+
+def _reason(mode: str, p: float, p_warn: float, dof: int) -> str:
+    if mode == "off":
+        return "off (--extra-scatter off)"
+    if dof <= 0:
+        return "no degree of freedom to estimate it"
+    if mode == "on":
+        return "on (--extra-scatter on)"
+    if p < p_warn:
+        return f"the χ² test rejects (p = {p:.2g} < {p_warn:g})"
+    return f"the χ² test passes (p = {p:.2g} ≥ {p_warn:g})"
+
+
 def fit_joint(
     windows: Sequence[StaticWindow],
     init_terms: NDArray[np.float64],
@@ -317,6 +391,7 @@ def fit_joint(
     chi2_p_warn: float = 1e-3,
     scale_covariance: bool = True,
     max_iterations: int = 60,
+    scatter: str = "auto",
 ) -> JointFit:
     """Maximum-likelihood fit of all thermal terms on every static window.
 
@@ -337,6 +412,11 @@ def fit_joint(
     max_iterations : int
         Per Gauss–Newton pass (one with known orientation, three re-weighted
         passes without).
+    scatter : {'auto', 'on', 'off'}
+        The extra scatter τ of every window (:mod:`calibfit.fit.scatter`):
+        estimated by REML and the fit weighted again ('auto': when the χ²
+        test against the noise rejects at ``chi2_p_warn``); the covariance
+        is then not scaled by χ²/dof.
 
     Returns
     -------
@@ -350,28 +430,25 @@ def fit_joint(
     mask[free] = True
     theta[~mask] = 0.0
     P = _powers(d.dt)  # (W, 4)
-    if known:
-        gr = np.array([w.g_local * w.reference for w in windows])
-        wh = np.linalg.inv(np.linalg.cholesky(d.cov))  # (W,3,3) L⁻¹
-
-        def evaluate(th: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-            r, J = _residuals_known(th, d, P, gr, wh)
-            return r, J[:, free]
-
     it_total = 0
-    for _ in range(1 if known else 3):
-        if not known:
-            sd = _norm_sd(theta, d, P)  # re-weighted between passes
-
-            def evaluate(th: NDArray[np.float64], sd: NDArray[np.float64] = sd
-                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-                r, J = _residuals_norm(th, d, P, sd)
-                return r, J[:, free]
-
-        theta, r, J, n_it, converged = _lm_pass(evaluate, theta, free, max_iterations)
-        it_total += n_it
+    theta, r, J, n_it, converged = _solve(d, theta, P, free, known, max_iterations)
+    it_total += n_it
+    chi2_noise, tau = float(r @ r), None
+    dof0 = int(r.size - free.size)
+    p0 = float(stats.chi2_sf(chi2_noise, dof0)) if dof0 > 0 else float("nan")
+    if dof0 > 0 and (scatter == "on" or (scatter == "auto" and p0 < chi2_p_warn)):
+        noise = d
+        for _ in range(3):  # REML τ² at the current solution, then the weighted fit again
+            tau = est = _reml(theta, noise, P, known, free)
+            d = replace(noise, cov=noise.cov + est.tau2 * shape_raw(_values(theta, P)))
+            theta, r, J, n_it, converged = _solve(d, theta, P, free, known, max_iterations)
+            it_total += n_it
     cov, chi2, dof, scale, notes = _laplace(r, J, free, chi2_p_warn=chi2_p_warn,
-                                            scale_covariance=scale_covariance)
+                                            scale_covariance=scale_covariance and tau is None,
+                                            chi2=chi2_noise)
+    if tau is not None and notes:
+        notes[0] += (f"; an extra scatter τ = {tau.tau / MG:.3g} mg per window was estimated "
+                     "and added to the weights and the covariance (fit.extra_scatter)")
     if not converged:
         notes.append("joint thermal fit: Levenberg–Marquardt did not converge")
     for msg in notes:
@@ -387,47 +464,11 @@ def fit_joint(
         n_iterations=it_total,
         converged=converged,
         warnings=tuple(notes),
+        scatter={"mode": scatter, "on": tau is not None,
+                 "reason": _reason(scatter, p0, chi2_p_warn, dof0),
+                 "tau_mg": 0.0 if tau is None else tau.tau / MG,
+                 "tau_mg_std": None if tau is None or not np.isfinite(tau.tau_std)
+                 else tau.tau_std / MG,
+                 "chi2_p_value": None if np.isnan(p0) else p0},
+        arrays=d,
     )
-
-
-def thermal_fisher(
-    terms: NDArray[np.float64], windows: Sequence[StaticWindow], *, known: bool
-) -> NDArray[np.float64]:
-    """Fisher information of the window means about the 48 thermal terms.
-
-    The Jacobian of each window's mean (known orientation) or norm (unknown)
-    with respect to the 12 coefficient values at the window's temperature,
-    times the powers of ΔT, weighted by the window-mean covariance.
-
-    Parameters
-    ----------
-    terms : ndarray, shape (12, 4)
-        Where to evaluate (the truth, for a Cramér–Rao bound).
-    windows : sequence of StaticWindow
-    known : bool
-
-    Returns
-    -------
-    ndarray, shape (48, 48)
-        Over :data:`calibfit.core.model.TERM_NAMES`; rows and columns of the gauge
-        terms are zero when ``known`` is False.
-    """
-    F = np.zeros((_NT, _NT))
-    for w in windows:
-        vals = model.coefficients_at(terms, w.temperature_c)
-        p = _powers(np.array([w.temperature_c - model.REFERENCE_TEMPERATURE_C]))[0]
-        if known:
-            _, J = jacobian_known(vals, (w.g_local * w.reference)[None, :])
-            J48 = np.einsum("ic,k->ick", J[0], p).reshape(3, _NT)
-            F += J48.T @ np.linalg.solve(w.cov_mean, J48)
-        else:
-            _, J, dv = jacobian_norm(vals, w.mean[None, :], w.b_d)
-            var = float(dv[0] @ w.cov_mean @ dv[0])
-            J48 = np.einsum("c,k->ck", J[0], p).reshape(1, _NT)
-            F += J48.T @ J48 / var
-    if not known:
-        for name in model.GAUGE_FIXED:
-            i = model.COEFF_NAMES.index(name) * model.N_TERMS
-            F[i : i + 4, :] = 0.0
-            F[:, i : i + 4] = 0.0
-    return F

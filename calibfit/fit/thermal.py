@@ -158,7 +158,8 @@ def _joint(stage1: tuple[TumbleFit, ...], terms: np.ndarray, orders: Sequence[in
     with recorded_warnings():
         joint_fit = fit_joint(used, terms, orders, known=stage1[0].frame == "reference",
                               chi2_p_warn=tumble.chi2_p_warn,
-                              scale_covariance=tumble.scale_covariance)
+                              scale_covariance=tumble.scale_covariance,
+                              scatter=tumble.extra_scatter)
     notes.extend(joint_fit.warnings)
     return joint_fit
 
@@ -244,6 +245,7 @@ def fit_thermal(
         uncertainty_method="mcmc" if use_mcmc else "laplace",
         posteriors=s2.posteriors, joint=joint_fit, band=band_of(grid, draws),
         warnings=tuple(notes), windows_used=tuple(w for f in stage1 for w in f.windows),
+        scatter={} if joint_fit is not None else {n: c.to_dict() for n, c in s2.checks.items()},
     )
 
 

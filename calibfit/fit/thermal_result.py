@@ -48,6 +48,9 @@ class ThermalFit:
         Every window the fit used (outliers dropped in stage 1 left out).
     extra : dict
         Mode-specific diagnostics (bias-only: the soak), merged into ``fit``.
+    scatter : dict
+        Stage-2 (or soak-axis) polynomial checks by coefficient name
+        (:meth:`calibfit.fit.thermal_check.PolyCheck.to_dict`).
     """
 
     terms: NDArray[np.float64]
@@ -66,6 +69,7 @@ class ThermalFit:
     warnings: tuple[str, ...] = ()
     windows_used: tuple[StaticWindow, ...] = ()
     extra: dict[str, Any] = field(default_factory=dict)
+    scatter: dict[str, Any] = field(default_factory=dict)
 
     def temperature_range(self) -> tuple[float, float]:
         """Lowest and highest sensor temperature of the windows used (each window's span in)."""
@@ -123,8 +127,32 @@ class ThermalFit:
             info["joint"] = self.joint.diagnostics()
         norm = np.concatenate([f.norm_residual_mg for f in self.stage1])
         info["norm_residual_mg_rms"] = float(np.sqrt(np.mean(norm**2)))
+        info["extra_scatter"] = self.scatter_diagnostics()
         info.update(self.extra)
         return info
+
+    def scatter_diagnostics(self) -> dict[str, Any]:
+        """``fit.extra_scatter``: τ per stage, and what ``validate`` adds to its expectation.
+
+        ``window_tau_mg`` is the extra scatter of one window about the final
+        model (the joint fit's τ; else the RMS of the stage-1 τ), and
+        ``coefficient_scatter`` the stage-2 scatter ``s`` of each coefficient
+        about its polynomial (coefficient units): a held-out window at a new
+        temperature sees both.
+        """
+        stage1 = [f.extra_scatter for f in self.stage1]
+        taus = [float(s.get("tau_mg", 0.0)) for s in stage1]
+        window = float(np.sqrt(np.mean(np.square(taus)))) if taus else 0.0
+        out: dict[str, Any] = {"mode": stage1[0].get("mode") if stage1 else None,
+                               "stage1": stage1,
+                               "stage2": dict(self.scatter)}
+        if self.joint is not None:
+            out["joint"] = self.joint.scatter
+            window = float(self.joint.scatter.get("tau_mg", 0.0))
+        out["window_tau_mg"] = window
+        out["coefficient_scatter"] = {n: float(c["scatter"]) for n, c in self.scatter.items()
+                                      if c.get("on")}
+        return out
 
     def posterior(self, sensor_id: str = "") -> Posterior:
         """The stage-2 posterior as the samples file holds it (with the stage-1 values)."""
