@@ -35,6 +35,7 @@ from calibfit.windows.summary import BUFFER_SAMPLES, LONG_BLOCK
 __all__ = [
     "align_to_reference",
     "group_temperatures",
+    "model_error",
     "summarise",
     "window_accel",
     "window_residual",
@@ -69,6 +70,25 @@ def _term_covariance(cal: Calibration) -> NDArray[np.float64] | None:
     else:
         cov = np.diag(np.asarray(cal.std).ravel() ** 2)
     return cov if np.any(cov) else None
+
+
+def model_error(cal: Calibration) -> tuple[float, NDArray[np.float64]]:
+    """The fit's extra scatter: per window (m/s²) and per coefficient (variances, 12).
+
+    From ``fit.extra_scatter`` (:mod:`calibfit.fit.scatter`): ``window_tau_mg``
+    (thermal fits) or ``tau_mg`` (a tumble), and the stage-2 scatter of each
+    coefficient about its polynomial (``coefficient_scatter``). Zero when the
+    fit did not use one (or the file predates it).
+    """
+    info = cal.fit.get("extra_scatter") if isinstance(cal.fit, dict) else None
+    var_c = np.zeros(len(model.COEFF_NAMES))
+    if not isinstance(info, dict):
+        return 0.0, var_c
+    tau_mg = info.get("window_tau_mg", info.get("tau_mg")) or 0.0
+    for name, s in (info.get("coefficient_scatter") or {}).items():
+        if name in model.COEFF_NAMES:
+            var_c[model.COEFF_NAMES.index(name)] = float(s) ** 2
+    return float(tau_mg) * MG, var_c
 
 
 def _mean_accel(cal: Calibration, source: RecordingSource, w: StaticWindow
@@ -113,8 +133,9 @@ def window_accel(
     accel : ndarray, shape (3,)
         ``Ā`` in m/s².
     cov : ndarray, shape (3, 3)
-        Its covariance: window noise ``K·cov_mean·Kᵀ`` plus the
-        calibration's ``J·Σ·Jᵀ``.
+        Its covariance: window noise ``K·cov_mean·Kᵀ``, the calibration's
+        ``J·Σ·Jᵀ``, and the fit's extra scatter (:func:`model_error`): ``τ²·I``
+        per window and each coefficient's scatter about its polynomial.
     per_sample : bool
         Whether ``Ā`` was averaged over samples.
     """
@@ -132,6 +153,9 @@ def window_accel(
     tcov = _term_covariance(cal)
     if tcov is not None:
         cov = cov + jac @ tcov @ jac.T
+    tau, var_c = model_error(cal)
+    jc = jac[:, :: model.N_TERMS]  # ∂A/∂C at any ΔT: the column of its constant term
+    cov = cov + tau**2 * np.eye(3) + (jc * var_c) @ jc.T
     return np.asarray(accel, dtype=float), cov, bool(per_sample)
 
 

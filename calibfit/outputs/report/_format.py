@@ -121,10 +121,57 @@ def stat_lines(fit: Mapping[str, Any]) -> list[tuple[str, str]]:
         if key in fit and _is_scalar(fit[key]):
             out.append((label, fmt_num(fit[key])))
             seen.add(key)
+    scatter = scatter_text(fit.get("extra_scatter"))
+    if scatter is not None:
+        out.append(("extra scatter (model error)", scatter))
     for key, val in fit.items():
         if key not in seen and key != "warnings" and _is_scalar(val):
             out.append((key.replace("_", " "), fmt_num(val)))
     return out
+
+
+def scatter_text(info: Any) -> str | None:
+    """One line for ``fit.extra_scatter``: τ per stage, whether it was used and why.
+
+    Parameters
+    ----------
+    info : mapping or None
+        The ``fit.extra_scatter`` diagnostics of a tumble or a thermal fit.
+
+    Returns
+    -------
+    str or None
+        None when the coefficient file has none.
+    """
+    if not isinstance(info, Mapping):
+        return None
+
+    def one(stage: Mapping[str, Any]) -> str:
+        if not stage.get("on"):
+            return f"off ({stage.get('reason', '')})"
+        sd = stage.get("tau_mg_std")
+        return (f"τ = {fmt_num(stage.get('tau_mg'))}"
+                + (f" ± {fmt_num(sd, 2)}" if isinstance(sd, float) else "")
+                + f" mg ({stage.get('reason', '')})")
+
+    if "stage1" not in info:
+        return one(info)
+    parts = []
+    stage1 = [s for s in info.get("stage1") or () if isinstance(s, Mapping)]
+    on = [s for s in stage1 if s.get("on")]
+    if stage1:
+        parts.append(f"stage 1: {len(on)} of {len(stage1)} groups"
+                     + (f", τ up to {fmt_num(max(float(s['tau_mg']) for s in on))} mg" if on
+                        else ""))
+    coef = info.get("coefficient_scatter") or {}
+    if coef:
+        parts.append("stage 2: " + ", ".join(f"{k} s = {fmt_num(v)}" for k, v in coef.items()))
+    elif info.get("stage2"):
+        parts.append("stage 2: none")
+    joint = info.get("joint")
+    if isinstance(joint, Mapping):
+        parts.append("joint: " + one(joint))
+    return f"{info.get('mode')}; " + "; ".join(parts)
 
 
 def _is_scalar(v: Any) -> bool:
