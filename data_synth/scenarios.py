@@ -33,6 +33,7 @@ __all__ = ["SCENARIOS", "Scenario", "make_scenario"]
 
 # independent random streams of one seed
 _SITE, _PROC, _NOISE, _TEMP = 1, 2, 3, 4
+_JITTER, _HYSTERESIS = 5, 6
 _UNIT = 7919
 
 
@@ -107,6 +108,10 @@ class _Ctx:
     noise_density: NDArray[np.float64]
     hold_count: int = 0
     recs: list[Recording] = field(default_factory=list)
+    #: Streams of the model-error options, made only when asked (the others stay as they were).
+    _jitter: np.random.Generator | None = None
+    _branch: float = 0.0
+    _last_extreme: float | None = None
     extra: dict[str, dict[str, NDArray[np.float64]]] = field(default_factory=dict)
 
     @property
@@ -149,8 +154,40 @@ class _Ctx:
                 u = rotate(u, perp * np.deg2rad(float(self.opts["bump_deg"])))
                 d = self.proc.normal(size=3)
                 off = float(self.opts["bump_mg"]) * MG * d / np.linalg.norm(d)
+            if float(self.opts["jitter_deg"]) > 0:  # a fresh small orientation error per hold
+                if self._jitter is None:
+                    self._jitter = np.random.default_rng([self.seed, _JITTER])
+                u = tilt(u[None, :], float(self.opts["jitter_deg"]), self._jitter)[0]
             b.hold(u, float(self.opts["hold_s"]), p if labelled else -1, off)
             self.hold_count += 1
+
+    def hysteresis(self, temp: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Extra specific force of thermal hysteresis along the unit's direction, (n, 3).
+
+        A play operator on the true sensor temperature: the branch is heating
+        (+h/2) after the temperature rose ``hysteresis_width_c`` above its last
+        minimum, cooling (−h/2) after it fell that far below its last maximum;
+        it carries over between recordings, in the order they are made.
+        """
+        h = float(self.opts["hysteresis_mg"]) * MG / 2.0
+        width = float(self.opts["hysteresis_width_c"])
+        d = np.random.default_rng([self.unit_seed, _HYSTERESIS]).normal(size=3)
+        d /= np.linalg.norm(d)
+        out = np.empty(temp.shape[0])
+        ext = float(temp[0]) if self._last_extreme is None else self._last_extreme
+        br = self._branch or 1.0
+        for i, t in enumerate(temp):
+            if br > 0:
+                ext = max(ext, float(t))
+                if t < ext - width:
+                    br, ext = -1.0, float(t)
+            else:
+                ext = min(ext, float(t))
+                if t > ext + width:
+                    br, ext = 1.0, float(t)
+            out[i] = br
+        self._branch, self._last_extreme = br, ext
+        return h * out[:, None] * d[None, :]
 
     def add(self, name: str, t0: float, f: NDArray[np.float64], temp_true: Any,
             *, pose=None, reference=None, attitude=None, extra=None,
@@ -158,7 +195,11 @@ class _Ctx:
         """Render raw for ``f`` and append the recording."""
         n = f.shape[0]
         time = t0 + np.arange(n) / self.rate
-        raw, _ = self.renderer().render(f, 25.0 if temp_true is None else temp_true)
+        sensed = f
+        if float(self.opts["hysteresis_mg"]) > 0 and temp_true is not None:
+            tt = np.broadcast_to(np.asarray(temp_true, dtype=float), (n,))
+            sensed = f + self.hysteresis(tt)  # what the sensor reads; "specific_force" stays true
+        raw, _ = self.renderer().render(sensed, 25.0 if temp_true is None else temp_true)
         attrs: dict[str, Any] = {"scenario": self.name, "seed": self.seed,
                                  "unit_seed": self.unit_seed, "generator": "data_synth"}
         temperature = None
@@ -353,6 +394,11 @@ SCENARIOS: Mapping[str, _Spec] = MappingProxyType({
     "thermal-plateaus": _Spec(
         "chamber plateaus −40…85 °C (7), a 26-pose rig tumble at each, one recording each",
         "reference", _build_plateaus),
+    "thermal-hysteresis": _Spec(
+        "plateaus up −20→80 °C and back down, a rig tumble at each; the bias has a heating and "
+        "a cooling branch 2 mg apart (thermal hysteresis)", "reference", _build_plateaus,
+        {"temperatures": (-20.0, 5.0, 30.0, 55.0, 80.0, 55.0, 30.0, 5.0, -20.0),
+         "schedule": "faces18", "hysteresis_mg": 2.0}),
     "thermal-ramp": _Spec(
         "one slow chamber ramp −40→85 °C with rig tumbles repeated during it",
         "reference", _build_ramp, {"schedule": "faces18", "hold_s": 2.0}),

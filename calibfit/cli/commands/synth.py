@@ -33,6 +33,8 @@ _FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--temperature-noise", "temperature_noise_c", float, "temperature read-out noise, °C"),
     ("--placement-deg", "placement_deg", float, "hand placement RMS tilt error, degrees"),
     ("--rig-error-deg", "rig_error_deg", float, "rig RMS tilt error, degrees (default 0)"),
+    ("--jitter-deg", "jitter_deg", float, "RMS orientation jitter of every hold, degrees (0)"),
+    ("--hysteresis-mg", "hysteresis_mg", float, "thermal hysteresis between branches, mg (0)"),
     ("--tau", "tau_s", float, "sensor temperature lag time constant, s (default 20)"),
     ("--soak", "soak_s", float, "soak per plateau before the tumble, s (default 5·tau)"),
     ("--chamber-rate", "chamber_rate_c_per_min", float, "chamber rate between plateaus, °C/min"),
