@@ -42,7 +42,7 @@ from calibfit.fit.polynomial import (
 )
 from calibfit.fit.stage1 import field_raw, single_orientation
 from calibfit.fit.stage2 import progress_bar
-from calibfit.fit.thermal_check import PolyCheck, poly_check
+from calibfit.fit.thermal_check import PolyCheck, poly_check, window_scatter
 from calibfit.fit.thermal_result import ThermalFit
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.io.samples import CoefficientPosterior
@@ -129,8 +129,13 @@ def _base_windows(base_all: list[StaticWindow], gap: float, notes: list[str]) ->
     return base_ws
 
 
-def _soak_groups(ws: Sequence[StaticWindow], rule: ThermalOptions) -> list[SoakGroup]:
-    """Soak windows grouped by temperature: inverse-variance means per axis."""
+def _soak_groups(ws: Sequence[StaticWindow], rule: ThermalOptions,
+                 extra_var: _F | None = None) -> list[SoakGroup]:
+    """Soak windows grouped by temperature: inverse-variance means per axis.
+
+    ``extra_var`` (per axis) is added to every window's variance: the soak
+    windows' own scatter (:func:`calibfit.fit.thermal_check.window_scatter`).
+    """
     parts = plateaus(ws, rule.plateau_gap_c)
     if rule.grouping == "bins" or (
         rule.grouping == "auto"
@@ -142,7 +147,7 @@ def _soak_groups(ws: Sequence[StaticWindow], rule: ThermalOptions) -> list[SoakG
     out = []
     for p in parts:
         m = np.array([w.mean for w in p])
-        v = np.array([np.diag(w.cov_mean) for w in p])
+        v = np.array([np.diag(w.cov_mean) for w in p]) + (0.0 if extra_var is None else extra_var)
         wgt = 1.0 / v
         t = temperatures(p)
         out.append(SoakGroup(float(t.mean()), (float(t.min()), float(t.max())), len(p),
@@ -283,6 +288,10 @@ def fit_biases(
     sg = _soak_groups(soak, settings)
     _check_coverage(sg, t_b, settings.plateau_gap_c, soak)
     order = resolve_order(settings.order, len(sg), soak, notes)
+    s2_w = window_scatter(soak, min(3, len(sg) - 1) if order == "auto-bic" else int(order),
+                          mode=tumble.extra_scatter, p_warn=tumble.chi2_p_warn)
+    if np.any(s2_w > 0):  # windows of one temperature that disagree: their scatter counts
+        sg = _soak_groups(soak, settings, extra_var=s2_w)
     ts = np.array([g.temperature_c for g in sg])
     grid = np.linspace(min(float(ts.min()), t_b), max(float(ts.max()), t_b), settings.band_points)
     pg = powers(grid - model.REFERENCE_TEMPERATURE_C, 3)
@@ -296,7 +305,10 @@ def fit_biases(
         uncertainty_method="mcmc" if mcmc else "laplace", posteriors=fit[3], joint=None,
         band=band(grid, fit[4]), warnings=tuple(notes), windows_used=(*base.windows, *soak),
         extra={"bias_only": _soak_info(base, sg, fit[5], soak), "n_temperatures": len(sg)},
-        scatter=fit[6],
+        scatter={n: {**c, "window_scatter": float(np.sqrt(s2_w[j])),
+                     "on": c["on"] or bool(s2_w[j] > 0),
+                     "scatter": float(np.hypot(c["scatter"], np.sqrt(s2_w[j])))}
+                 for j, (n, c) in enumerate(fit[6].items())},
     )
 
 

@@ -32,7 +32,7 @@ Cramér–Rao bound) by the independent numpy Jacobians of :mod:`calibfit.fit.fi
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -43,11 +43,12 @@ from calibfit.core import model
 from calibfit.core import stats as stats
 from calibfit.core.errors import FitQualityWarning
 from calibfit.core.gravity import MG
+from calibfit.fit.lm import lm_pass as _lm_pass
 from calibfit.fit.scatter import ScatterEstimate, reml_tau2, shape_raw
 from calibfit.fit.thermal_fisher import thermal_fisher
 from calibfit.windows.static import StaticWindow
 
-__all__ = ["JointFit", "WindowArrays", "fit_joint", "free_terms", "thermal_fisher"]
+__all__ = ["JointFit", "WindowArrays", "fit_joint", "free_terms", "linearised", "thermal_fisher"]
 
 _NC = len(model.COEFF_NAMES)
 _NT = _NC * model.N_TERMS
@@ -78,6 +79,8 @@ class JointFit:
         ``fit.extra_scatter`` of the joint stage: mode, whether on and why, τ in mg.
     arrays : WindowArrays or None
         The windows as fitted (covariances with τ² added when on).
+    noise : WindowArrays or None
+        The windows with their noise covariances.
     """
 
     terms: NDArray[np.float64]
@@ -92,6 +95,7 @@ class JointFit:
     warnings: tuple[str, ...] = field(default=())
     scatter: dict[str, Any] = field(default_factory=dict)
     arrays: WindowArrays | None = None
+    noise: WindowArrays | None = None
 
     @property
     def std(self) -> NDArray[np.float64]:
@@ -251,53 +255,6 @@ def _norm_sd(theta: NDArray[np.float64], d: WindowArrays,
     return np.sqrt(np.einsum("wi,wij,wj->w", dv, d.cov, dv))
 
 
-_Evaluate = Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]]
-
-
-def _lm_pass(evaluate: _Evaluate, theta: NDArray[np.float64], free: NDArray[np.int64],
-             max_iterations: int) -> tuple[NDArray[np.float64], NDArray[np.float64],
-                                           NDArray[np.float64], int, bool]:
-    """Levenberg–Marquardt on column-scaled normal equations, from ``theta``.
-
-    Returns the solution, its residuals and Jacobian (free columns), the
-    iterations taken and whether the last step was negligible.
-    """
-    r, J = evaluate(theta)
-    cost = float(r @ r)
-    lam = 1e-3
-    converged = False
-    iterations = 0
-    for _it in range(max_iterations):
-        iterations += 1
-        D = np.sqrt(np.sum(J**2, axis=0))
-        D[D == 0] = 1.0
-        Js = J / D
-        A = Js.T @ Js
-        gvec = Js.T @ r
-        while True:
-            step_s = -np.linalg.solve(A + lam * np.diag(np.diag(A)), gvec)
-            trial = theta.copy()
-            trial[free] += step_s / D
-            r2, J2 = evaluate(trial)
-            cost2 = float(r2 @ r2)
-            if np.isfinite(cost2) and cost2 <= cost:
-                break
-            lam *= 10.0
-            if lam > 1e12:
-                break
-        if not (np.isfinite(cost2) and cost2 <= cost):
-            converged = float(np.max(np.abs(step_s))) < 1e-6
-            break
-        theta, r, J = trial, r2, J2
-        small = float(np.max(np.abs(step_s))) < 1e-9 or cost - cost2 <= 1e-14 * max(cost, 1)
-        cost = cost2
-        lam = max(lam / 10.0, 1e-12)
-        if small:
-            converged = True
-            break
-    return theta, r, J, iterations, converged
-
-
 def _laplace(r: NDArray[np.float64], J: NDArray[np.float64], free: NDArray[np.int64], *,
              chi2_p_warn: float, scale_covariance: bool, chi2: float | None = None
              ) -> tuple[NDArray[np.float64], float, int, float, list[str]]:
@@ -353,21 +310,54 @@ def _solve(d: WindowArrays, theta: NDArray[np.float64], P: NDArray[np.float64],
     return theta, r, J, it_total, converged
 
 
-def _reml(theta: NDArray[np.float64], d: WindowArrays, P: NDArray[np.float64], known: bool,
-          free: NDArray[np.int64]) -> ScatterEstimate:
-    """REML τ² (:mod:`calibfit.fit.scatter`) at θ, ``d`` holding the noise alone."""
+def linearised(fit: JointFit, *, noise: bool = False
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                          NDArray[np.float64]]:
+    """Residuals, covariance, Jacobian and bias columns of every window at the fit.
+
+    ``noise``: the covariance of the noise alone (else as fitted, with τ²).
+
+    Returns
+    -------
+    e : ndarray, shape (W, q)
+        Unwhitened residuals (raw window means, or the norm in m/s²).
+    V : ndarray, shape (W, q, q)
+        Their covariance: as fitted (extra scatter included when on), or the noise.
+    J : ndarray, shape (W, q, F)
+        Derivative over the F free terms.
+    dB : ndarray, shape (W, q, 3)
+        Derivative over the three bias values (their constant terms' columns).
+    """
+    assert fit.arrays is not None and fit.noise is not None  # set by fit_joint
+    d = fit.noise if noise else fit.arrays
+    free = free_terms(fit.orders, fit.known)
+    e, J, V = _unwhitened(fit.terms.reshape(-1), d, _powers(d.dt), fit.known, free)
+    cols = [int(np.flatnonzero(free == (9 + j) * model.N_TERMS)[0]) for j in range(3)]
+    return e, V, J, J[:, :, cols]
+
+
+def _unwhitened(theta: NDArray[np.float64], d: WindowArrays, P: NDArray[np.float64],
+                known: bool, free: NDArray[np.int64]
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(e, J, V): unwhitened residuals (W, q), Jacobian (W, q, F) and covariance (W, q, q)."""
     W = d.v.shape[0]
     if known:
         assert d.gr is not None  # known orientation: every window has a reference
         C = np.linalg.cholesky(d.cov)
         r, J = _residuals_known(theta, d, P, d.gr, np.linalg.inv(C))
         e = np.einsum("wij,wj->wi", C, r.reshape(W, 3))
-        Ju = np.einsum("wij,wjp->wip", C, J[:, free].reshape(W, 3, -1))
-        return reml_tau2(e, Ju, d.cov, shape_raw(_values(theta, P)))
+        return e, np.einsum("wij,wjp->wip", C, J[:, free].reshape(W, 3, -1)), d.cov
     sd = _norm_sd(theta, d, P)
     r, J = _residuals_norm(theta, d, P, sd)
-    return reml_tau2((r * sd)[:, None], (J[:, free] * sd[:, None])[:, None, :],
-                     (sd**2)[:, None, None], np.ones((W, 1, 1)))
+    return (r * sd)[:, None], (J[:, free] * sd[:, None])[:, None, :], (sd**2)[:, None, None]
+
+
+def _reml(theta: NDArray[np.float64], d: WindowArrays, P: NDArray[np.float64], known: bool,
+          free: NDArray[np.int64]) -> ScatterEstimate:
+    """REML τ² (:mod:`calibfit.fit.scatter`) at θ, ``d`` holding the noise alone."""
+    e, J, V = _unwhitened(theta, d, P, known, free)
+    D = shape_raw(_values(theta, P)) if known else np.ones((e.shape[0], 1, 1))
+    return reml_tau2(e, J, V, D)
 
 
 def _reason(mode: str, p: float, p_warn: float, dof: int) -> str:
@@ -436,8 +426,8 @@ def fit_joint(
     chi2_noise, tau = float(r @ r), None
     dof0 = int(r.size - free.size)
     p0 = float(stats.chi2_sf(chi2_noise, dof0)) if dof0 > 0 else float("nan")
+    noise = d
     if dof0 > 0 and (scatter == "on" or (scatter == "auto" and p0 < chi2_p_warn)):
-        noise = d
         for _ in range(3):  # REML τ² at the current solution, then the weighted fit again
             tau = est = _reml(theta, noise, P, known, free)
             d = replace(noise, cov=noise.cov + est.tau2 * shape_raw(_values(theta, P)))
@@ -471,4 +461,5 @@ def fit_joint(
                  else tau.tau_std / MG,
                  "chi2_p_value": None if np.isnan(p0) else p0},
         arrays=d,
+        noise=noise,
     )

@@ -55,6 +55,7 @@ from calibfit.fit.grouping import (
     reference_known,
     temperatures,
 )
+from calibfit.fit.hysteresis import branch_check
 from calibfit.fit.joint import JointFit, fit_joint
 from calibfit.fit.polynomial import band as band_of
 from calibfit.fit.polynomial import laplace_draws, location, powers, resolve_order
@@ -250,6 +251,11 @@ def fit_thermal(
 
 
 # ----------------------------------------------------------------------------- output
+def _where(windows: Sequence[StaticWindow]) -> str:
+    w = windows[0]
+    return f"{w.source + ': ' if w.source else ''}"
+
+
 def calibration_from_windows(
     windows: Sequence[StaticWindow], rec0: Recording, opts: FitOptions, *,
     provenance: dict[str, Any],
@@ -277,6 +283,9 @@ def calibration_from_windows(
     with recorded_warnings() as caught:
         fit = fit_of(windows, topts, tumble=opts.tumble, mcmc=opts.mcmc, rng=rng,
                      progress=opts.progress)
+        branch = branch_check(fit, opts.tumble, where=_where(windows))
+        for msg in branch.notes:
+            warnings.warn(msg, FitQualityWarning, stacklevel=2)
     info = fit.diagnostics(
         mode="bias-only" if topts.bias_only else "full",
         n_recordings=len({(w.source, w.recording) for w in windows}),
@@ -285,6 +294,8 @@ def calibration_from_windows(
                     "burn_in": "2·max τ", "thin": "max(1, min τ / 2)",
                     "extra_scatter": opts.tumble.extra_scatter},
     )
+    info["thermal_check"] = {"branches": branch.to_dict(),
+                             "polynomials": info["extra_scatter"].get("stage2", {})}
     if fit.posteriors and topts.samples:
         write_samples(topts.samples, fit.posterior(rec0.sensor_id))
         info["samples_file"] = Path(topts.samples).name

@@ -21,6 +21,7 @@ Two questions about a fitted thermal model:
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,7 +33,8 @@ from calibfit.core import stats
 from calibfit.fit.scatter import reml_tau2
 from calibfit.windows.static import StaticWindow
 
-__all__ = ["Hysteresis", "PolyCheck", "branches", "hysteresis_test", "poly_check"]
+__all__ = ["Hysteresis", "PolyCheck", "branches", "hysteresis_test", "poly_check",
+           "window_scatter"]
 
 _F = NDArray[np.float64]
 
@@ -97,25 +99,63 @@ def poly_check(X: _F, y: _F, var: _F, *, mode: str, p_warn: float) -> PolyCheck:
     return PolyCheck(chi2, dof, p, on, s2)
 
 
-def branches(windows: Sequence[StaticWindow]) -> _F:
-    """``+½`` for a window on a heating branch, ``−½`` cooling, 0 when neither can be told.
+def window_scatter(windows: Sequence[StaticWindow], order: int, *, mode: str,
+                   p_warn: float) -> _F:
+    """Per raw axis, the extra scatter ``s²`` of single windows about a polynomial in ΔT.
 
-    The direction is that of the temperature from the previous to the next
-    window of the same recording (in time); a change below 0.5 °C is neither.
+    The soak of a bias-only fit is grouped by temperature before its
+    polynomials are fitted; windows of one group that disagree (a heating
+    and a cooling visit of the same temperature) would vanish into the
+    group's mean. This is the :func:`poly_check` of every axis on the windows
+    themselves, so their scatter enters each group's variance.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        ``s²`` per axis, raw units² (0 where the check does not switch it on).
+    """
+    dt = np.array([w.temperature_c for w in windows]) - 25.0
+    X = np.vander(dt, order + 1, increasing=True)
+    y = np.array([w.mean for w in windows])
+    var = np.array([np.diag(w.cov_mean) for w in windows])
+    return np.array([poly_check(X, y[:, j], var[:, j], mode=mode, p_warn=p_warn).s2
+                     for j in range(3)])
+
+
+def branches(windows: Sequence[StaticWindow], width_c: float = 1.0) -> _F:
+    """``+½`` for a window on a heating branch, ``−½`` cooling, 0 before the first turn is seen.
+
+    A play operator on the window temperatures in time order: the branch is
+    heating once the temperature has risen ``width_c`` above its last minimum,
+    cooling once it has fallen that far below its last maximum. Windows are
+    ordered by time over a whole file when its recordings follow each other
+    (plateaus recorded one after another), else within each recording.
     """
     out = np.zeros(len(windows))
-    by_rec: dict[tuple[str, str], list[int]] = {}
+    by_src: dict[str, list[int]] = {}
     for i, w in enumerate(windows):
-        by_rec.setdefault((w.source, w.recording), []).append(i)
-    for idx in by_rec.values():
-        idx = sorted(idx, key=lambda i: windows[i].t_start)
-        t = np.array([windows[i].temperature_c for i in idx])
-        if t.size < 2 or not np.all(np.isfinite(t)):
-            continue
-        nxt = np.concatenate([t[1:], t[-1:]])
-        prv = np.concatenate([t[:1], t[:-1]])
-        d = nxt - prv
-        out[idx] = np.where(d > 0.5, 0.5, np.where(d < -0.5, -0.5, 0.0))
+        by_src.setdefault(w.source, []).append(i)
+    for idx in by_src.values():
+        spans: dict[str, list[float]] = {}
+        for i in idx:
+            w = windows[i]
+            lo_hi = spans.setdefault(w.recording, [w.t_start, w.t_stop])
+            lo_hi[0], lo_hi[1] = min(lo_hi[0], w.t_start), max(lo_hi[1], w.t_stop)
+        order = sorted(spans.values())
+        follow = all(a[1] <= b[0] for a, b in itertools.pairwise(order))
+        runs = [idx] if follow else [[i for i in idx if windows[i].recording == r] for r in spans]
+        for run in runs:
+            br, lo, hi = 0.0, math.inf, -math.inf
+            for i in sorted(run, key=lambda i: windows[i].t_start):
+                t = windows[i].temperature_c
+                if not math.isfinite(t):
+                    continue
+                lo, hi = min(lo, t), max(hi, t)
+                if br >= 0 and t < hi - width_c:  # turned down: cooling from here
+                    br, lo = -0.5, t
+                elif br <= 0 and t > lo + width_c:  # turned up: heating from here
+                    br, hi = 0.5, t
+                out[i] = br
     return out
 
 
@@ -126,9 +166,9 @@ class Hysteresis:
     Attributes
     ----------
     h : ndarray, shape (3,)
-        Heating minus cooling bias offset, in the units of ``Zb``'s columns (raw).
+        Heating minus cooling bias offset, raw units.
     chi2 : float
-        ``ĥᵀ·Cov(ĥ)⁻¹·ĥ``, χ²(3) when the branches agree.
+        The F statistic (named for the row it fills): F(3, dof) when the branches agree.
     p_value : float
     n_heating, n_cooling : int
     """
@@ -140,15 +180,34 @@ class Hysteresis:
     n_cooling: int
 
 
+def _gls(Z: _F, Vi: _F, e: _F) -> tuple[_F, _F, float] | None:
+    """GLS of ``e`` on ``Z``: coefficients, covariance and residual χ² (None: singular)."""
+    A = np.einsum("wip,wij,wjq->pq", Z, Vi, Z)
+    d = np.sqrt(np.diag(A))
+    d[d == 0] = 1.0
+    try:
+        cov = np.linalg.inv(A / np.outer(d, d)) / np.outer(d, d)
+    except np.linalg.LinAlgError:
+        return None
+    theta = cov @ np.einsum("wip,wij,wj->p", Z, Vi, e)
+    r = e - np.einsum("wip,p->wi", Z, theta)
+    return theta, cov, float(np.einsum("wi,wij,wj->", r, Vi, r))
+
+
 def hysteresis_test(e: _F, V: _F, J: _F, dpred_db: _F, b: _F) -> Hysteresis | None:
     """Whether a bias offset between the heating and cooling windows explains the residuals.
+
+    An F test: the drop of the residual χ² when the branch offset ``h`` is
+    added to the model, per its 3 parameters, against the residual χ² per
+    degree of freedom left. It does not need ``V`` to be the whole truth: a
+    model error that the branches do not explain scales both χ² alike.
 
     Parameters
     ----------
     e : ndarray, shape (W, q)
         Residuals of the fitted model.
     V : ndarray, shape (W, q, q)
-        Their covariance (noise and extra scatter).
+        Their noise covariance.
     J : ndarray, shape (W, q, P)
         Jacobian of the prediction over the fitted parameters (refitted with ``h``).
     dpred_db : ndarray, shape (W, q, 3)
@@ -159,25 +218,19 @@ def hysteresis_test(e: _F, V: _F, J: _F, dpred_db: _F, b: _F) -> Hysteresis | No
     Returns
     -------
     Hysteresis or None
-        None unless at least three windows are on each branch.
+        None unless at least three windows are on each branch and a degree
+        of freedom is left.
     """
     n_h, n_c = int(np.sum(b > 0)), int(np.sum(b < 0))
-    if n_h < 3 or n_c < 3:
-        return None
     Z = np.concatenate([J, b[:, None, None] * dpred_db], axis=2)
+    dof = e.size - Z.shape[2]
+    if n_h < 3 or n_c < 3 or dof < 1:
+        return None
     Vi = np.linalg.inv(V)
-    A = np.einsum("wip,wij,wjq->pq", Z, Vi, Z)
-    rhs = np.einsum("wip,wij,wj->p", Z, Vi, e)
-    d = np.sqrt(np.diag(A))
-    d[d == 0] = 1.0
-    try:
-        cov = np.linalg.inv(A / np.outer(d, d)) / np.outer(d, d)
-    except np.linalg.LinAlgError:
+    without, with_h = _gls(J, Vi, e), _gls(Z, Vi, e)
+    if without is None or with_h is None:
         return None
-    theta = cov @ rhs
-    h, ch = theta[-3:], cov[-3:, -3:]
-    try:
-        chi2 = float(h @ np.linalg.solve(ch, h))
-    except np.linalg.LinAlgError:
-        return None
-    return Hysteresis(h, chi2, float(stats.chi2_sf(chi2, 3)), n_h, n_c)
+    theta, _cov, chi2_1 = with_h
+    chi2_0 = without[2]
+    F = max(chi2_0 - chi2_1, 0.0) / 3.0 / max(chi2_1 / dof, 1e-300)
+    return Hysteresis(theta[-3:], float(F), float(stats.f_sf(F, 3, dof)), n_h, n_c)
