@@ -52,7 +52,7 @@ from calibfit.io.samples import CoefficientPosterior
 if TYPE_CHECKING:  # pragma: no cover
     import emcee
 
-__all__ = ["MCMCOptions", "sample_linear", "wls"]
+__all__ = ["MCMCOptions", "quality_notes", "run_chain", "sample_linear", "wls"]
 
 
 def wls(
@@ -146,9 +146,13 @@ def _checked(X: NDArray[np.float64], y: NDArray[np.float64], var: NDArray[np.flo
     return X, y, var
 
 
-def _run(sampler: emcee.EnsembleSampler, state: NDArray[np.float64],
-         opts: MCMCOptions) -> NDArray[np.float64]:
-    """Extend the chain until it is ``tau_factor · max τ`` long (or ``max_steps``); τ."""
+def run_chain(sampler: emcee.EnsembleSampler, state: NDArray[np.float64],
+              opts: MCMCOptions) -> NDArray[np.float64]:
+    """Extend the chain until it is ``tau_factor · max τ`` long (or ``max_steps``); τ.
+
+    The convergence rule of every calibfit sampler (stage 2, bias-only, joint).
+    Signals are delivered between steps.
+    """
     import emcee  # heavy (~0.3 s): only sampling needs it
 
     target = opts.initial_steps
@@ -169,8 +173,9 @@ def _run(sampler: emcee.EnsembleSampler, state: NDArray[np.float64],
         target = min(opts.max_steps, math.ceil(1.2 * need))
 
 
-def _quality_notes(label: str, n_steps: int, tau: NDArray[np.float64], acceptance: float,
-                   opts: MCMCOptions) -> list[str]:
+def quality_notes(label: str, n_steps: int, tau: NDArray[np.float64], acceptance: float,
+                  opts: MCMCOptions) -> list[str]:
+    """The warnings of a chain that is too short or accepts too little."""
     notes = []
     if not n_steps >= opts.tau_factor * float(tau.max()):
         notes.append(f"{label}: MCMC chain of {n_steps} steps is only {n_steps / tau.max():.0f} "
@@ -241,10 +246,10 @@ def sample_linear(
     if extra_scatter:
         # start the scatter well inside the data's range: a tenth of the noise ± a factor e
         p0[:, k] = math.log(0.1 * scatter_scale) + p0[:, k]
-    tau = _run(sampler, p0, opts)
+    tau = run_chain(sampler, p0, opts)
     n_steps = sampler.iteration
     acceptance = float(np.mean(sampler.acceptance_fraction))
-    for msg in _quality_notes(label, n_steps, tau, acceptance, opts):
+    for msg in quality_notes(label, n_steps, tau, acceptance, opts):
         warnings.warn(msg, FitQualityWarning, stacklevel=2)
         notes.append(msg)
     burn = min(math.ceil(2.0 * tau.max()), n_steps // 2)

@@ -57,6 +57,7 @@ from calibfit.fit.grouping import (
 )
 from calibfit.fit.hysteresis import branch_check
 from calibfit.fit.joint import JointFit, fit_joint
+from calibfit.fit.joint_mcmc import sample_joint
 from calibfit.fit.polynomial import band as band_of
 from calibfit.fit.polynomial import laplace_draws, location, powers, resolve_order
 from calibfit.fit.stage1 import fit_stage1
@@ -234,17 +235,24 @@ def fit_thermal(
     notes.extend(s2.notes)
     terms, std, covariance = s2.terms, s2.std, s2.covariance
     joint_fit = _joint(stage1, terms, orders, tumble, notes) if estimate == "joint" else None
+    posteriors, draws, extra = s2.posteriors, s2.draws, {}
     if joint_fit is not None:
         terms, covariance, std = joint_fit.terms.copy(), joint_fit.covariance.copy(), joint_fit.std
-    draws = s2.draws or {  # without samples: the Gaussian band from the covariance (Laplace)
+        if mcmc:  # the joint posterior by emcee (fit/joint_mcmc.py)
+            jp = sample_joint(joint_fit, rng=rng, options=opts.mcmc_options())
+            terms, covariance, std, posteriors = jp.terms, jp.covariance, jp.std, jp.posteriors
+            notes.extend(jp.notes)
+            draws = {n: p.samples @ pg[:, : p.n_terms].T for n, p in posteriors.items()}
+            extra = {"joint_mcmc": {"seconds": jp.seconds, "scatter": jp.scatter}}
+    draws = draws or {  # without samples: the Gaussian band from the covariance (Laplace)
         name: laplace_draws(pg, terms[c], covariance[c * _NT : (c + 1) * _NT,
                                                      c * _NT : (c + 1) * _NT])
         for c, name in enumerate(model.COEFF_NAMES) if orders[c] >= 0}  # fmt: skip
     return ThermalFit(
         terms=terms, std=std, covariance=covariance, frame=stage1[0].frame, grouping=grouping,
         groups=groups, stage1=stage1, orders=tuple(orders), estimate=estimate,
-        uncertainty_method="mcmc" if use_mcmc else "laplace",
-        posteriors=s2.posteriors, joint=joint_fit, band=band_of(grid, draws),
+        uncertainty_method="mcmc" if use_mcmc or (mcmc and joint_fit is not None) else "laplace",
+        posteriors=posteriors, joint=joint_fit, band=band_of(grid, draws), extra=extra,
         warnings=tuple(notes), windows_used=tuple(w for f in stage1 for w in f.windows),
         scatter={} if joint_fit is not None else {n: c.to_dict() for n, c in s2.checks.items()},
     )
