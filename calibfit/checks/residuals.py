@@ -11,7 +11,7 @@ mean over the samples of ``A(V_i, T_i)``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -72,23 +72,27 @@ def _term_covariance(cal: Calibration) -> NDArray[np.float64] | None:
     return cov if np.any(cov) else None
 
 
-def model_error(cal: Calibration) -> tuple[float, NDArray[np.float64]]:
-    """The fit's extra scatter: per window (m/s²) and per coefficient (variances, 12).
+def model_error(cal: Calibration) -> tuple[float, float, NDArray[np.float64]]:
+    """The fit's extra scatter: per window τ and τ_t (m/s²), per coefficient (variances, 12).
 
     From ``fit.extra_scatter`` (:mod:`calibfit.fit.scatter`): ``window_tau_mg``
-    (thermal fits) or ``tau_mg`` (a tumble), and the stage-2 scatter of each
-    coefficient about its polynomial (``coefficient_scatter``). Zero when the
-    fit did not use one (or the file predates it).
+    and ``window_tilt_mg`` (thermal fits) or ``tau_mg`` and ``tilt_mg`` (a
+    tumble), and the stage-2 scatter of each coefficient about its polynomial
+    (``coefficient_scatter``). Zero when the fit did not use one (or the file
+    predates it), both scaled by the Student-t factor the fit used (``t_factor``).
     """
-    info = cal.fit.get("extra_scatter") if isinstance(cal.fit, dict) else None
+    info = cal.fit.get("extra_scatter") if isinstance(cal.fit, Mapping) else None
     var_c = np.zeros(len(model.COEFF_NAMES))
-    if not isinstance(info, dict):
-        return 0.0, var_c
+    if not isinstance(info, Mapping):
+        return 0.0, 0.0, var_c
     tau_mg = info.get("window_tau_mg", info.get("tau_mg")) or 0.0
+    tilt_mg = info.get("window_tilt_mg", info.get("tilt_mg")) or 0.0
     for name, s in (info.get("coefficient_scatter") or {}).items():
         if name in model.COEFF_NAMES:
             var_c[model.COEFF_NAMES.index(name)] = float(s) ** 2
-    return float(tau_mg) * MG, var_c
+    # a scatter estimated from few degrees of freedom predicts with Student-t tails
+    f = math.sqrt(float(info.get("t_factor") or 1.0))
+    return float(tau_mg) * MG * f, float(tilt_mg) * MG * f, var_c
 
 
 def _mean_accel(cal: Calibration, source: RecordingSource, w: StaticWindow
@@ -134,8 +138,10 @@ def window_accel(
         ``Ā`` in m/s².
     cov : ndarray, shape (3, 3)
         Its covariance: window noise ``K·cov_mean·Kᵀ``, the calibration's
-        ``J·Σ·Jᵀ``, and the fit's extra scatter (:func:`model_error`): ``τ²·I``
-        per window and each coefficient's scatter about its polynomial.
+        ``J·Σ·Jᵀ``, and the fit's extra scatter (:func:`model_error`):
+        ``τ²·I + τ_t²·(I − u·uᵀ)`` per window (``u`` the direction of ``Ā``: an
+        orientation error moves it across itself) and each coefficient's
+        scatter about its polynomial.
     per_sample : bool
         Whether ``Ā`` was averaged over samples.
     """
@@ -153,9 +159,10 @@ def window_accel(
     tcov = _term_covariance(cal)
     if tcov is not None:
         cov = cov + jac @ tcov @ jac.T
-    tau, var_c = model_error(cal)
+    tau, tilt, var_c = model_error(cal)
     jc = jac[:, :: model.N_TERMS]  # ∂A/∂C at any ΔT: the column of its constant term
-    cov = cov + tau**2 * np.eye(3) + (jc * var_c) @ jc.T
+    u = np.asarray(accel, float) / float(np.linalg.norm(accel))
+    cov = cov + tau**2 * np.eye(3) + tilt**2 * (np.eye(3) - np.outer(u, u)) + (jc * var_c) @ jc.T
     return np.asarray(accel, dtype=float), cov, bool(per_sample)
 
 

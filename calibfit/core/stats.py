@@ -16,7 +16,7 @@ if TYPE_CHECKING:  # pragma: no cover
 #: A number or an array of them (the functions broadcast like numpy ufuncs).
 Real: TypeAlias = "float | NDArray[np.float64]"
 
-__all__ = ["chi2_isf", "chi2_ppf", "chi2_sf", "f_sf"]
+__all__ = ["chi2_isf", "chi2_ppf", "chi2_sf", "f_sf", "t_ppf"]
 
 
 def chi2_sf(x: Real, dof: Real) -> Real:
@@ -45,3 +45,10 @@ def f_sf(x: Real, dfn: Real, dfd: Real) -> Real:
     from scipy import special  # heavy (~0.3 s): on the first test, not on import
 
     return special.fdtrc(dfn, dfd, x)
+
+
+def t_ppf(q: Real, dof: Real) -> Real:
+    """``x`` with ``P(t(dof) ≤ x) = q`` (``scipy.stats.t.ppf``)."""
+    from scipy import special  # heavy (~0.3 s): on the first test, not on import
+
+    return special.stdtrit(dof, q)

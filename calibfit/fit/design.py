@@ -248,21 +248,20 @@ class Design:
         Known orientation (reference directions used).
     drift : BiasDrift
     field : FieldReference
-    extra : tuple of tuple of float, or None
-        A raw-unit covariance (3 × 3) added to every window's: the extra
-        scatter ``τ²·K⁻¹·K⁻ᵀ`` (:mod:`calibfit.fit.scatter`); None for none.
+    extra : tuple of float, or None
+        Raw-unit covariances added to the windows' (9 numbers per window,
+        row-major): the extra scatter of :mod:`calibfit.fit.scatter`; None for none.
     """
 
     windows: tuple[StaticWindow, ...]
     known: bool
     drift: BiasDrift
     field: FieldReference = GRAVITY
-    extra: tuple[tuple[float, ...], ...] | None = None
+    extra: tuple[float, ...] | None = None
 
     @staticmethod
     def of(windows: Sequence[StaticWindow], known: bool, bias_drift: str,
-           field: FieldReference = GRAVITY,
-           extra: tuple[tuple[float, ...], ...] | None = None) -> Design:
+           field: FieldReference = GRAVITY, extra: tuple[float, ...] | None = None) -> Design:
         """The design of ``windows`` with the drift terms ``bias_drift`` asks for."""
         windows = tuple(windows)
         return Design(windows, known, BiasDrift.of(windows, bias_drift), field, extra)
@@ -270,11 +269,15 @@ class Design:
     def without(self, i: int) -> Design:
         """The same design with ``windows[i]`` left out (its drift terms re-derived)."""
         rest = tuple(w for j, w in enumerate(self.windows) if j != i)
-        return Design.of(rest, self.known, self.drift.mode, self.field, self.extra)
+        extra = None if self.extra is None else self.extra[: 9 * i] + self.extra[9 * i + 9 :]
+        return Design.of(rest, self.known, self.drift.mode, self.field, extra)
 
     def with_extra(self, cov: NDArray[np.float64] | None) -> Design:
-        """The same windows with ``cov`` (3 × 3, raw units) added to every window covariance."""
-        extra = None if cov is None else tuple(tuple(float(x) for x in row) for row in cov)
+        """The same windows with ``cov`` (raw units; (3, 3) for all, or (W, 3, 3)) added."""
+        extra = None
+        if cov is not None:
+            full = np.broadcast_to(np.asarray(cov, float), (len(self.windows), 3, 3))
+            extra = tuple(float(x) for x in full.reshape(-1))
         return Design(self.windows, self.known, self.drift, self.field, extra)
 
     @property
@@ -303,7 +306,7 @@ class Design:
         """:func:`stack` of the windows (their covariances with :attr:`extra` added)."""
         means, covs, bd, g = stack(self.windows)
         if self.extra is not None:
-            covs = covs + np.array(self.extra)[None, :, :]
+            covs = covs + np.array(self.extra).reshape(-1, 3, 3)
         return means, covs, bd, g
 
     def scales(self, values: NDArray[np.float64]) -> NDArray[np.float64]:

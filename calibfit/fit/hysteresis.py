@@ -75,7 +75,7 @@ def _tumble(fit: TumbleFit, b: _F) -> Hysteresis | None:
     known = fit.frame == "reference"
     design = Design.of(fit.windows, known, fit.bias_drift, fit.sensor.field)
     drift = np.zeros(design.drift.n) if fit.drift is None else np.ravel(fit.drift)
-    e, J, V, _ = linearised(design, fit.values, drift)
+    e, J, V, _, _ = linearised(design, fit.values, drift)
     cols = [design.free.index(9 + j) for j in range(3)]
     return hysteresis_test(e, V, J, J[:, :, cols], b)
 

@@ -44,7 +44,7 @@ from calibfit.core import stats as stats
 from calibfit.core.errors import FitQualityWarning
 from calibfit.core.gravity import MG
 from calibfit.fit.lm import lm_pass as _lm_pass
-from calibfit.fit.scatter import ScatterEstimate, reml_tau2, shape_raw
+from calibfit.fit.scatter import ScatterEstimate, components, reml_tau2, shape_raw, shape_tilt
 from calibfit.fit.thermal_fisher import thermal_fisher
 from calibfit.windows.static import StaticWindow
 
@@ -356,8 +356,11 @@ def _reml(theta: NDArray[np.float64], d: WindowArrays, P: NDArray[np.float64], k
           free: NDArray[np.int64]) -> ScatterEstimate:
     """REML τ² (:mod:`calibfit.fit.scatter`) at θ, ``d`` holding the noise alone."""
     e, J, V = _unwhitened(theta, d, P, known, free)
-    D = shape_raw(_values(theta, P)) if known else np.ones((e.shape[0], 1, 1))
-    return reml_tau2(e, J, V, D)
+    if not known:
+        return reml_tau2(e, J, V, np.ones((e.shape[0], 1, 1)))
+    vals = _values(theta, P)
+    assert d.gr is not None  # known orientation: every window has a reference
+    return reml_tau2(e, J, V, shape_raw(vals), *shape_tilt(vals, d.gr))
 
 
 def _reason(mode: str, p: float, p_warn: float, dof: int) -> str:
@@ -430,15 +433,17 @@ def fit_joint(
     if dof0 > 0 and (scatter == "on" or (scatter == "auto" and p0 < chi2_p_warn)):
         for _ in range(3):  # REML τ² at the current solution, then the weighted fit again
             tau = est = _reml(theta, noise, P, known, free)
-            d = replace(noise, cov=noise.cov + est.tau2 * shape_raw(_values(theta, P)))
+            d = replace(noise, cov=noise.cov + est.shape(_values(theta, P), d.gr))
             theta, r, J, n_it, converged = _solve(d, theta, P, free, known, max_iterations)
             it_total += n_it
     cov, chi2, dof, scale, notes = _laplace(r, J, free, chi2_p_warn=chi2_p_warn,
                                             scale_covariance=scale_covariance and tau is None,
                                             chi2=chi2_noise)
     if tau is not None and notes:
-        notes[0] += (f"; an extra scatter τ = {tau.tau / MG:.3g} mg per window was estimated "
-                     "and added to the weights and the covariance (fit.extra_scatter)")
+        tilt = (f" and an orientation scatter τ_t = {tau.tilt / MG:.3g} mg" if tau.tilt2 > 0
+                else "")
+        notes[0] += (f"; an extra scatter τ = {tau.tau / MG:.3g} mg per window{tilt} was "
+                     "estimated and added to the weights and the covariance (fit.extra_scatter)")
     if not converged:
         notes.append("joint thermal fit: Levenberg–Marquardt did not converge")
     for msg in notes:
@@ -456,9 +461,7 @@ def fit_joint(
         warnings=tuple(notes),
         scatter={"mode": scatter, "on": tau is not None,
                  "reason": _reason(scatter, p0, chi2_p_warn, dof0),
-                 "tau_mg": 0.0 if tau is None else tau.tau / MG,
-                 "tau_mg_std": None if tau is None or not np.isfinite(tau.tau_std)
-                 else tau.tau_std / MG,
+                 **components(tau, MG),
                  "chi2_p_value": None if np.isnan(p0) else p0},
         arrays=d,
         noise=noise,

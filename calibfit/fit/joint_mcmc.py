@@ -39,7 +39,7 @@ from calibfit.core.gravity import MG
 from calibfit.core.options import MCMCOptions
 from calibfit.fit.joint import JointFit, free_terms
 from calibfit.fit.mcmc import quality_notes, run_chain
-from calibfit.fit.scatter import shape_raw
+from calibfit.fit.scatter import shape_raw, shape_tilt
 from calibfit.io.samples import CoefficientPosterior
 
 __all__ = ["JointPosterior", "sample_joint"]
@@ -80,17 +80,32 @@ class JointPosterior:
     seconds: float
 
 
+def _shapes(fit: JointFit, vals0: _F) -> list[tuple[str, _F]]:
+    """The scatter components the fit switched on, with their per-window shapes."""
+    d = fit.noise
+    assert d is not None  # set by fit_joint
+    out = []
+    if float(fit.scatter.get("tau_mg") or 0.0) > 0:
+        out.append(("tau", shape_raw(vals0) if fit.known else np.ones((d.v.shape[0], 1, 1))))
+    if fit.known and float(fit.scatter.get("tilt_mg") or 0.0) > 0:
+        assert d.gr is not None  # known orientation: every window has a reference
+        perp, along = shape_tilt(vals0, d.gr)
+        hat2 = (float(fit.scatter["tilt_mg"]) * MG) ** 2
+        out.append(("tilt", perp + hat2 * along))  # the second-order term at τ_t's estimate
+    return out
+
+
 def _log_like_factory(fit: JointFit, theta0: _F, free: NDArray[np.int64], L: _F,
                       scatter_scale: float | None):
-    """The vectorised log-posterior over walkers ``(n, k [+1])``."""
+    """The vectorised log-posterior over walkers ``(n, k + number of scatter components)``."""
     d = fit.noise
     assert d is not None  # set by fit_joint
     P = np.vander(d.dt, _NT, increasing=True)  # (W, 4)
     k = free.size
     vals0 = P @ theta0.reshape(_NC, _NT).T  # (W, 12)
+    shapes = [D for _n, D in _shapes(fit, vals0)] if scatter_scale is not None else []
     if fit.known:
-        D = shape_raw(vals0)  # (W, 3, 3)
-        logdet0 = float(np.linalg.slogdet(d.cov)[1].sum())
+        logdet0 = float(np.linalg.slogdet(d.cov)[1].sum())  # (the noise alone)
     else:
         M0, S0, B0 = model.unpack(vals0)
         K0 = model.k_from_ms(M0, S0)
@@ -120,18 +135,20 @@ def _log_like_factory(fit: JointFit, theta0: _F, free: NDArray[np.int64], L: _F,
                 ew = (wh0 @ e[..., None])[..., 0]
                 return -0.5 * np.sum(ew**2, axis=(1, 2)) - 0.5 * logdet0
             return -0.5 * np.sum(e**2 / var0, axis=1)
-        uu = z[:, k]
-        t2 = np.exp(2.0 * uu)
+        uu = z[:, k:]
+        t2 = np.exp(2.0 * uu)  # (n, m)
         if fit.known:
-            V = d.cov[None] + t2[:, None, None, None] * D[None]
-            Vi = np.linalg.inv(V)
-            lp = (-0.5 * np.einsum("nwi,nwij,nwj->n", e, Vi, e)
-                  - 0.5 * np.linalg.slogdet(V)[1].sum(axis=1))
+            V = d.cov[None] + sum(t2[:, i, None, None, None] * D[None]
+                                  for i, D in enumerate(shapes))
+            quad, logdet = _quad_logdet3(V, e)
+            lp = -0.5 * np.sum(quad + logdet, axis=1)
         else:
-            var = var0[None, :] + t2[:, None]
+            var = var0[None, :] + t2[:, 0:1]
             lp = -0.5 * np.sum(e**2 / var + np.log(var), axis=1)
-        lp += uu - np.log1p(t2 / scatter_scale**2)  # half-Cauchy(τ; scale) in log τ
-        return np.where(np.abs(uu - math.log(scatter_scale)) < 30.0, lp, -np.inf)
+        # half-Cauchy(τ; scale) on each component, in log τ
+        lp += np.sum(uu - np.log1p(t2 / scatter_scale**2), axis=1)
+        inside = np.all(np.abs(uu - math.log(scatter_scale)) < 30.0, axis=1)
+        return np.where(inside, lp, -np.inf)
 
     return log_prob
 
@@ -142,6 +159,15 @@ def _solve3(M: _F, b: _F) -> _F:
     c0, c1, c2 = np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)
     det = np.sum(r0 * c0, axis=-1)
     return (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / det[..., None]
+
+
+def _quad_logdet3(V: _F, e: _F) -> tuple[_F, _F]:
+    """``eᵀ·V⁻¹·e`` and ``log det V`` for stacks of 3 × 3 covariances, by cofactors."""
+    r0, r1, r2 = V[..., 0, :], V[..., 1, :], V[..., 2, :]
+    c0, c1, c2 = np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)  # adj(V) rows (V = Vᵀ)
+    det = np.sum(r0 * c0, axis=-1)
+    adj_e = c0 * e[..., 0:1] + c1 * e[..., 1:2] + c2 * e[..., 2:3]
+    return np.sum(e * adj_e, axis=-1) / det, np.log(det)
 
 
 def _log_q(y: _F, centre: _F, scale: _F) -> _F:
@@ -205,19 +231,22 @@ def sample_joint(fit: JointFit, *, rng: np.random.Generator, options: MCMCOption
     theta0 = fit.terms.reshape(-1).copy()
     C = fit.covariance[np.ix_(free, free)]
     L = np.linalg.cholesky(0.5 * (C + C.T) + 1e-300 * np.eye(free.size))
-    with_tau = bool(fit.scatter.get("on"))
-    scale = _noise_scale(fit, theta0) if with_tau else None
+    d = fit.noise
+    assert d is not None  # set by fit_joint
+    vals0 = np.vander(d.dt, _NT, increasing=True) @ theta0.reshape(_NC, _NT).T
+    comps = [n for n, _D in _shapes(fit, vals0)] if fit.scatter.get("on") else []
+    scale = _noise_scale(fit, theta0) if comps else None
     k = free.size
-    ndim = k + (1 if with_tau else 0)
+    ndim = k + len(comps)
     nw = max(opts.n_walkers, 2 * ndim + 2)
     nw += nw % 2
     log_prob = _log_like_factory(fit, theta0, free, L, scale)
     centre, spread = np.zeros(ndim), np.ones(ndim)
-    if with_tau:
-        tau_hat = float(fit.scatter.get("tau_mg") or 0.0) * MG
-        rel = float(fit.scatter.get("tau_mg_std") or 0.0) * MG / tau_hat if tau_hat > 0 else 1.0
-        centre[k] = math.log(tau_hat) if tau_hat > 0 else math.log(0.1 * float(scale))
-        spread[k] = min(max(1.5 * rel, 0.02), 1.0)
+    for i, name in enumerate(comps):  # start and propose τ about its REML estimate
+        hat = float(fit.scatter[f"{name}_mg"]) * MG
+        rel = float(fit.scatter.get(f"{name}_mg_std") or 0.0) * MG / hat
+        centre[k + i] = math.log(hat)
+        spread[k + i] = min(max(1.5 * rel, 0.02), 1.0)
     # mostly independence proposals from the Laplace approximation, and the ensemble moves
     # of calibfit.fit.mcmc for the rest (they explore whatever the Gaussian misses)
     moves = [(emcee.moves.MHMove(_independence(centre, spread)), 0.8),
@@ -256,10 +285,9 @@ def sample_joint(fit: JointFit, *, rng: np.random.Generator, options: MCMCOption
             acceptance=acceptance, n_walkers=nw, n_steps=int(n_steps), burn_in=int(burn),
             thin=int(thin), n_effective=n_eff, converged=converged, warnings=tuple(notes))
     scatter: dict[str, Any] = {}
-    if with_tau:
-        t_mg = np.exp(z[:, k]) / MG
-        lo, med, hi = np.quantile(t_mg, [0.025, 0.5, 0.975])
-        scatter = {"tau_mg_median": float(med), "tau_mg_q025": float(lo),
-                   "tau_mg_q975": float(hi), "tau": float(tau[k])}
+    for i, name in enumerate(comps):
+        lo, med, hi = np.quantile(np.exp(z[:, k + i]) / MG, [0.025, 0.5, 0.975])
+        scatter.update({f"{name}_mg_median": float(med), f"{name}_mg_q025": float(lo),
+                        f"{name}_mg_q975": float(hi), f"{name}_autocorrelation": float(tau[k + i])})
     return JointPosterior(terms, std, cov, posteriors, scatter, tuple(notes),
                           time.perf_counter() - t_start)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -140,9 +141,11 @@ def _stage1(groups: tuple[TemperatureGroup, ...], grouping: str, estimate: str,
     if grouping == "bins" and estimate == "joint":
         # windows of one bin sit at different temperatures, so the per-bin tumble fits
         # misfit by design; they only start the joint fit, and their χ² warnings would mislead
+        # (nor is their extra scatter: the joint fit estimates its own)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FitQualityWarning)
-            return fit_stage1(groups, tumble, windows, sensor=sensor)
+            return fit_stage1(groups, replace(tumble, extra_scatter="off"), windows,
+                              sensor=sensor)
     stage1 = fit_stage1(groups, tumble, windows, sensor=sensor)
     if grouping == "bins":
         msg = ("two-stage fit on temperature bins: every window of a bin is treated as at "

@@ -134,22 +134,29 @@ class ThermalFit:
     def scatter_diagnostics(self) -> dict[str, Any]:
         """``fit.extra_scatter``: τ per stage, and what ``validate`` adds to its expectation.
 
-        ``window_tau_mg`` is the extra scatter of one window about the final
-        model (the joint fit's τ; else the RMS of the stage-1 τ), and
+        ``window_tau_mg`` and ``window_tilt_mg`` are the extra scatter of one
+        window about the final model (the joint fit's τ and τ_t; else the RMS
+        of the stage-1 ones), and
         ``coefficient_scatter`` the stage-2 scatter ``s`` of each coefficient
         about its polynomial (coefficient units): a held-out window at a new
         temperature sees both.
         """
         stage1 = [f.extra_scatter for f in self.stage1]
         taus = [float(s.get("tau_mg", 0.0)) for s in stage1]
+        tilts = [float(s.get("tilt_mg", 0.0)) for s in stage1]
         window = float(np.sqrt(np.mean(np.square(taus)))) if taus else 0.0
+        tilt = float(np.sqrt(np.mean(np.square(tilts)))) if tilts else 0.0
         out: dict[str, Any] = {"mode": stage1[0].get("mode") if stage1 else None,
                                "stage1": stage1,
                                "stage2": dict(self.scatter)}
         if self.joint is not None:
             out["joint"] = self.joint.scatter
             window = float(self.joint.scatter.get("tau_mg", 0.0))
+            tilt = float(self.joint.scatter.get("tilt_mg", 0.0))
         out["window_tau_mg"] = window
+        out["window_tilt_mg"] = tilt
+        factors = [float(s.get("t_factor", 1.0)) for s in stage1 if s.get("on")]
+        out["t_factor"] = float(np.mean(factors)) if factors and self.joint is None else 1.0
         out["coefficient_scatter"] = {n: float(c["scatter"]) for n, c in self.scatter.items()
                                       if c.get("on")}
         return out

@@ -70,7 +70,9 @@ class TumbleFit:
     chi2, dof : float, int
         Goodness of fit in units of the window noise.
     covariance_scale : float
-        Factor applied to the covariance (1 unless the χ² test failed).
+        Factor applied to the covariance: χ²/dof when the χ² test failed
+        without extra scatter; with it, the Student-t factor
+        ``(t₀.₉₇₅(dof)/1.96)²`` for a scatter estimated from the residuals; else 1.
     condition : float
         Condition number of the scaled Fisher information.
     converged : bool
@@ -259,10 +261,11 @@ def _scatter_note(scat: ScatterFit, design: Design) -> str:
     est = scat.estimate
     if not scat.on or est is None:
         return ""
-    unit = design.field.residual_unit
-    return (f"; an extra scatter τ = {est.tau / design.field.residual_scale:.3g} {unit} per "
-            "window was estimated and added to the weights and the covariance "
-            "(fit.extra_scatter)")
+    unit, scale = design.field.residual_unit, design.field.residual_scale
+    tilt = (f" and an orientation scatter τ_t = {est.tilt / scale:.3g} {unit} across the "
+            "reference direction" if est.tilt2 > 0 else "")
+    return (f"; an extra scatter τ = {est.tau / scale:.3g} {unit} per window{tilt} was "
+            "estimated and added to the weights and the covariance (fit.extra_scatter)")
 
 
 def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> TumbleFit:
@@ -285,6 +288,11 @@ def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> 
         if opts.scale_covariance and not scat.on:
             cov_scale = chi2 / dof
             cov_all = cov_all * cov_scale
+    if scat.on and scat.estimate is not None and scat.estimate.on:
+        # τ estimated from the residuals' dof degrees of freedom: Student-t intervals,
+        # as for a variance estimated in regression (1.56 with six faces, 1.04 with 26 poses)
+        cov_scale = float(stats.t_ppf(0.975, dof) / stats.t_ppf(0.975, 1e12)) ** 2
+        cov_all = cov_all * cov_scale
     if not sol.converged:
         notes.append(f"{where}: the tumble fit did not converge")
     temps = np.array([w.temperature_c for w in design.windows])
@@ -301,8 +309,9 @@ def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> 
         covariance_scale=cov_scale, condition=u.condition, converged=sol.converged,
         warnings=tuple(notes), bias_drift=opts.bias_drift, drift=drift_rate,
         drift_std=drift_std, drift_recordings=tuple(r for _s, r in design.drift.keys),
-        sensor=sensor, extra_scatter=scat.diagnostics(design.field.residual_scale,
-                                                      design.field.residual_unit),
+        sensor=sensor, extra_scatter={
+            **scat.diagnostics(design.field.residual_scale, design.field.residual_unit),
+            "t_factor": cov_scale if scat.on else 1.0},
     )
 
 

@@ -21,12 +21,12 @@ from numpy.typing import NDArray
 
 from calibfit.core import stats
 from calibfit.core.options import TumbleOptions
-from calibfit.fit.design import Design
-from calibfit.fit.scatter import ScatterEstimate, reml_tau2, shape_raw
+from calibfit.fit.design import Design, field_vectors
+from calibfit.fit.scatter import ScatterEstimate, components, reml_tau2, shape_raw, shape_tilt
 from calibfit.fit.solve import Solution, solve
 from calibfit.fit.window_model import evaluate, norm_model
 
-__all__ = ["ScatterFit", "fit_scatter", "linearised"]
+__all__ = ["ScatterFit", "directions", "fit_scatter", "linearised"]
 
 _F = NDArray[np.float64]
 
@@ -59,17 +59,20 @@ class ScatterFit:
     p_value: float
 
     def diagnostics(self, residual_scale: float, unit: str = "mg") -> dict[str, Any]:
-        """JSON-ready ``extra_scatter`` of one stage: mode, whether on and why, τ."""
-        est = self.estimate
-        tau = 0.0 if est is None else est.tau / residual_scale
-        sd = None if est is None or not np.isfinite(est.tau_std) else est.tau_std / residual_scale
+        """JSON-ready ``extra_scatter`` of one stage: mode, whether on and why, τ and τ_t."""
         return {"mode": self.mode, "on": self.on, "reason": self.reason,
-                f"tau_{unit}": tau, f"tau_{unit}_std": sd,
+                **components(self.estimate, residual_scale, unit),
                 "chi2_p_value": None if not np.isfinite(self.p_value) else float(self.p_value)}
 
 
-def linearised(design: Design, values: _F, drift: _F) -> tuple[_F, _F, _F, _F]:
-    """Residuals, Jacobian (free parameters), noise covariance and τ² shape of every window.
+def directions(design: Design) -> _F | None:
+    """The windows' field directions with known orientation, else None."""
+    return field_vectors(design.windows) if design.known else None
+
+
+def linearised(design: Design, values: _F, drift: _F
+               ) -> tuple[_F, _F, _F, _F, tuple[_F, _F] | None]:
+    """Residuals, Jacobian (free parameters), noise covariance and scatter shapes per window.
 
     Evaluated on ``design``'s own window covariances (the noise: call it on a
     design without :attr:`~calibfit.fit.design.Design.extra`).
@@ -79,6 +82,9 @@ def linearised(design: Design, values: _F, drift: _F) -> tuple[_F, _F, _F, _F]:
     e : ndarray, shape (W, q)
     J : ndarray, shape (W, q, P)
     V, D : ndarray, shape (W, q, q)
+        Noise, and the shape of τ².
+    tilt : (ndarray, ndarray) or None
+        The shapes of τ_t² and τ_t⁴ (known orientation; :func:`~calibfit.fit.scatter.shape_tilt`).
     """
     free = design.free
     if design.known:
@@ -87,10 +93,10 @@ def linearised(design: Design, values: _F, drift: _F) -> tuple[_F, _F, _F, _F]:
         C = np.linalg.cholesky(covs)
         J = np.einsum("wij,wjp->wip", C, Jw)[:, :, free]
         D = np.broadcast_to(shape_raw(values), covs.shape)
-        return e, J, covs, D
+        return e, J, covs, D, shape_tilt(values, field_vectors(design.windows))
     e, Jn, sd = norm_model(design, values, drift)
     W = e.shape[0]
-    return e[:, None], Jn[:, None, free], (sd**2)[:, None, None], np.ones((W, 1, 1))
+    return e[:, None], Jn[:, None, free], (sd**2)[:, None, None], np.ones((W, 1, 1)), None
 
 
 def _chi2(design: Design, sol: Solution) -> float:
@@ -129,12 +135,13 @@ def fit_scatter(sol: Solution, opts: TumbleOptions, *, iterations: int = 4) -> S
            else "on (--extra-scatter on)")
     cur, est, last = sol, None, -1.0
     for _ in range(iterations):
-        e, J, V, D = linearised(design, cur.values, cur.drift)
-        est = reml_tau2(e, J, V, D)
-        extra = est.tau2 * shape_raw(cur.values) if est.tau2 > 0 else None
+        e, J, V, D, tilt = linearised(design, cur.values, cur.drift)
+        est = reml_tau2(e, J, V, D, *(tilt or ()))
+        extra = est.shape(cur.values, directions(design)) if est.on else None
         cur = solve(design.with_extra(extra), x0=cur.values, d0=cur.drift)
-        if abs(est.tau2 - last) <= 1e-4 * max(est.tau2, 1e-300):
+        now = est.tau2 + est.tilt2
+        if abs(now - last) <= 1e-4 * max(now, 1e-300):
             break
-        last = est.tau2
+        last = now
     assert est is not None
     return ScatterFit(mode, True, why, est, cur, p)
