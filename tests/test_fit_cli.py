@@ -220,7 +220,8 @@ def test_no_drop_outliers_keeps_the_bump(cli, tmp_path: Path) -> None:
     assert "far above the noise" in stderr and "dropped" not in stderr
     cal = read_coefficients(out)
     assert cal.fit["windows_dropped"] == []
-    assert cal.fit["extra_scatter"]["on"] and cal.fit["extra_scatter"]["tau_mg"] > 0
+    sc = cal.fit["extra_scatter"]
+    assert sc["on"] and max(sc["tau_mg"], sc["tilt_mg"]) > 0
 
 
 def test_hand_faces_trusted_as_exact_warns(cli, tmp_path: Path) -> None:
@@ -233,7 +234,10 @@ def test_hand_faces_trusted_as_exact_warns(cli, tmp_path: Path) -> None:
     assert len(stderr.strip().splitlines()) == 1
     cal = read_coefficients(out)
     assert cal.fit["chi2_per_dof"] > 100
-    assert cal.fit["extra_scatter"]["on"] and cal.fit["covariance_scale"] == 1.0
+    # the scatter carries the misfit; the Student-t factor of six faces (dof 6) scales it
+    assert cal.fit["extra_scatter"]["on"]
+    assert cal.fit["covariance_scale"] == pytest.approx(cal.fit["extra_scatter"]["t_factor"])
+    assert cal.fit["covariance_scale"] == pytest.approx((2.446912 / 1.959964) ** 2, rel=1e-5)
     assert any("far above the noise" in w for w in cal.fit["warnings"])
     status, _, stderr = cli("fit", path, "-o", out, "--extra-scatter", "off")
     assert status == 0, stderr

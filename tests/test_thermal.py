@@ -100,11 +100,11 @@ def test_recovers_truth_within_crlb(plateaus, estimate) -> None:
     # the covariance of the stage-1 fits is evaluated at the estimate (≲ 1 %)
     ratio = fit.std.reshape(-1)[free] / _crlb_std(F, free)
     assert np.all(np.abs(ratio - 1) < 0.1), ratio
-    assert fit.uncertainty_method == ("mcmc" if estimate == "two-stage" else "laplace")
-    if estimate == "two-stage":
-        assert set(fit.posteriors) == set(model.COEFF_NAMES)
-        assert all(p.converged for p in fit.posteriors.values())
-        assert all(p.n_steps >= 50 * p.tau.max() for p in fit.posteriors.values())
+    # MCMC for every thermal fit, the joint one too (its posterior sampled by joint_mcmc)
+    assert fit.uncertainty_method == "mcmc"
+    assert set(fit.posteriors) == set(model.COEFF_NAMES)
+    assert all(p.converged for p in fit.posteriors.values())
+    assert all(p.n_steps >= 50 * p.tau.max() for p in fit.posteriors.values())
 
 
 def test_unknown_orientation_gauge_and_crlb(plateaus) -> None:

@@ -410,8 +410,9 @@ def test_outlier_kept_when_asked() -> None:
     with pytest.warns(FitQualityWarning, match="far above the noise"):
         fit = fit_tumble(ws, TumbleOptions(drop_outliers=False))
     assert fit.dropped == ()
-    # the default extra scatter carries the misfit, not a χ²/dof scale
-    assert fit.covariance_scale == 1.0 and fit.extra_scatter["on"]
+    # the default extra scatter carries the misfit, not a χ²/dof scale (Student-t factor only)
+    assert fit.extra_scatter["on"]
+    assert fit.covariance_scale == pytest.approx(fit.extra_scatter["t_factor"])
     with pytest.warns(FitQualityWarning, match="far above the noise"):
         off = fit_tumble(ws, TumbleOptions(drop_outliers=False, extra_scatter="off"))
     assert off.covariance_scale > 1.0 and not off.extra_scatter["on"]
@@ -438,8 +439,9 @@ def test_tilted_faces_trusted_as_exact_warn() -> None:
         fit = fit_tumble(ws)
     assert any("trusted as exact" in str(w.message) for w in rec)
     assert fit.chi2_per_dof > 100
-    assert fit.extra_scatter["on"] and fit.extra_scatter["tau_mg"] > 1.0
-    assert fit.covariance_scale == 1.0
+    sc = fit.extra_scatter
+    assert sc["on"] and max(sc["tau_mg"], sc["tilt_mg"]) > 1.0
+    assert fit.covariance_scale == pytest.approx(sc["t_factor"]) and sc["t_factor"] > 1
     assert fit.dropped == ()  # no single face is to blame; nothing dropped
     with pytest.warns(FitQualityWarning, match="far above the noise"):
         off = fit_tumble(ws, TumbleOptions(extra_scatter="off"))
@@ -603,7 +605,8 @@ def test_six_face_rig_bumped_face_is_detected_but_not_attributed() -> None:
         assert fit.dropped == ()
         assert any("cannot tell which" in m for m in msgs), msgs
         assert any("far above the noise" in m for m in msgs), msgs
-        assert fit.extra_scatter["on"] and fit.extra_scatter["tau_mg"] > 0
+        sc = fit.extra_scatter
+        assert sc["on"] and max(sc["tau_mg"], sc["tilt_mg"]) > 0
 
 
 def test_bumped_hold_dropped_with_fewer_than_ten_windows() -> None:
