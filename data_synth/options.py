@@ -36,7 +36,7 @@ OPTIONS: Final[dict[str, tuple[Any, str]]] = {
     "rig_error_deg": (0.0, "rig: RMS tilt error of each pose against its reference, degrees"),
     "jitter_deg": (0.0, "RMS orientation jitter drawn afresh for every hold (reference kept), °"),
     "hysteresis_mg": (0.0, "thermal hysteresis: the sensor reads +h/2 heating, −h/2 cooling, mg"),
-    "hysteresis_width_c": (2.0, "hysteresis: the branch flips once the temperature turns by this, °C"),
+    "hysteresis_width_c": (2.0, "hysteresis: the branch flips once T has turned by this, °C"),
     "temperatures": ((-40.0, -20.0, 0.0, 25.0, 45.0, 65.0, 85.0), "chamber plateaus, °C"),
     "tau_s": (20.0, "first-order lag of the sensor temperature behind the chamber, s"),
     "soak_s": (None, "soak at each plateau before the tumble, s (default 5·tau_s)"),
