@@ -176,6 +176,39 @@ def test_hysteresis_is_named_when_heating_and_cooling_differ() -> None:
     assert not any("branches differ" in m for m in msgs), msgs
 
 
+def test_soak_hysteresis_is_named_and_its_scatter_kept() -> None:
+    """A bias-only soak up and down the chamber, 3 mg between branches: named and carried."""
+    sc = make_scenario("bias-soak", seed=5, unit_seed=5, bias_rw_mg=0.0, hysteresis_mg=3.0,
+                       temperatures=(-20.0, 10.0, 40.0, 70.0, 40.0, 10.0, -20.0))
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        cal = fit_recordings(sc.recordings, FitOptions(
+            progress=False, mcmc=False, thermal=ThermalOptions(bias_only=True, samples=None)))
+    msgs = [str(w.message) for w in rec]
+    assert any("in the soak the heating and cooling branches differ by 3" in m for m in msgs)
+    soak = cal.fit["extra_scatter"]["stage2"]
+    # two visits of each temperature that disagree: their scatter enters the soak groups
+    assert all(c["on"] and c["window_scatter"] > 0 for c in soak.values()), soak
+    assert set(cal.fit["extra_scatter"]["coefficient_scatter"]) == {"B_X", "B_Y", "B_Z"}
+
+
+def test_report_row_says_what_the_scatter_did() -> None:
+    from calibfit.outputs.report._format import scatter_text  # the report's formatter
+
+    on = {"mode": "auto", "on": True, "reason": "the χ² test rejects (p = 0 < 0.001)",
+          "tau_mg": 0.31, "tau_mg_std": 0.05}
+    assert scatter_text(on) == "τ = 0.31 ± 0.05 mg (the χ² test rejects (p = 0 < 0.001))"
+    off = {"mode": "auto", "on": False, "reason": "the χ² test passes (p = 0.3 ≥ 0.001)"}
+    assert scatter_text(off) == "off (the χ² test passes (p = 0.3 ≥ 0.001))"
+    thermal = {"mode": "auto", "stage1": [on, off], "coefficient_scatter": {"B_X": 2.5},
+               "stage2": {"B_X": {}}, "joint": None}
+    assert scatter_text(thermal) == ("auto; stage 1: 1 of 2 groups, τ up to 0.31 mg; "
+                                     "stage 2: B_X s = 2.5")
+    tilt = {**on, "tau_mg": 0.0, "tau_mg_std": None, "tilt_mg": 19.9, "tilt_mg_std": 5.8}
+    assert scatter_text(tilt).startswith("τ = 0 mg, τ_t = 19.9 ± 5.8 mg (")
+    assert scatter_text(None) is None
+
+
 def test_branches_follow_the_temperature() -> None:
     sc = make_scenario("thermal-hysteresis", seed=8, unit_seed=8, bias_rw_mg=0.0,
                        temperatures=(0.0, 40.0, 80.0, 40.0, 0.0))

@@ -9,11 +9,13 @@ half-Cauchy prior on τ whose scale is the median window noise (in specific
 force, as in :mod:`calibfit.fit.mcmc`). The likelihood is the exact window
 model of every window at its own temperature,
 
-    known:    v_w ~ N(B_D + B(T_w) − S(T_w)∘(M(T_w)⁻¹·g·r_w),  Σ_w + τ²·K_w⁻¹K_w⁻ᵀ)
+    known:    v_w ~ N(B_D + B(T_w) − S(T_w)∘(M(T_w)⁻¹·g·r_w),  Σ_w + τ²·D_w + τ_t²·D_t,w)
     unknown:  |K(T_w)·(B_D + B(T_w) − v_w)| ~ N(g, σ_w² + τ²)
 
-(``K_w⁻¹K_w⁻ᵀ`` and ``σ_w`` at ``θ̂``: they move by parts in 10⁻⁴ over the
-posterior), evaluated for all walkers and windows at once with numpy.
+(the scatter shapes ``D_w = K_w⁻¹K_w⁻ᵀ`` and ``D_t,w`` of
+:mod:`calibfit.fit.scatter`, and ``σ_w``, at ``θ̂``: they move by parts in
+10⁻⁴ over the posterior; τ and τ_t are sampled when the fit switched them
+on), evaluated for all walkers and windows at once with numpy.
 
 Moves, convergence rules, burn-in, thinning and the report are those of
 :mod:`calibfit.fit.mcmc` (:func:`~calibfit.fit.mcmc.run_chain`,

@@ -149,10 +149,13 @@ def scatter_text(info: Any) -> str | None:
     def one(stage: Mapping[str, Any]) -> str:
         if not stage.get("on"):
             return f"off ({stage.get('reason', '')})"
-        sd = stage.get("tau_mg_std")
-        return (f"τ = {fmt_num(stage.get('tau_mg'))}"
-                + (f" ± {fmt_num(sd, 2)}" if isinstance(sd, float) else "")
-                + f" mg ({stage.get('reason', '')})")
+        parts = []
+        for key, name in (("tau", "τ"), ("tilt", "τ_t")):
+            val, sd = stage.get(f"{key}_mg"), stage.get(f"{key}_mg_std")
+            if key == "tau" or (isinstance(val, float) and val > 0):
+                parts.append(f"{name} = {fmt_num(val)}"
+                             + (f" ± {fmt_num(sd, 2)}" if isinstance(sd, float) else "") + " mg")
+        return f"{', '.join(parts)} ({stage.get('reason', '')})"
 
     if "stage1" not in info:
         return one(info)
@@ -161,7 +164,7 @@ def scatter_text(info: Any) -> str | None:
     on = [s for s in stage1 if s.get("on")]
     if stage1:
         parts.append(f"stage 1: {len(on)} of {len(stage1)} groups"
-                     + (f", τ up to {fmt_num(max(float(s['tau_mg']) for s in on))} mg" if on
+                     + (f", τ up to {fmt_num(max(_largest(s) for s in on))} mg" if on
                         else ""))
     coef = info.get("coefficient_scatter") or {}
     if coef:
@@ -172,6 +175,11 @@ def scatter_text(info: Any) -> str | None:
     if isinstance(joint, Mapping):
         parts.append("joint: " + one(joint))
     return f"{info.get('mode')}; " + "; ".join(parts)
+
+
+def _largest(stage: Mapping[str, Any]) -> float:
+    """The larger of a stage's τ and τ_t, mg."""
+    return max(float(stage.get("tau_mg") or 0.0), float(stage.get("tilt_mg") or 0.0))
 
 
 def _is_scalar(v: Any) -> bool:
