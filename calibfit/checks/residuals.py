@@ -11,7 +11,7 @@ mean over the samples of ``A(V_i, T_i)``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -37,6 +37,7 @@ __all__ = [
     "align_to_reference",
     "distinct_poses",
     "group_temperatures",
+    "model_error",
     "relative_to_level",
     "summarise",
     "temperature_groups",
@@ -83,6 +84,29 @@ def _term_covariance(cal: Calibration) -> NDArray[np.float64] | None:
     return cov if np.any(cov) else None
 
 
+def model_error(cal: Calibration) -> tuple[float, float, NDArray[np.float64]]:
+    """The fit's extra scatter: per window τ and τ_t (m/s²), per coefficient (variances, 12).
+
+    From ``fit.extra_scatter`` (:mod:`calibfit.fit.scatter`): ``window_tau_mg``
+    and ``window_tilt_mg`` (thermal fits) or ``tau_mg`` and ``tilt_mg`` (a
+    tumble), and the stage-2 scatter of each coefficient about its polynomial
+    (``coefficient_scatter``). Zero when the fit did not use one (or the file
+    predates it), both scaled by the Student-t factor the fit used (``t_factor``).
+    """
+    info = cal.fit.get("extra_scatter") if isinstance(cal.fit, Mapping) else None
+    var_c = np.zeros(len(model.COEFF_NAMES))
+    if not isinstance(info, Mapping):
+        return 0.0, 0.0, var_c
+    tau_mg = info.get("window_tau_mg", info.get("tau_mg")) or 0.0
+    tilt_mg = info.get("window_tilt_mg", info.get("tilt_mg")) or 0.0
+    for name, s in (info.get("coefficient_scatter") or {}).items():
+        if name in model.COEFF_NAMES:
+            var_c[model.COEFF_NAMES.index(name)] = float(s) ** 2
+    # a scatter estimated from few degrees of freedom predicts with Student-t tails
+    f = math.sqrt(float(info.get("t_factor") or 1.0))
+    return float(tau_mg) * MG * f, float(tilt_mg) * MG * f, var_c
+
+
 def _mean_accel(cal: Calibration, source: RecordingSource, w: StaticWindow
                 ) -> NDArray[np.float64]:
     """Mean over the window's samples of ``A(V_i, T_i)``, saturated ones left out as in the fit.
@@ -125,8 +149,11 @@ def window_accel(
     accel : ndarray, shape (3,)
         ``Ā`` in m/s².
     cov : ndarray, shape (3, 3)
-        Its covariance: window noise ``K·cov_mean·Kᵀ`` plus the
-        calibration's ``J·Σ·Jᵀ``.
+        Its covariance: window noise ``K·cov_mean·Kᵀ``, the calibration's
+        ``J·Σ·Jᵀ``, and the fit's extra scatter (:func:`model_error`):
+        ``τ²·I + τ_t²·(I − u·uᵀ)`` per window (``u`` the direction of ``Ā``: an
+        orientation error moves it across itself) and each coefficient's
+        scatter about its polynomial.
     per_sample : bool
         Whether ``Ā`` was averaged over samples.
     """
@@ -144,6 +171,10 @@ def window_accel(
     tcov = _term_covariance(cal)
     if tcov is not None:
         cov = cov + jac @ tcov @ jac.T
+    tau, tilt, var_c = model_error(cal)
+    jc = jac[:, :: model.N_TERMS]  # ∂A/∂C at any ΔT: the column of its constant term
+    u = np.asarray(accel, float) / float(np.linalg.norm(accel))
+    cov = cov + tau**2 * np.eye(3) + tilt**2 * (np.eye(3) - np.outer(u, u)) + (jc * var_c) @ jc.T
     return np.asarray(accel, dtype=float), cov, bool(per_sample)
 
 

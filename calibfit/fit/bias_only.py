@@ -42,6 +42,7 @@ from calibfit.fit.polynomial import (
 )
 from calibfit.fit.stage1 import field_raw, single_orientation
 from calibfit.fit.stage2 import progress_bar
+from calibfit.fit.thermal_check import PolyCheck, poly_check, window_scatter
 from calibfit.fit.thermal_result import ThermalFit
 from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.io.samples import CoefficientPosterior
@@ -91,6 +92,7 @@ class _AxisFit:
     v_tb: float
     posterior: CoefficientPosterior | None
     curve: _F | None
+    check: PolyCheck | None = None
 
 
 def _split(windows: Sequence[StaticWindow]) -> tuple[list[StaticWindow], list[StaticWindow]]:
@@ -127,13 +129,16 @@ def _base_windows(base_all: list[StaticWindow], gap: float, notes: list[str]) ->
     return base_ws
 
 
-def _soak_groups(ws: Sequence[StaticWindow], rule: ThermalOptions) -> list[SoakGroup]:
+def _soak_groups(ws: Sequence[StaticWindow], rule: ThermalOptions,
+                 extra_var: _F | None = None) -> list[SoakGroup]:
     """Soak windows grouped by temperature: inverse-variance means per axis.
 
     Plateaus are averaged. A ramp (grouping 'bins') is fitted window by window,
     each at its own temperature: a bin's mean output is not the output at its
     mean temperature when its windows are unevenly spread (plateau windows
     crowd one end), which biased the curve by about 2σ of the window noise.
+    ``extra_var`` (per axis) is added to every window's variance: the soak
+    windows' own scatter (:func:`calibfit.fit.thermal_check.window_scatter`).
     """
     parts = plateaus(ws, rule.plateau_gap_c)
     if soak_grouping(ws, rule) == "bins":
@@ -141,7 +146,7 @@ def _soak_groups(ws: Sequence[StaticWindow], rule: ThermalOptions) -> list[SoakG
     out = []
     for p in parts:
         m = np.array([w.mean for w in p])
-        v = np.array([np.diag(w.cov_mean) for w in p])
+        v = np.array([np.diag(w.cov_mean) for w in p]) + (0.0 if extra_var is None else extra_var)
         wgt = 1.0 / v
         t = temperatures(p)
         out.append(SoakGroup(float(t.mean()), (float(t.min()), float(t.max())), len(p),
@@ -189,7 +194,8 @@ def _sampled_axis(post: CoefficientPosterior, k: int, T: _F, base: TumbleFit, c:
 
 
 def _axis(j: int, k: int, dt: _F, y: _F, var: _F, base: TumbleFit, pb: _F, pg: _F, *,
-          settings: ThermalOptions, mcmc: bool, rng: np.random.Generator) -> _AxisFit:
+          settings: ThermalOptions, mcmc: bool, rng: np.random.Generator,
+          scatter: str = "auto", p_warn: float = 1e-3) -> _AxisFit:
     """The bias terms of axis ``j``: B = T·p + e0·B_b, p the soak polynomial of order ``k``."""
     c = 9 + j
     name = model.COEFF_NAMES[c]
@@ -197,16 +203,17 @@ def _axis(j: int, k: int, dt: _F, y: _F, var: _F, base: TumbleFit, pb: _F, pg: _
     T = np.eye(k + 1)
     T[0, :] -= pb[: k + 1]  # B0 = B_b + p0 − p(T_b)
     post = curve = None
+    check = poly_check(X, y[:, j], var[:, j], mode=scatter, p_warn=p_warn)
     if mcmc:
         draw = sample_linear(X, y[:, j], var[:, j], rng=rng, names=tuple(
-            f"{name}.{i}" for i in range(k + 1)), extra_scatter=settings.extra_scatter,
+            f"{name}.{i}" for i in range(k + 1)), extra_scatter=check.scatter,
             options=settings.mcmc_options(), label=name)
         terms, cov_p, p_hat, post, curve = _sampled_axis(draw, k, T, base, c, pg, rng)
     else:
-        p_hat, cov_p = wls(X, y[:, j], var[:, j])
+        p_hat, cov_p = wls(X, y[:, j], var[:, j] + check.s2)
         terms = T @ p_hat
         terms[0] += base.values[c]
-    return _AxisFit(k, terms, T @ cov_p @ T.T, float(pb[: k + 1] @ p_hat), post, curve)
+    return _AxisFit(k, terms, T @ cov_p @ T.T, float(pb[: k + 1] @ p_hat), post, curve, check)
 
 
 def _soak_info(base: TumbleFit, sg: list[SoakGroup], v_tb: _F,
@@ -280,11 +287,16 @@ def fit_biases(
     sg = _soak_groups(soak, settings)
     _check_coverage(sg, t_b, settings.plateau_gap_c, soak)
     order = resolve_order(settings.order, len(sg), soak, notes)
+    s2_w = window_scatter(soak, min(3, len(sg) - 1) if order == "auto-bic" else int(order),
+                          mode=tumble.extra_scatter, p_warn=tumble.chi2_p_warn)
+    if np.any(s2_w > 0):  # windows of one temperature that disagree: their scatter counts
+        sg = _soak_groups(soak, settings, extra_var=s2_w)
     ts = np.array([g.temperature_c for g in sg])
     grid = np.linspace(min(float(ts.min()), t_b), max(float(ts.max()), t_b), settings.band_points)
     pg = powers(grid - model.REFERENCE_TEMPERATURE_C, 3)
     fit = _fit_axes(sg, base, order, pg, settings=settings, mcmc=bool(mcmc), rng=rng,
-                    progress=progress, notes=notes)  # fmt: skip
+                    progress=progress, notes=notes, scatter=tumble.extra_scatter,
+                    p_warn=tumble.chi2_p_warn)  # fmt: skip
     return ThermalFit(
         terms=fit[0], std=np.sqrt(np.clip(np.diag(fit[1]), 0, None)).reshape(_NC, _NT),
         covariance=fit[1], frame=base.frame, grouping=soak_grouping(soak, settings),
@@ -293,15 +305,20 @@ def fit_biases(
         uncertainty_method="mcmc" if mcmc else "laplace", posteriors=fit[3], joint=None,
         band=band(grid, fit[4]), warnings=tuple(notes), windows_used=(*base.windows, *soak),
         extra={"bias_only": _soak_info(base, sg, fit[5], soak), "n_temperatures": len(sg)},
+        scatter={n: {**c, "window_scatter": float(np.sqrt(s2_w[j])),
+                     "on": c["on"] or bool(s2_w[j] > 0),
+                     "scatter": float(np.hypot(c["scatter"], np.sqrt(s2_w[j])))}
+                 for j, (n, c) in enumerate(fit[6].items())},
     )
 
 
 def _fit_axes(
     sg: list[SoakGroup], base: TumbleFit, order: int | str, pg: _F, *,
     settings: ThermalOptions, mcmc: bool, rng: np.random.Generator, progress: bool,
-    notes: list[str],
-) -> tuple[_F, _F, tuple[int, ...], dict[str, CoefficientPosterior], dict[str, _F], _F]:
-    """The three bias axes: (terms, covariance, orders, posteriors, draws, v(T_b))."""
+    notes: list[str], scatter: str = "auto", p_warn: float = 1e-3,
+) -> tuple[_F, _F, tuple[int, ...], dict[str, CoefficientPosterior], dict[str, _F], _F,
+           dict[str, Any]]:
+    """The three bias axes: (terms, covariance, orders, posteriors, draws, v(T_b), checks)."""
     ts = np.array([g.temperature_c for g in sg])
     dt = ts - model.REFERENCE_TEMPERATURE_C
     y = np.array([g.mean for g in sg])
@@ -317,11 +334,13 @@ def _fit_axes(
     posteriors: dict[str, CoefficientPosterior] = {}
     draws: dict[str, _F] = {}
     v_tb = np.zeros(3)
+    checks: dict[str, Any] = {}
     bar = progress_bar(3, progress and mcmc)
     for j in range(3):
         c = 9 + j
         k = bic_order(dt, y[:, j], var[:, j], top) if order == "auto-bic" else int(order)
-        ax = _axis(j, k, dt, y, var, base, pb, pg, settings=settings, mcmc=mcmc, rng=rng)
+        ax = _axis(j, k, dt, y, var, base, pb, pg, settings=settings, mcmc=mcmc, rng=rng,
+                   scatter=scatter, p_warn=p_warn)
         orders[c] = k
         terms[c, : k + 1] = ax.terms
         if ax.posterior is not None and ax.curve is not None:
@@ -331,6 +350,8 @@ def _fit_axes(
             if bar is not None:
                 bar.update(1)
         v_tb[j] = ax.v_tb
+        if ax.check is not None:
+            checks[model.COEFF_NAMES[c]] = ax.check.to_dict()
         sl = slice(c * _NT, c * _NT + k + 1)
         cov[sl, sl] += ax.cov
     if bar is not None:
@@ -339,4 +360,4 @@ def _fit_axes(
         for c in range(9, 12):
             blk = cov[c * _NT : (c + 1) * _NT, c * _NT : (c + 1) * _NT]
             draws[model.COEFF_NAMES[c]] = laplace_draws(pg, terms[c], blk)
-    return terms, cov, tuple(orders), posteriors, draws, v_tb
+    return terms, cov, tuple(orders), posteriors, draws, v_tb, checks

@@ -57,7 +57,9 @@ from calibfit.fit.grouping import (
     temperatures,
 )
 from calibfit.fit.headline import soak_warnings
+from calibfit.fit.hysteresis import branch_check
 from calibfit.fit.joint import JointFit, fit_joint
+from calibfit.fit.joint_mcmc import sample_joint
 from calibfit.fit.polynomial import band as band_of
 from calibfit.fit.polynomial import laplace_draws, location, powers, resolve_order
 from calibfit.fit.stage1 import fit_stage1
@@ -145,10 +147,14 @@ def _stage1(groups: tuple[TemperatureGroup, ...], grouping: str, estimate: str,
     warnings go to ``quiet`` (``fit.stage1_warnings``), not to the user.
     """
     if grouping == "bins" and estimate == "joint":
+        # windows of one bin sit at different temperatures, so the per-bin tumble fits
+        # misfit by design; they only start the joint fit: their χ² warnings are kept in
+        # fit.stage1_warnings, not printed, and their extra scatter is off (the joint fit
+        # estimates its own)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", FitQualityWarning)
-            out = fit_stage1(groups, replace(tumble, drop_outliers=False), windows,
-                             sensor=sensor)
+            out = fit_stage1(groups, replace(tumble, drop_outliers=False, extra_scatter="off"),
+                             windows, sensor=sensor)
         for w in caught:
             if issubclass(w.category, FitQualityWarning):
                 quiet.append(str(w.message))
@@ -172,7 +178,8 @@ def _joint(stage1: tuple[TumbleFit, ...], terms: np.ndarray, orders: Sequence[in
     with recorded_warnings():
         joint_fit = fit_joint(used, terms, orders, known=stage1[0].frame == "reference",
                               chi2_p_warn=tumble.chi2_p_warn,
-                              scale_covariance=tumble.scale_covariance)
+                              scale_covariance=tumble.scale_covariance,
+                              scatter=tumble.extra_scatter)
     notes.extend(joint_fit.warnings)
     return joint_fit
 
@@ -243,27 +250,40 @@ def fit_thermal(
     pg = powers(grid - model.REFERENCE_TEMPERATURE_C, 3)
     use_mcmc = mcmc and estimate == "two-stage"
     s2 = fit_stage2(stage1, dt, orders, pg, settings=opts, mcmc=use_mcmc, rng=rng,
-                    progress=progress)
+                    progress=progress, scatter=tumble.extra_scatter, p_warn=tumble.chi2_p_warn)
     notes.extend(s2.notes)
     terms, std, covariance = s2.terms, s2.std, s2.covariance
     joint_fit = _joint(stage1, terms, orders, tumble, notes) if estimate == "joint" else None
+    posteriors, draws, extra = s2.posteriors, s2.draws, {}
     if joint_fit is not None:
         terms, covariance, std = joint_fit.terms.copy(), joint_fit.covariance.copy(), joint_fit.std
-    draws = s2.draws or {  # without samples: the Gaussian band from the covariance (Laplace)
+        if mcmc:  # the joint posterior by emcee (fit/joint_mcmc.py)
+            jp = sample_joint(joint_fit, rng=rng, options=opts.mcmc_options())
+            terms, covariance, std, posteriors = jp.terms, jp.covariance, jp.std, jp.posteriors
+            notes.extend(jp.notes)
+            draws = {n: p.samples @ pg[:, : p.n_terms].T for n, p in posteriors.items()}
+            extra = {"joint_mcmc": {"seconds": jp.seconds, "scatter": jp.scatter}}
+    draws = draws or {  # without samples: the Gaussian band from the covariance (Laplace)
         name: laplace_draws(pg, terms[c], covariance[c * _NT : (c + 1) * _NT,
                                                      c * _NT : (c + 1) * _NT])
         for c, name in enumerate(model.COEFF_NAMES) if orders[c] >= 0}  # fmt: skip
     return ThermalFit(
         terms=terms, std=std, covariance=covariance, frame=stage1[0].frame, grouping=grouping,
         groups=groups, stage1=stage1, orders=tuple(orders), estimate=estimate,
-        uncertainty_method="mcmc" if use_mcmc else "laplace",
-        posteriors=s2.posteriors, joint=joint_fit, band=band_of(grid, draws),
+        uncertainty_method="mcmc" if use_mcmc or (mcmc and joint_fit is not None) else "laplace",
+        posteriors=posteriors, joint=joint_fit, band=band_of(grid, draws),
+        extra={**extra, **({"stage1_warnings": quiet} if quiet else {})},
         warnings=tuple(notes), windows_used=tuple(w for f in stage1 for w in f.windows),
-        extra={"stage1_warnings": quiet} if quiet else {},
+        scatter={} if joint_fit is not None else {n: c.to_dict() for n, c in s2.checks.items()},
     )
 
 
 # ----------------------------------------------------------------------------- output
+def _where(windows: Sequence[StaticWindow]) -> str:
+    w = windows[0]
+    return f"{w.source + ': ' if w.source else ''}"
+
+
 def calibration_from_windows(
     windows: Sequence[StaticWindow], rec0: Recording, opts: FitOptions, *,
     provenance: dict[str, Any], fitter: Callable[..., ThermalFit] | None = None,
@@ -304,19 +324,24 @@ def calibration_from_windows(
             for msg in soak_warnings(fit.final_residuals(), soak, n_terms,
                                      opts.tumble.chi2_p_warn):
                 warnings.warn(msg, FitQualityWarning, stacklevel=2)
+        branch = branch_check(fit, opts.tumble, where=_where(windows))
+        for msg in branch.notes:
+            warnings.warn(msg, FitQualityWarning, stacklevel=2)
     info = fit.diagnostics(
         mode=mode,
         n_recordings=len({(w.source, w.recording) for w in windows}),
         warnings=[str(w.message) for w in caught],
         mcmc_rules={"tau_factor": topts.tau_factor, "max_steps": topts.max_steps,
                     "burn_in": "2·max τ", "thin": "max(1, min τ / 2)",
-                    "extra_scatter": topts.extra_scatter},
+                    "extra_scatter": opts.tumble.extra_scatter},
     )
     if rec0.sensor != "accelerometer":  # the windows used, for the magnetometer's alignment
         info["windows"] = [{"recording": w.recording, "start": w.start, "stop": w.stop,
                             "label": w.label, "n": w.n,
                             "temperature_c": None if np.isnan(w.temperature_c)
                             else w.temperature_c} for w in fit.windows_used]
+    info["thermal_check"] = {"branches": branch.to_dict(),
+                             "polynomials": info["extra_scatter"].get("stage2", {})}
     if fit.posteriors and topts.samples:
         write_samples(topts.samples, fit.posterior(rec0.sensor_id))
         info["samples_file"] = Path(topts.samples).name

@@ -38,6 +38,7 @@ from calibfit.fit.design import Design, check_identifiable, is_known
 from calibfit.fit.fisher import check_covariances
 from calibfit.fit.outliers import Pruned, drop_outliers
 from calibfit.fit.solve import Solution, solve
+from calibfit.fit.tumble_scatter import ScatterFit, fit_scatter
 from calibfit.fit.window_model import information, invertible, residuals
 from calibfit.windows.static import StaticWindow
 
@@ -69,7 +70,9 @@ class TumbleFit:
     chi2, dof : float, int
         Goodness of fit in units of the window noise.
     covariance_scale : float
-        Factor applied to the covariance (1 unless the χ² test failed).
+        Factor applied to the covariance: χ²/dof when the χ² test failed
+        without extra scatter; with it, the Student-t factor
+        ``(t₀.₉₇₅(dof)/1.96)²`` for a scatter estimated from the residuals; else 1.
     condition : float
         Condition number of the scaled Fisher information.
     converged : bool
@@ -86,6 +89,9 @@ class TumbleFit:
     drift_recordings : tuple of str
     sensor : Sensor
         What was calibrated (the accelerometer).
+    extra_scatter : dict
+        The extra-scatter step (:class:`~calibfit.fit.tumble_scatter.ScatterFit`
+        diagnostics): mode, whether on and why, τ in the residual unit.
     """
 
     values: NDArray[np.float64]
@@ -107,6 +113,7 @@ class TumbleFit:
     drift_std: NDArray[np.float64] | None = None
     drift_recordings: tuple[str, ...] = ()
     sensor: Sensor = ACCELEROMETER
+    extra_scatter: dict[str, Any] = field(default_factory=dict)
 
     @property
     def std(self) -> NDArray[np.float64]:
@@ -139,6 +146,7 @@ class TumbleFit:
             "converged": self.converged,
             "warnings": list(self.warnings),
             "bias_drift": self._drift_diagnostics(),
+            "extra_scatter": self.extra_scatter,
         }
 
     def _drift_diagnostics(self) -> dict[str, Any]:
@@ -261,10 +269,22 @@ def _chi2_causes(known: bool, drift_fitted: bool) -> str:
             "the linear model (scale nonlinearity)?")
 
 
+def _scatter_note(scat: ScatterFit, design: Design) -> str:
+    est = scat.estimate
+    if not scat.on or est is None:
+        return ""
+    unit, scale = design.field.residual_unit, design.field.residual_scale
+    tilt = (f" and an orientation scatter τ_t = {est.tilt / scale:.3g} {unit} across the "
+            "reference direction" if est.tilt2 > 0 else "")
+    return (f"; an extra scatter τ = {est.tau / scale:.3g} {unit} per window{tilt} was "
+            "estimated and added to the weights and the covariance (fit.extra_scatter)")
+
+
 def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> TumbleFit:
-    """Step 4: covariance, conditioning and the χ² test of the fit that was kept."""
-    sol = pruned.solution
-    design = sol.design
+    """Step 4: extra scatter, covariance, conditioning and the χ² test of the fit kept."""
+    scat = fit_scatter(pruned.solution, opts)
+    sol = scat.solution
+    design = pruned.solution.design  # the noise alone: the χ² test and the residuals
     notes = list(pruned.notes)
     norm_mg, ref_mg, stat = residuals(design, sol.values, sol.drift)
     u = _uncertainty(sol)
@@ -277,10 +297,16 @@ def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> 
     if dof > 0 and stats.chi2_sf(chi2, dof) < opts.chi2_p_warn:
         # a rate table's magnitudes differ by hold: its residual is against the rates
         shown = ref_mg if design.field.name == "angular rate" and ref_mg is not None else norm_mg
-        notes.append(_chi2_note(where, sol, chi2, shown))
-        if opts.scale_covariance:
+        notes.append(_chi2_note(where, pruned.solution, chi2, shown)
+                     + _scatter_note(scat, design))
+        if opts.scale_covariance and not scat.on:
             cov_scale = chi2 / dof
             cov_all = cov_all * cov_scale
+    if scat.on and scat.estimate is not None and scat.estimate.on:
+        # τ estimated from the residuals' dof degrees of freedom: Student-t intervals,
+        # as for a variance estimated in regression (1.56 with six faces, 1.04 with 26 poses)
+        cov_scale = float(stats.t_ppf(0.975, dof) / stats.t_ppf(0.975, 1e12)) ** 2
+        cov_all = cov_all * cov_scale
     if not sol.converged:
         notes.append(f"{where}: the tumble fit did not converge")
     temps = np.array([w.temperature_c for w in design.windows])
@@ -297,7 +323,9 @@ def _result(pruned: Pruned, opts: TumbleOptions, sensor: Sensor, where: str) -> 
         covariance_scale=cov_scale, condition=u.condition, converged=sol.converged,
         warnings=tuple(notes), bias_drift=opts.bias_drift, drift=drift_rate,
         drift_std=drift_std, drift_recordings=tuple(r for _s, r in design.drift.keys),
-        sensor=sensor,
+        sensor=sensor, extra_scatter={
+            **scat.diagnostics(design.field.residual_scale, design.field.residual_unit),
+            "t_factor": cov_scale if scat.on else 1.0},
     )
 
 
