@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import warnings
 
 import numpy as np
@@ -304,4 +305,5 @@ def test_report_marks_nominal_terms_and_shows_the_final_residual(nominal) -> Non
     text = fit_report(nominal)
     assert "S_Z.0   = " in text and "(nominal, not calibrated: soak-only fit)" in text
     assert "uncertainty could not be estimated" not in text
-    assert f"RMS norm residual (mg) = {nominal.fit['norm_residual_mg_rms']:.4g}" in text
+    assert re.search(rf"RMS norm residual \(mg\) +=\s{nominal.fit['norm_residual_mg_rms']:.4g}\n",
+                     text)

@@ -287,10 +287,7 @@ def fit_biases(
     sg = _soak_groups(soak, settings)
     _check_coverage(sg, t_b, settings.plateau_gap_c, soak)
     order = resolve_order(settings.order, len(sg), soak, notes)
-    s2_w = window_scatter(soak, min(3, len(sg) - 1) if order == "auto-bic" else int(order),
-                          mode=tumble.extra_scatter, p_warn=tumble.chi2_p_warn)
-    if np.any(s2_w > 0):  # windows of one temperature that disagree: their scatter counts
-        sg = _soak_groups(soak, settings, extra_var=s2_w)
+    sg, s2_w = scattered_groups(soak, settings, sg, order, tumble)
     ts = np.array([g.temperature_c for g in sg])
     grid = np.linspace(min(float(ts.min()), t_b), max(float(ts.max()), t_b), settings.band_points)
     pg = powers(grid - model.REFERENCE_TEMPERATURE_C, 3)
@@ -305,11 +302,35 @@ def fit_biases(
         uncertainty_method="mcmc" if mcmc else "laplace", posteriors=fit[3], joint=None,
         band=band(grid, fit[4]), warnings=tuple(notes), windows_used=(*base.windows, *soak),
         extra={"bias_only": _soak_info(base, sg, fit[5], soak), "n_temperatures": len(sg)},
-        scatter={n: {**c, "window_scatter": float(np.sqrt(s2_w[j])),
-                     "on": c["on"] or bool(s2_w[j] > 0),
-                     "scatter": float(np.hypot(c["scatter"], np.sqrt(s2_w[j])))}
-                 for j, (n, c) in enumerate(fit[6].items())},
+        scatter=scatter_info(fit[6], s2_w),
     )
+
+
+def scattered_groups(soak: Sequence[StaticWindow], settings: ThermalOptions,
+                     sg: list[SoakGroup], order: int | str, tumble: TumbleOptions
+                     ) -> tuple[list[SoakGroup], _F]:
+    """The soak groups with the soak windows' own scatter, when they disagree, in their weights.
+
+    Returns
+    -------
+    groups : list of SoakGroup
+        ``sg``, or regrouped with the per-axis window scatter added.
+    s2_w : ndarray, shape (3,)
+        That scatter (variance per axis; 0 where the windows agree).
+    """
+    s2_w = window_scatter(soak, min(3, len(sg) - 1) if order == "auto-bic" else int(order),
+                          mode=tumble.extra_scatter, p_warn=tumble.chi2_p_warn)
+    if np.any(s2_w > 0):  # windows of one temperature that disagree: their scatter counts
+        sg = _soak_groups(soak, settings, extra_var=s2_w)
+    return sg, s2_w
+
+
+def scatter_info(checks: dict[str, Any], s2_w: _F) -> dict[str, Any]:
+    """``ThermalFit.scatter`` of a soak fit: each B polynomial's check and the window scatter."""
+    return {n: {**c, "window_scatter": float(np.sqrt(s2_w[j])),
+                "on": c["on"] or bool(s2_w[j] > 0),
+                "scatter": float(np.hypot(c["scatter"], np.sqrt(s2_w[j])))}
+            for j, (n, c) in enumerate(checks.items())}
 
 
 def _fit_axes(

@@ -47,7 +47,13 @@ from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, FitQualityWarning, IdentifiabilityError
 from calibfit.core.options import ThermalOptions, TumbleOptions
 from calibfit.core.sensor import ACCELEROMETER, Sensor
-from calibfit.fit.bias_only import SoakGroup, _fit_axes, _soak_groups
+from calibfit.fit.bias_only import (
+    SoakGroup,
+    _fit_axes,
+    _soak_groups,
+    scatter_info,
+    scattered_groups,
+)
 from calibfit.fit.grouping import soak_grouping, temperatures
 from calibfit.fit.orientation import by_recording, one_g_raw, single_orientation
 from calibfit.fit.polynomial import band, location, powers, resolve_order
@@ -275,7 +281,8 @@ def fit_soak(
     raw_units : str, optional
         The recordings' raw units (the nominal scale).
     tumble : TumbleOptions, optional
-        Unused (the front ends pass it to every thermal fit).
+        Its ``extra_scatter`` and ``chi2_p_warn`` rule the soak's scatter checks
+        (as for the bias-only fit); default options when None.
     mcmc : bool
         Soak polynomials sampled by emcee (else weighted least squares).
     rng : numpy.random.Generator, optional
@@ -294,7 +301,8 @@ def fit_soak(
         A soak that does not cover the base file's temperature, or too few
         temperatures for the asked order.
     """
-    del tumble, sensor  # one orientation: no tumble fit, and the field is gravity
+    del sensor  # one orientation: the field is gravity
+    tumble = tumble if tumble is not None else TumbleOptions()
     rng = rng if rng is not None else np.random.default_rng()
     soak = tuple(windows)
     notes: list[str] = []
@@ -307,15 +315,17 @@ def fit_soak(
     else:
         _check_covers(groups, base, settings.plateau_gap_c, soak)
     order = resolve_order(settings.order, len(groups), soak, notes)
+    groups, s2_w = scattered_groups(soak, settings, list(groups), order, tumble)
     ts = np.array([g.temperature_c for g in groups])
     grid = np.linspace(min(float(ts.min()), base.temperature_c),
                        max(float(ts.max()), base.temperature_c), settings.band_points)
     pg = powers(grid - model.REFERENCE_TEMPERATURE_C, 3)
     # the soak polynomial and its shift through the base need only values,
     # covariance and temperature_c of the base: a SoakBase has them as a TumbleFit does
-    terms, cov, orders, posteriors, draws, v_ref = _fit_axes(
+    terms, cov, orders, posteriors, draws, v_ref, checks = _fit_axes(
         list(groups), base, order, pg, settings=settings, mcmc=bool(mcmc),  # type: ignore[arg-type]
-        rng=rng, progress=progress, notes=notes)
+        rng=rng, progress=progress, notes=notes, scatter=tumble.extra_scatter,
+        p_warn=tumble.chi2_p_warn)
     grouping = soak_grouping(soak, settings)
     return ThermalFit(
         terms=terms, std=np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(_NC, _NT),
@@ -324,4 +334,5 @@ def fit_soak(
         posteriors=posteriors, joint=None, band=band(grid, draws), warnings=tuple(notes),
         windows_used=soak,
         extra={"soak": _info(base, groups, v_ref, grouping, soak), "n_temperatures": len(groups)},
+        scatter=scatter_info(checks, s2_w),
     )

@@ -178,7 +178,8 @@ def scatter_text(info: Any) -> str | None:
     joint = info.get("joint")
     if isinstance(joint, Mapping):
         parts.append("joint: " + one(joint))
-    return f"{info.get('mode')}; " + "; ".join(parts)
+    mode = info.get("mode")  # None for a fit without stage-1 tumbles (a soak alone)
+    return "; ".join(([str(mode)] if mode is not None else []) + parts)
 
 
 def _largest(stage: Mapping[str, Any]) -> float:
