@@ -32,6 +32,9 @@ OPTIONS: Final[dict[str, tuple[Any, str]]] = {
     "thermal_truth": (True, "False: the unit has no temperature dependence (C1 = C2 = C3 = 0)"),
     "schedule": ("faces26", "pose directions: faces6, faces18, faces26 or random"),
     "poses": (None, "number of poses: 6/18/26 pick faces6/18/26, any other n random"),
+    "directions": (None, "pose directions as a list of [x, y, z] (a planned procedure; "
+                   "wins over schedule and poses)"),
+    "holds_s": (None, "hold of each pose, s, a list as long as the poses (default hold_s each)"),
     "placement_deg": (3.0, "hand placement: RMS tilt error of each pose, degrees"),
     "rig_error_deg": (0.0, "rig: RMS tilt error of each pose against its reference, degrees"),
     "temperatures": ((-40.0, -20.0, 0.0, 25.0, 45.0, 65.0, 85.0), "chamber plateaus, °C"),

@@ -128,6 +128,15 @@ class _Ctx:
         return float(25.0 + self.site.uniform(-0.5, 0.5) if t is None else t)
 
     def directions(self) -> NDArray[np.float64]:
+        given = self.opts["directions"]
+        if given is not None:
+            d = np.asarray(given, dtype=float)
+            if d.ndim != 2 or d.shape[1] != 3 or d.shape[0] < 1 or not np.all(np.isfinite(d)):
+                raise ValueError(f"directions must be a list of [x, y, z], got shape {d.shape}")
+            norm = np.linalg.norm(d, axis=1)
+            if np.any(np.abs(norm - 1.0) > 1e-3):
+                raise ValueError("directions must be unit vectors (|u| within 1e-3 of 1)")
+            return d / norm[:, None]
         name, n = self.opts["schedule"], self.opts["poses"]
         if n is not None and name != "random":
             n = int(n)
@@ -136,9 +145,20 @@ class _Ctx:
                 name = {6: "faces6", 18: "faces18", 26: "faces26"}.get(n, "random")
         return schedule(name, n if name == "random" else None, self.proc)
 
+    def holds(self, n: int) -> list[float]:
+        """The hold of each of ``n`` poses, s: ``holds_s`` when given, else ``hold_s``."""
+        given = self.opts["holds_s"]
+        if given is None:
+            return [float(self.opts["hold_s"])] * n
+        holds = [float(h) for h in given]
+        if len(holds) != n or not all(np.isfinite(h) and h > 0 for h in holds):
+            raise ValueError(f"holds_s must be {n} positive numbers (one per pose), got {given!r}")
+        return holds
+
     def tumble(self, b: TimelineBuilder, nominal: NDArray[np.float64],
                true: NDArray[np.float64], labelled: bool = True) -> None:
         """Add one hold per pose (nominal → label index), bumping the chosen one."""
+        holds = self.holds(nominal.shape[0])
         for p in range(nominal.shape[0]):
             u, off = true[p], np.zeros(3)
             if self.opts["bumped_hold"] is not None and self.hold_count == int(
@@ -149,7 +169,7 @@ class _Ctx:
                 u = rotate(u, perp * np.deg2rad(float(self.opts["bump_deg"])))
                 d = self.proc.normal(size=3)
                 off = float(self.opts["bump_mg"]) * MG * d / np.linalg.norm(d)
-            b.hold(u, float(self.opts["hold_s"]), p if labelled else -1, off)
+            b.hold(u, holds[p], p if labelled else -1, off)
             self.hold_count += 1
 
     def add(self, name: str, t0: float, f: NDArray[np.float64], temp_true: Any,

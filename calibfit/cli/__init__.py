@@ -29,7 +29,7 @@ from calibfit.io.signals import commits
 __all__ = ["main"]
 
 #: Verb modules of :mod:`calibfit.cli.commands`, in the order ``--help`` lists them.
-VERBS = ("synth", "fit", "apply", "validate", "export", "report", "run", "batch")
+VERBS = ("synth", "fit", "apply", "validate", "export", "report", "run", "batch", "plan")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import math
 from collections.abc import Callable, Mapping
 
 from calibfit.core.errors import CalibfitError
@@ -66,6 +67,7 @@ KINDS: dict[str, Callable[[object], bool]] = {
     "array of 2 numbers": _array(_num, 2),
     "array of 3 numbers": _array(_num, 3),
     "array of tables": _array(lambda x: isinstance(x, dict)),
+    "array of [x, y, z]": _array(_array(_num, 3)),
 }
 
 #: The recipe's own sections and keys, in the order messages list them ("" is the top level).
@@ -83,6 +85,13 @@ _OWN: dict[str, dict[str, tuple[str, ...]]] = {
     "outputs": {"coefficients": ("string",), "validation": ("string",), "report": ("string",),
                 "exports": ("array of tables",)},
     "synth": {},  # tables of SYNTH_KEYS plus data_synth options, checked apart
+    "procedure": {  # a planned procedure (calibfit plan -o): for the lab, checked for shape
+        "orientation": ("string",), "rig": ("string",), "poses": ("array of [x, y, z]",),
+        "hold_s": ("array of numbers",), "move_s": ("number",), "trim_s": ("number",),
+        "plateaus_c": ("array of numbers",), "settle_s": ("number",),
+        "chamber_rate_c_per_min": ("number",), "chamber_s": ("number",),
+        "planned_with": ("string",), "predicted_std": ("table",),
+    },
 }
 #: The section of one ``[[outputs.exports]]`` entry in option keys.
 EXPORT_SECTION = "outputs.exports"
@@ -212,6 +221,19 @@ def _check_sections(doc: Mapping[str, Value], path: object) -> None:
             _check_table(table, spec, section, path)
 
 
+def _check_procedure(proc: Mapping[str, Value], path: object) -> None:
+    """``[procedure]``: unit reference vectors, one positive hold per pose."""
+    poses, holds = proc.get("poses"), proc.get("hold_s")
+    for i, v in enumerate(poses or []):
+        if abs(math.hypot(*v) - 1.0) > 1e-3:
+            raise RecipeError(f"a reference must be a unit vector (in g), got {v}", file=path,
+                              field=f"procedure.poses[{i}]")
+    if holds is not None and (poses is None or len(holds) != len(poses)
+                              or not all(h > 0 for h in holds)):
+        raise RecipeError("needs one positive hold per pose of procedure.poses", file=path,
+                          field="procedure.hold_s")
+
+
 def validate_schema(doc: Mapping[str, Value], path: object = None) -> None:
     """Check a parsed recipe against :data:`SCHEMA`; raise :class:`RecipeError` on the first fault.
 
@@ -233,6 +255,7 @@ def validate_schema(doc: Mapping[str, Value], path: object = None) -> None:
                 raise RecipeError("is required", file=path, field=f"outputs.exports[{i}].{key}")
     for name, table in doc.get("synth", {}).items():
         _check_synth(name, table, path)
+    _check_procedure(doc.get("procedure", {}), path)
     md = doc.get("metadata", {})
     if "height_m" in md and "latitude_deg" not in md:
         raise RecipeError("needs metadata.latitude_deg (the site is latitude and height)",
