@@ -39,6 +39,7 @@ from calibfit.core.options import (
     as_record,
     leaves,
 )
+from calibfit.core.options.planning import PlanOptions
 from calibfit.core.options.table import (
     Choice,
     Labels,
@@ -57,19 +58,20 @@ from calibfit.core.options.values import positive
 
 #: The option class behind each verb's generated arguments.
 VERB_OPTIONS = {"fit": FitOptions, "validate": ValidateOptions, "export": ExportOptions,
-                "batch": FitOptions}
+                "batch": FitOptions, "plan": PlanOptions}
 #: Each verb's own arguments (positional inputs, outputs, presentation), not options.
 VERB_OWN = {
     "fit": {"-h", "-o", "--quiet"},
     "validate": {"-h", "--json", "--strict", "--windows", "--attitude", "--drift-times",
                  "--nominal"},
     "export": {"-h", "-o", "--format"},
+    "plan": {"-h", "-o", "--json"},
     "batch": {"-h", "-o", "--quiet", "--scheduler", "--workers", "--force", "--no-report",
               "--outlier-z"},
 }
 #: Help texts batch rewords (its -o is a folder, its seed a batch seed).
 BATCH_RETITLED = {"--samples", "--no-samples", "--seed"}
-CLASSES = (FitOptions, ValidateOptions, ExportOptions, MCMCOptions)
+CLASSES = (FitOptions, ValidateOptions, ExportOptions, MCMCOptions, PlanOptions)
 
 
 def _spelled(cls: type) -> list[Leaf]:

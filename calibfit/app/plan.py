@@ -13,6 +13,7 @@ same targets are priced for the standard procedures (six faces, 26 poses,
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -57,6 +58,8 @@ class Alternative:
         The whole procedure's time, s.
     worst : float
         Largest predicted std over target (targets) or over the plan's std.
+    directions : ndarray, shape (P, 3)
+        Its pose table (the schedule, repeated for revisits).
     """
 
     name: str
@@ -65,6 +68,7 @@ class Alternative:
     hold_s: float
     chamber_s: float
     worst: float
+    directions: _F
 
 
 @dataclass(frozen=True)
@@ -165,8 +169,9 @@ def chamber_time(holds: _F, plateaus: tuple[float, ...], o: PlanOptions) -> floa
     """Seconds of the whole procedure: tumbles, dwells and ramps between plateaus."""
     if not plateaus:
         return _tumble_s(holds, o)
-    ramps = sum(abs(b - a) for a, b in zip(plateaus, plateaus[1:], strict=False))
-    return len(plateaus) * (o.settle_s + _tumble_s(holds, o)) + ramps / o.chamber_rate_c_per_min * 60
+    ramps = sum(abs(b - a) for a, b in itertools.pairwise(plateaus))
+    tumbles = len(plateaus) * (o.settle_s + _tumble_s(holds, o))
+    return tumbles + ramps / o.chamber_rate_c_per_min * 60
 
 
 def _plateaus(o: PlanOptions, rng: np.random.Generator) -> tuple[float, ...]:
@@ -305,7 +310,7 @@ def _alternatives(o: PlanOptions, noise: NoiseModel, crit: opt.Criterion, exp: E
                     continue
                 worst = _ratio(alt, pred)
             out.append(Alternative(name, P, temps, float(holds[0]),
-                                   chamber_time(holds, temps, o), float(worst)))
+                                   chamber_time(holds, temps, o), float(worst), dirs))
     if plateaus:
         out.append(_ramp(o, noise, exp, pred))
     return tuple(out)
@@ -339,12 +344,12 @@ def _ramp(o: PlanOptions, noise: NoiseModel, exp: Experiment, pred: Prediction) 
                       float(o.scale), o.g_local)  # type: ignore[arg-type]
         worst = _worst(alt, o) if o.targets else _ratio(alt, pred)
         faster = min(rate * (target / worst) ** 2, o.chamber_rate_c_per_min)
-        if abs(faster / rate - 1) < 0.02 or n == 4 and worst < target:
+        if abs(faster / rate - 1) < 0.02 or (n == 4 and worst < target):
             break
         rate = faster
-    return Alternative(f"ramp at {rate:.3g} °C/min, the plan's tumble repeated", len(exp.averaging_s),
-                       temps, float(exp.averaging_s[0] + 2 * o.trim_s),
-                       o.settle_s + (hi - lo) / rate * 60, float(worst))
+    return Alternative(f"ramp at {rate:.3g} °C/min, the plan's tumble repeated",
+                       len(exp.averaging_s), temps, float(exp.averaging_s[0] + 2 * o.trim_s),
+                       o.settle_s + (hi - lo) / rate * 60, float(worst), exp.directions)
 
 
 def plan_json(p: Plan) -> dict[str, object]:

@@ -122,7 +122,7 @@ class Experiment:
 
 
 def nominal_values(scale: float, sign: float = -1.0) -> _F:
-    """The 12 coefficient values a plan is evaluated at: ``M = I``, ``S = sign·scale``, ``B = 0``."""
+    """The 12 values a plan is evaluated at: ``M = I``, ``S = sign·scale``, ``B = 0``."""
     return model.pack(np.eye(3), np.full(3, sign * abs(scale)), np.zeros(3))
 
 

@@ -75,7 +75,8 @@ class Criterion:
     @property
     def free(self) -> list[int]:
         """Indices of the fitted coefficients."""
-        return [i for i, n in enumerate(model.COEFF_NAMES) if self.known or n not in model.GAUGE_FIXED]
+        return [i for i, n in enumerate(model.COEFF_NAMES)
+                if self.known or n not in model.GAUGE_FIXED]
 
 
 @dataclass(frozen=True)
