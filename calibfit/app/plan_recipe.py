@@ -37,8 +37,8 @@ def _argv(o: PlanOptions) -> str:
     return shlex.join(["calibfit", "plan", *argv_of(PlanOptions, values)])
 
 
-def plan_recipe(p: Plan, *, name: str = "planned", data: str = "data/planned.h5",
-                out: str = "out/planned.json", seed: int = 1, unit_seed: int = 1) -> str:
+def plan_recipe(p: Plan, *, name: str = "planned", data: str | None = None,
+                out: str | None = None, seed: int = 1, unit_seed: int = 1) -> str:
     """The TOML text of the recipe for plan ``p`` (docs/planning.md, "The recipe").
 
     Parameters
@@ -46,12 +46,15 @@ def plan_recipe(p: Plan, *, name: str = "planned", data: str = "data/planned.h5"
     p : Plan
     name : str
         The recipe's ``name``.
-    data, out : str
-        The simulated recording file and the coefficient file, relative to the recipe.
+    data, out : str, optional
+        The simulated recording file and the coefficient file, relative to the
+        recipe (default ``data/NAME/planned.h5`` and ``out/NAME/unit.json``).
     seed, unit_seed : int
         Seeds of the simulated version.
     """
     o, e = p.options, p.experiment
+    data = data or f"data/{name}/planned.h5"
+    out = out or f"out/{name}/unit.json"
     thermal = bool(e.plateaus_c)
     white = float(p.noise.white.mean())
     lines = [
@@ -120,8 +123,21 @@ def plan_recipe(p: Plan, *, name: str = "planned", data: str = "data/planned.h5"
         lines.append("temperature_c = 25.0")
     if not e.known:
         lines.append(f"placement_deg = {_num(o.rig.placement_deg)}")
+    check = data.rsplit("/", 1)[0] + "/check.h5" if "/" in data else "check.h5"
     lines += [
-        "", "[inputs]", f'fit = ["{data}"]', "",
+        "",
+        "[synth.check]              # a held-out tumble of the same unit, between the plateaus",
+        f'scenario = "{"rig18" if e.known else "hand18"}"',
+        f'output = "{check}"',
+        f"seed = {seed + 1}",
+        f"unit_seed = {unit_seed}",
+        f"noise_density_mg = {noise_mg:.6g}",
+        "quantize = false",
+        f"g_local = {_num(o.g_local)}",
+        f"temperature_c = {_num(35.0 if thermal else 25.0)}",
+    ]
+    lines += [
+        "", "[inputs]", f'fit = ["{data}"]', f'heldout = ["{check}"]', "",
         "[windows]", f"trim_s = {_num(o.trim_s)}", "",
         "[model]", f'orientation = "{"known" if e.known else "unknown"}"',
         f"thermal = {'true' if thermal else 'false'}",
@@ -129,5 +145,6 @@ def plan_recipe(p: Plan, *, name: str = "planned", data: str = "data/planned.h5"
     if thermal:
         lines += ['grouping = "plateaus"', "order = 3"]
     lines += ["", "[mcmc]", "enabled = false            # Laplace: the bound the plan predicts",
+              "", "[acceptance]", "max_norm_mg = 1.0", "max_reference_mg = 2.0",
               "", "[outputs]", f'coefficients = "{out}"', ""]
     return "\n".join(lines)

@@ -43,10 +43,12 @@ def plan_text(p: Plan) -> str:
     if o.targets:
         out.append("targets: " + "  ".join(f"{f}={v:g}{TARGET_UNITS[f]}" for f, v in o.targets))
     if p.alternatives:
-        same = "same accuracy" if o.targets else "same time"
-        out.append(f"standard procedures at the {same}:")
+        same = "the same accuracy" if o.targets else "the same time"
+        out.append(f"standard procedures at {same} (a ramp: the slowest rate the chamber "
+                   "allows or the targets need):")
         for a in p.alternatives:
-            extra = "" if o.targets else f", worst std ×{a.worst:.2f} of the plan's"
+            extra = (f", worst std/target {a.worst:.2f}" if o.targets
+                     else f", worst std ×{a.worst:.2f} of the plan's")
             out.append(f"  {a.name}: {a.poses} poses, holds {a.hold_s:.3g} s, "
                        f"{_minutes(a.chamber_s)} ({a.chamber_s / p.chamber_s:.2f}× the plan's)"
                        + extra)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 HELP = "plan a calibration: poses, hold times and plateaus that meet targets in the least time"
 
@@ -56,5 +57,6 @@ def run(args: argparse.Namespace) -> int:
         print(plan_text(plan))
     if args.output:
         with outputs.commit():
-            atomic_write_text(args.output, plan_recipe(plan))
+            name = Path(args.output).stem
+            atomic_write_text(args.output, plan_recipe(plan, name=name))
     return 0
