@@ -25,7 +25,7 @@ Plans (VN-100-class unit: 0.14 mg/√Hz, 2048 counts/g):
 
 - ``rig``: any orientation, constant temperature, targets S=20ppm B=0.05mg M=0.1mrad;
 - ``rig-walk``: faces26 rig, white noise and a bias random walk (5e-4 mg/√s), the same targets;
-- ``hand``: hand placement (3° RMS), unknown orientation, S=50ppm B=0.1mg M=0.3mrad;
+- ``hand``: hand placement (3° RMS), unknown orientation, moves 5 s, the same targets;
 - ``thermal``: faces26 rig, −40…85 °C, cubic in ΔT, the same targets over the range.
 
 data_synth simulates white noise and a bias random walk, not flicker (bias
@@ -64,8 +64,7 @@ PLANS = {
     "rig": dict(rig=parse_rig("any"), targets=TARGETS),
     "rig-walk": dict(rig=parse_rig("faces26"), targets=TARGETS,
                      random_walk=WALK_MG * MG * SCALE),
-    "hand": dict(rig=parse_rig("hand:3"), targets=(("S", 50.0), ("B", 0.1), ("M", 0.3)),
-                 move_s=5.0),
+    "hand": dict(rig=parse_rig("hand:3"), targets=TARGETS, move_s=5.0),
     "thermal": dict(rig=parse_rig("faces26"), targets=TARGETS, temperature_range_c=(-40.0, 85.0)),
 }
 

@@ -292,12 +292,13 @@ def _alternatives(o: PlanOptions, noise: NoiseModel, crit: opt.Criterion, exp: E
                     reps = math.ceil(avg[0] / (h_max - 2 * o.trim_s))
                     dirs, avg = np.tile(dirs, (reps, 1)), np.tile(avg / reps, reps)
                     name += f", visited {reps}×"
-                for _ in range(_MAX_ROUNDS):  # the same accuracy as the plan
+                for _ in range(_MAX_ROUNDS):  # the same accuracy as the plan, or better
                     w2 = _worst(_predict(Experiment(dirs, avg, crit.known, temps), noise, o), o)
-                    avg = avg * (w2 / max(ref, 1e-12)) ** 2
+                    avg = np.maximum(avg * (w2 / max(ref, 1e-12)) ** 2,
+                                     o.min_hold_s - 2 * o.trim_s)
                 holds = avg + 2 * o.trim_s
                 P = len(dirs)
-                worst = ref
+                worst = _worst(_predict(Experiment(dirs, avg, crit.known, temps), noise, o), o)
             else:  # the same time as the plan
                 per = (chamber - chamber_time(np.zeros(P), temps, o)) / max(len(temps), 1) / P
                 if per <= 2 * o.trim_s:
