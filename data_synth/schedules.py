@@ -12,7 +12,7 @@ import itertools
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["SCHEDULES", "rotate", "rotation_to", "schedule", "tilt"]
+__all__ = ["SCHEDULES", "pose_table", "rotate", "rotation_to", "schedule", "tilt"]
 
 #: Names accepted by :func:`schedule`.
 SCHEDULES = ("faces6", "faces18", "faces26", "random")
@@ -164,3 +164,20 @@ def schedule(name: str, n: int | None = None, rng: np.random.Generator | None = 
     if n is not None and int(n) != out.shape[0]:
         raise ValueError(f"schedule {name!r} has {out.shape[0]} poses, not {n}")
     return out
+
+
+def pose_table(given: ArrayLike) -> NDArray[np.float64]:
+    """A given pose table (option ``directions``), checked: (P, 3) unit vectors.
+
+    Raises
+    ------
+    ValueError
+        Not a list of ``[x, y, z]``, or a row that is not a unit vector (within 1e-3).
+    """
+    d = np.asarray(given, dtype=float)
+    if d.ndim != 2 or d.shape[1] != 3 or d.shape[0] < 1 or not np.all(np.isfinite(d)):
+        raise ValueError(f"directions must be a list of [x, y, z], got shape {d.shape}")
+    norm = np.linalg.norm(d, axis=1)
+    if np.any(np.abs(norm - 1.0) > 1e-3):
+        raise ValueError("directions must be unit vectors (|u| within 1e-3 of 1)")
+    return d / norm[:, None]

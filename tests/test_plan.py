@@ -93,7 +93,8 @@ def test_bad_requests_are_one_line_exit_2(argv: tuple[str, ...], what: str) -> N
 
 def test_noise_file_sets_noise_and_caps_holds(tmp_path: Path) -> None:
     axis = {"white_raw_sqrt_s": WHITE, "bias_instability_raw": 0.004,
-            "bias_instability_tau_s": 6.0, "random_walk_raw_per_sqrt_s": None}
+            "bias_instability_tau_s": 9.0, "random_walk_raw_per_sqrt_s": None,
+            "quantization_raw": None, "optimal_tau_s": 6.0, "sample_rate_hz": 200.0}
     doc = {"schema": "calibfit-noise/1",
            "recordings": {"soak": {"sensor": "accelerometer",
                                    "axes": {a: dict(axis) for a in "xyz"}}}}

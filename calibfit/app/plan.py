@@ -32,7 +32,7 @@ from calibfit.fit.experiment import (
     thermal_gain,
     to_target_units,
 )
-from calibfit.io.noise_file import read_noise_file
+from calibfit.io.noise_file import AxisFigures, read_noise_file
 from data_synth.schedules import schedule
 
 __all__ = ["Alternative", "Plan", "make_plan", "noise_model", "plan_json"]
@@ -111,20 +111,43 @@ def noise_model(o: PlanOptions) -> NoiseModel:
     walk: list[float] = [0.0] * 3
     floor: float | None = None
     if o.noise is not None:
-        fig = read_noise_file(o.noise, o.noise_recording)
-        white = fig.white
-        walk = [0.0 if k is None else k for k in fig.random_walk]
-        taus = [t for t in fig.bias_instability_tau_s if t is not None]
-        floor = min(taus) if taus else None
+        axes = _noise_axes(o.noise, o.noise_recording)
+        if all(a.white_raw_sqrt_s is not None for a in axes):
+            white = tuple(float(a.white_raw_sqrt_s) for a in axes)  # type: ignore[arg-type]
+        walk = [a.random_walk_raw_per_sqrt_s or 0.0 for a in axes]
+        # where more averaging stops helping: the noise command's optimal τ, else the
+        # bias-instability minimum's
+        taus = [a.optimal_tau_s if a.optimal_tau_s is not None else a.bias_instability_tau_s
+                for a in axes]
+        floor = min((t for t in taus if t is not None), default=None)
     if o.white_raw_sqrt_s is not None:
         white = o.white_raw_sqrt_s
     if white is None:
-        raise CalibfitError("give the noise: --noise NOISE.json or --white-raw-sqrt-s N",
-                            field="--noise")
+        raise CalibfitError("give the noise: --noise NOISE.json (with a resolved white noise "
+                            "on every axis) or --white-raw-sqrt-s N", field="--noise")
     if o.random_walk is not None:
         walk = [o.random_walk] * 3
     return NoiseModel(np.broadcast_to(np.asarray(white, float), (3,)).copy(), np.asarray(walk),
                       floor)
+
+
+def _noise_axes(path: str, recording: str | None) -> list[AxisFigures]:
+    """The x, y, z figures of one recording of a noise file (named, or the only one)."""
+    nf = read_noise_file(path)
+    if recording is None:
+        if len(nf.recordings) > 1:
+            raise CalibfitError(f"the noise file holds {len(nf.recordings)} recordings "
+                                f"({', '.join(sorted(nf.recordings))}); name one with "
+                                "--noise-recording", file=path, field="recordings")
+        recording = next(iter(nf.recordings))
+    if recording not in nf.recordings:
+        raise CalibfitError(f"no recording {recording!r} (known: "
+                            f"{', '.join(sorted(nf.recordings))})", file=path, field="recordings")
+    rec = nf.recordings[recording]
+    if rec.sensor != "accelerometer":
+        raise CalibfitError(f"recording {recording!r} is a {rec.sensor}; calibfit plan plans "
+                            "accelerometer tumbles", file=path, field=f"recordings.{recording}")
+    return [rec.axes[a] for a in "xyz"]
 
 
 def _bounds(o: PlanOptions) -> tuple[float, float, float, float]:

@@ -29,7 +29,8 @@ from calibfit.io.signals import commits
 __all__ = ["main"]
 
 #: Verb modules of :mod:`calibfit.cli.commands`, in the order ``--help`` lists them.
-VERBS = ("synth", "fit", "apply", "validate", "export", "report", "run", "batch", "plan")
+VERBS = ("synth", "fit", "apply", "validate", "export", "report", "noise", "run", "batch",
+         "plan")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,128 +1,148 @@
-"""The noise file ``calibfit noise -o NOISE.json`` writes, read for ``calibfit plan``.
+"""The noise file (``calibfit noise -o NOISE.json``): writing it, and reading its figures back.
 
-Schema ``calibfit-noise/1`` (issue 17)::
-
-    {"schema": "calibfit-noise/1",
-     "recordings": {"<name>": {"sensor": "accelerometer",
-                               "axes": {"x": {"white_raw_sqrt_s": N,
-                                              "bias_instability_raw": B or null,
-                                              "bias_instability_tau_s": tau or null,
-                                              "random_walk_raw_per_sqrt_s": K or null, ...},
-                                        "y": {...}, "z": {...}}}}}
-
-Only the four figures a plan needs are read; other keys are the noise
-command's own. A figure that is ``null`` was not resolved by the soak.
+Schema ``calibfit-noise/1``, documented field by field in ``docs/noise.md``.
+The writer is atomic. The reader (:func:`read_noise_file`, for ``calibfit
+plan`` and scripts) checks the schema and version, and returns the figures
+every axis must carry as typed values; anything else in the file is the
+writer's detail.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from calibfit.core.errors import CalibfitError
+from calibfit.io.atomic import atomic_write_text
+from calibfit.io.coefficients import jsonable
 
-__all__ = ["NOISE_SCHEMA", "NoiseFigures", "read_noise_file"]
+__all__ = ["FIGURES", "MODEL_TEXT", "SCHEMA", "AxisFigures", "NoiseFile", "RecordingFigures",
+           "read_noise_file", "write_noise_file"]
 
-#: The schema this reader knows.
-NOISE_SCHEMA = "calibfit-noise/1"
-_AXES = ("x", "y", "z")
+SCHEMA = "calibfit-noise/1"
+MODEL_TEXT = ("IEEE Std 952-1997 Annex C / IEEE Std 1293-2018 Allan variance "
+              "3Q²/τ² + N²/τ + (2 ln2/π)B² + K²τ/3 + R²τ²/2 (two-sided PSDs), "
+              "overlapping ADEV (allantools)")
+#: Keys every axis carries: a number, or null when the term was not resolved.
+FIGURES = ("white_raw_sqrt_s", "bias_instability_raw", "bias_instability_tau_s",
+           "random_walk_raw_per_sqrt_s", "quantization_raw", "optimal_tau_s")
 
 
 @dataclass(frozen=True)
-class NoiseFigures:
-    """The noise terms of one recording's triad, per axis (x, y, z), raw units.
+class AxisFigures:
+    """The headline figures of one axis (None: not resolved).
 
     Attributes
     ----------
-    recording : str
-    sensor : str
-    white : tuple of 3 float
-        ``N``, raw·√s.
-    bias_instability : tuple of 3 (float or None)
-        The flat part of the Allan deviation, raw units.
-    bias_instability_tau_s : tuple of 3 (float or None)
-        Averaging time of the Allan deviation's minimum, s.
-    random_walk : tuple of 3 (float or None)
-        ``K``, raw/√s.
+    white_raw_sqrt_s : float or None
+        ``N``: ``ADEV(τ) = N/√τ`` on the white part, raw·√s.
+    bias_instability_raw : float or None
+        ``B`` (the ADEV floor is ``0.664·B``), raw.
+    bias_instability_tau_s : float or None
+        τ of the fitted ADEV's minimum, s.
+    random_walk_raw_per_sqrt_s : float or None
+        ``K``: ``ADEV(τ) = K·√(τ/3)``, raw/√s.
+    quantization_raw : float or None
+        ``Q``: ``ADEV(τ) = √3·Q/τ``, raw·s.
+    optimal_tau_s : float or None
+        Where more averaging stops helping, s (None: still helping at the longest τ).
+    sample_rate_hz : float
+    units : str
     """
 
-    recording: str
+    white_raw_sqrt_s: float | None
+    bias_instability_raw: float | None
+    bias_instability_tau_s: float | None
+    random_walk_raw_per_sqrt_s: float | None
+    quantization_raw: float | None
+    optimal_tau_s: float | None
+    sample_rate_hz: float
+    units: str
+
+
+@dataclass(frozen=True)
+class RecordingFigures:
+    """One recording of a noise file: the sensor and its three axes."""
+
     sensor: str
-    white: tuple[float, float, float]
-    bias_instability: tuple[float | None, ...]
-    bias_instability_tau_s: tuple[float | None, ...]
-    random_walk: tuple[float | None, ...]
+    axes: dict[str, AxisFigures]
 
 
-def _figure(value: object, where: str, path: str, *, required: bool) -> float | None:
-    if value is None and not required:
+@dataclass(frozen=True)
+class NoiseFile:
+    """A noise file as read: its recordings by name, and the raw object."""
+
+    path: str
+    recordings: dict[str, RecordingFigures]
+    document: dict[str, Any]
+
+
+def write_noise_file(doc: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Write the noise object (:func:`calibfit.windows.noise_report.noise_document`), atomically."""
+    atomic_write_text(path, json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n")
+
+
+def _bad(path: str, field: str, msg: str) -> CalibfitError:
+    return CalibfitError(f"not a calibfit noise file: {msg}", file=path, field=field)
+
+
+def _figure(path: str, where: str, axis: dict[str, Any], key: str) -> float | None:
+    if key not in axis:
+        raise _bad(path, f"{where}.{key}", "missing")
+    v = axis[key]
+    if v is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
-            or value < 0 or (required and value == 0):
-        need = "a positive number" if required else "a number ≥ 0 or null"
-        raise CalibfitError(f"{where} must be {need}, got {value!r}", file=path, field=where)
-    return float(value)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+        raise _bad(path, f"{where}.{key}", f"must be a number ≥ 0 or null, got {v!r}")
+    return float(v)
 
 
-def read_noise_file(path: str | Path, recording: str | None = None) -> NoiseFigures:
-    """Read one recording's noise terms from a noise file.
-
-    Parameters
-    ----------
-    path : str or Path
-    recording : str, optional
-        Which recording; needed when the file holds several.
-
-    Returns
-    -------
-    NoiseFigures
+def read_noise_file(path: str | os.PathLike[str]) -> NoiseFile:
+    """Read and check a noise file.
 
     Raises
     ------
     CalibfitError
-        Not a noise file, a newer schema, a missing or bad figure, or an
-        unknown or ambiguous recording (the message names the file and field).
+        Not JSON, another schema, a newer version, or a missing or ill-typed figure
+        (exit status 2), naming the file and the field.
     """
     p = str(path)
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as e:
-        raise CalibfitError(f"cannot read noise file: {e.strerror or e}", file=p) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CalibfitError(f"not a JSON noise file ({e})", file=p) from None
-    if not isinstance(doc, dict) or doc.get("schema") != NOISE_SCHEMA:
-        got = doc.get("schema") if isinstance(doc, dict) else None
-        raise CalibfitError(f"schema must be {NOISE_SCHEMA!r}, got {got!r}", file=p,
-                            field="schema")
+        doc = json.loads(Path(p).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CalibfitError(f"cannot read the noise file: {exc.strerror or exc}", file=p) from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _bad(p, "", f"not JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise _bad(p, "", "the top level must be an object")
+    schema = doc.get("schema")
+    name, _, ver = str(schema).partition("/")
+    if name != "calibfit-noise" or not ver.isdigit():
+        raise _bad(p, "schema", f"expected {SCHEMA!r}, got {schema!r}")
+    if int(ver) > int(SCHEMA.rsplit("/", 1)[1]):
+        raise CalibfitError(f"noise file schema {schema!r} is newer than this calibfit reads "
+                            f"({SCHEMA!r}); upgrade calibfit", file=p, field="schema")
     recs = doc.get("recordings")
     if not isinstance(recs, dict) or not recs:
-        raise CalibfitError("no recordings in the noise file", file=p, field="recordings")
-    if recording is None:
-        if len(recs) > 1:
-            raise CalibfitError(f"the noise file holds {len(recs)} recordings "
-                                f"({', '.join(sorted(recs))}); name one", file=p,
-                                field="recordings")
-        recording = next(iter(recs))
-    if recording not in recs:
-        raise CalibfitError(f"no recording {recording!r} (known: {', '.join(sorted(recs))})",
-                            file=p, field="recordings")
-    rec = recs[recording]
-    base = f"recordings.{recording}"
-    axes = rec.get("axes") if isinstance(rec, dict) else None
-    if not isinstance(axes, dict) or any(not isinstance(axes.get(a), dict) for a in _AXES):
-        raise CalibfitError("needs axes x, y and z", file=p, field=f"{base}.axes")
-
-    def col(key: str, required: bool) -> tuple[float | None, ...]:
-        return tuple(_figure(axes[a].get(key), f"{base}.axes.{a}.{key}", p, required=required)
-                     for a in _AXES)
-
-    white = col("white_raw_sqrt_s", True)
-    return NoiseFigures(
-        recording=recording, sensor=str(rec.get("sensor", "accelerometer")),
-        white=(float(white[0]), float(white[1]), float(white[2])),  # type: ignore[arg-type]
-        bias_instability=col("bias_instability_raw", False),
-        bias_instability_tau_s=col("bias_instability_tau_s", False),
-        random_walk=col("random_walk_raw_per_sqrt_s", False),
-    )
+        raise _bad(p, "recordings", "must be a non-empty object")
+    out: dict[str, RecordingFigures] = {}
+    for rname, rec in recs.items():
+        where = f"recordings.{rname}"
+        if not isinstance(rec, dict) or not isinstance(rec.get("axes"), dict):
+            raise _bad(p, f"{where}.axes", "missing")
+        axes = {}
+        for ax in ("x", "y", "z"):
+            a = rec["axes"].get(ax)
+            if not isinstance(a, dict):
+                raise _bad(p, f"{where}.axes.{ax}", "missing")
+            rate = _figure(p, f"{where}.axes.{ax}", a, "sample_rate_hz")
+            if rate is None or rate <= 0:
+                raise _bad(p, f"{where}.axes.{ax}.sample_rate_hz", "must be a number > 0")
+            figs = {k: _figure(p, f"{where}.axes.{ax}", a, k) for k in FIGURES}
+            axes[ax] = AxisFigures(**figs, sample_rate_hz=rate, units=str(a.get("units", "")))
+        out[str(rname)] = RecordingFigures(str(rec.get("sensor", "accelerometer")), axes)
+    return NoiseFile(p, out, doc)
