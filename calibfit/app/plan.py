@@ -109,12 +109,14 @@ def noise_model(o: PlanOptions) -> NoiseModel:
     """The noise the plan assumes: the noise file's figures, overridden by the options."""
     white: tuple[float, ...] | None = None
     walk: list[float] = [0.0] * 3
+    flicker: list[float] = [0.0] * 3
     floor: float | None = None
     if o.noise is not None:
         axes = _noise_axes(o.noise, o.noise_recording)
         if all(a.white_raw_sqrt_s is not None for a in axes):
             white = tuple(float(a.white_raw_sqrt_s) for a in axes)  # type: ignore[arg-type]
         walk = [a.random_walk_raw_per_sqrt_s or 0.0 for a in axes]
+        flicker = [a.bias_instability_raw or 0.0 for a in axes]
         # where more averaging stops helping: the noise command's optimal τ, else the
         # bias-instability minimum's
         taus = [a.optimal_tau_s if a.optimal_tau_s is not None else a.bias_instability_tau_s
@@ -127,8 +129,10 @@ def noise_model(o: PlanOptions) -> NoiseModel:
                             "on every axis) or --white-raw-sqrt-s N", field="--noise")
     if o.random_walk is not None:
         walk = [o.random_walk] * 3
+    if o.bias_instability is not None:
+        flicker = [o.bias_instability] * 3
     return NoiseModel(np.broadcast_to(np.asarray(white, float), (3,)).copy(), np.asarray(walk),
-                      floor)
+                      floor, np.asarray(flicker))
 
 
 def _noise_axes(path: str, recording: str | None) -> list[AxisFigures]:
@@ -236,43 +240,42 @@ def make_plan(o: PlanOptions) -> Plan:
     h_max = max_hold(o, noise)
     if o.max_hold_s is None and h_max is not None:
         notes.append(f"holds capped at {h_max:.4g} s: the noise file's Allan deviation stops "
-                     f"falling at {noise.floor_tau_s:.4g} s (more poses instead)")
+                     f"falling at {noise.floor_tau_s:.4g} s (the poses are visited again instead)")
     P = o.poses or (6 if crit.known else 12)
     allowed = opt.faces26() if o.rig.kind == "faces26" else None
-    for _ in range(_MAX_ROUNDS):
-        shape = opt.design_poses(crit, P, rng, starts=o.starts, bounds=_bounds(o),
-                                 allowed=allowed)
-        if not np.isfinite(shape.value):
-            raise CalibfitError(f"no design of {P} poses on rig {o.rig} determines every "
-                                "coefficient (widen the rig's ranges or add poses)",
-                                field="--rig")
-        if o.targets:
-            t_avg = shape.value * gain  # total averaging per tumble that meets every target
+    cap = np.inf if h_max is None else h_max - 2 * o.trim_s
+    shape = opt.design_poses(crit, P, rng, starts=o.starts, bounds=_bounds(o), allowed=allowed)
+    if not np.isfinite(shape.value):
+        raise CalibfitError(f"no design of {P} poses on rig {o.rig} determines every "
+                            "coefficient (widen the rig's ranges or add poses)", field="--rig")
+    # The information is additive and the shape's optimum scale-free: a design visited r
+    # times with 1/r of each hold is as good, so holds past the noise floor become visits.
+    visits, inflate = 1, 1.0  # inflate: what flicker and walk add over the white-noise length
+    for _ in range(4 * _MAX_ROUNDS):
+        if o.targets:  # total averaging per tumble that meets every target
+            t_avg = shape.value * gain * inflate
         else:
-            budget = (o.total_s or DEFAULT_TOTAL_S) * per_tumble
-            t_avg = budget - 2 * o.trim_s * P
-            if t_avg < h_avg_min * P:
+            t_avg = (o.total_s or DEFAULT_TOTAL_S) * per_tumble - 2 * o.trim_s * P * visits
+            if t_avg < h_avg_min * P * visits:
                 raise CalibfitError(f"--total-s {o.total_s or DEFAULT_TOTAL_S:g} s is too short "
-                                    f"for {P} poses of at least {o.min_hold_s:g} s",
+                                    f"for {P * visits} poses of at least {o.min_hold_s:g} s",
                                     field="--total-s")
-        avg = np.maximum(t_avg * shape.shares, h_avg_min)
-        if h_max is None or o.poses is not None or np.max(avg) <= h_max - 2 * o.trim_s + 1e-9:
+        avg = np.maximum(np.tile(t_avg * shape.shares / visits, visits), h_avg_min)
+        if np.max(avg) > cap + 1e-9 and o.poses is None:
+            visits = math.ceil(visits * np.max(avg) / cap)
+            continue
+        exp = Experiment(np.tile(shape.directions, (visits, 1)), avg, crit.known, plateaus)
+        pred = _predict(exp, noise, o)
+        worst = _worst(pred, o) if o.targets else 0.0
+        if worst <= 1.0 + 1e-6:
             break
-        P = max(P + 1, math.ceil(np.sum(avg) / (h_max - 2 * o.trim_s) * 1.05))
-    if h_max is not None and np.max(avg) > h_max - 2 * o.trim_s + 1e-9:
-        notes.append(f"holds up to {np.max(avg) + 2 * o.trim_s:.4g} s exceed the noise floor's "
+        inflate *= worst**2 * 1.001
+    if np.max(exp.averaging_s) > cap + 1e-9:
+        notes.append(f"holds up to {np.max(avg) + 2 * o.trim_s:.4g} s pass the noise floor's "
                      f"{h_max:.4g} s: allow more poses (leave out --poses) for this accuracy")
-    exp = Experiment(shape.directions, avg, crit.known, plateaus)
-    pred = _predict(exp, noise, o)
-    if o.targets:  # the random walk adds what white-noise scaling left out: lengthen
-        for _ in range(_MAX_ROUNDS):
-            w = _worst(pred, o)
-            if w <= 1.0 + 1e-6:
-                break
-            exp = Experiment(exp.directions, exp.averaging_s * w**2 * 1.001, crit.known, plateaus)
-            pred = _predict(exp, noise, o)
-        if _worst(pred, o) > 1.0 + 1e-6:
-            notes.append("the targets cannot be met: the random walk grows with the hold")
+    if o.targets and _worst(pred, o) > 1.0 + 1e-6:
+        notes.append(f"the targets are not met (worst std/target {_worst(pred, o):.3g}): the "
+                     "bias instability and random walk do not average down")
     holds = exp.averaging_s + 2 * o.trim_s
     alts = _alternatives(o, noise, crit, exp, pred, plateaus, chamber_time(holds, plateaus, o))
     return Plan(o, noise, exp, holds, pred, chamber_time(holds, plateaus, o), crit.kind, alts,
@@ -392,6 +395,7 @@ def plan_json(p: Plan) -> dict[str, object]:
         "predicted_std_target_units": {
             n: to_target_units(n, s, float(o.scale)) for n, s in p.prediction.by_name().items()},
         "noise": {"white_raw_sqrt_s": p.noise.white.tolist(),
+                  "bias_instability_raw": p.noise.flicker.tolist(),
                   "random_walk_raw_per_sqrt_s": p.noise.random_walk.tolist(),
                   "floor_tau_s": p.noise.floor_tau_s},
         "targets": dict(o.targets),

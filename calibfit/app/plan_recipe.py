@@ -71,8 +71,10 @@ def plan_recipe(p: Plan, *, name: str = "planned", data: str | None = None,
     lines += [
         f"# Whole procedure: {p.chamber_s / 60:.1f} min.",
         "# Assumes white noise N = " + ", ".join(f"{w:.4g}" for w in p.noise.white)
-        + " raw·√s and a random walk K = " + ", ".join(f"{k:.3g}" for k in p.noise.random_walk)
-        + " raw/√s, the linear model, and a cubic in ΔT.",
+        + " raw·√s, bias instability B = " + ", ".join(f"{b:.3g}" for b in p.noise.flicker)
+        + " raw, a random walk K = " + ", ".join(f"{k:.3g}" for k in p.noise.random_walk)
+        + " raw/√s,",
+        "# the linear model, and a cubic in ΔT.",
         "# The [synth.planned] table simulates exactly this procedure; for a real unit delete",
         "# it and point [inputs] at your recordings.",
         f'name = "{name}"',
@@ -100,6 +102,7 @@ def plan_recipe(p: Plan, *, name: str = "planned", data: str | None = None,
     scenario = ("thermal-plateaus" if thermal else "rig26") if e.known else "hand18"
     noise_mg = white * 2**0.5 / (float(o.scale) * MG)  # N = n·|S|/√2 with n in m/s²/√Hz
     walk_mg = float(p.noise.random_walk.mean()) / (float(o.scale) * MG)
+    flicker_mg = float(p.noise.flicker.mean()) / (float(o.scale) * MG)
     lines += [
         "[synth.planned]            # the same procedure, simulated (a VN-100-class unit)",
         f'scenario = "{scenario}"',
@@ -113,6 +116,7 @@ def plan_recipe(p: Plan, *, name: str = "planned", data: str | None = None,
         f"transition_s = {_num(max(o.move_s, 0.5))}",
         f"noise_density_mg = {noise_mg:.6g}",
         f"bias_rw_mg = {walk_mg:.6g}",
+        f"bias_instability_mg = {flicker_mg:.6g}",
         "quantize = false",
         f"g_local = {_num(o.g_local)}",
     ]

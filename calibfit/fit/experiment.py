@@ -9,9 +9,14 @@ described by its nominal scale and its noise (:class:`NoiseModel`).
 
 The information is that of the window-mean model of :mod:`calibfit.fit.fisher`
 at the nominal coefficients (``M = I``, ``S = sign·scale``, ``B = 0``), with
-each window mean's covariance what the fit's batch means estimate on a hold:
-``N²/t`` of white noise (``N`` in raw·√s, ``ADEV(τ) = N/√τ``) plus ``K²·t/3``
-of a bias random walk ``K`` (raw/√s) about its value at the window's start.
+each window mean's variance the Allan variance at the hold's averaging time
+``t``: ``N²/t`` of white noise (``N`` in raw·√s, ``ADEV(τ) = N/√τ``), plus
+``(2 ln 2/π)·B²`` of bias instability (flicker, ``B`` in raw units; the
+Allan deviation's plateau is ``0.664·B``), plus ``K²·t/3`` of a bias random
+walk ``K`` (raw/√s): half the expected squared difference of two adjacent
+window means, which is what the fit's common bias leaves of each. Within a
+hold the fit's batch means see only the white part; flicker and walk are
+excess the fit does not weight for (docs/planning.md).
 A thermal plan repeats the same tumble at every plateau, so its information
 over the 48 terms is the Kronecker product of the tumble's information and
 the moment matrix of ``[1, ΔT, ΔT², ΔT³]`` over the plateaus.
@@ -20,7 +25,7 @@ the moment matrix of ``[1, ΔT, ΔT², ΔT³]`` over the plateaus.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -61,11 +66,14 @@ class NoiseModel:
     floor_tau_s : float or None
         The averaging time at which the Allan deviation stops falling (the
         bias-instability minimum); a longer hold buys nothing.
+    flicker : ndarray, shape (3,)
+        Bias instability ``B``, raw units (zeros: none).
     """
 
     white: _F
     random_walk: _F
     floor_tau_s: float | None = None
+    flicker: _F = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         w = np.broadcast_to(np.asarray(self.white, dtype=float), (3,)).copy()
@@ -74,13 +82,18 @@ class NoiseModel:
             raise ValueError(f"white noise must be positive and finite, got {w.tolist()}")
         if not (np.all(np.isfinite(k)) and np.all(k >= 0)):
             raise ValueError(f"random walk must be ≥ 0 and finite, got {k.tolist()}")
+        b = np.broadcast_to(np.asarray(self.flicker, dtype=float), (3,)).copy()
+        if not (np.all(np.isfinite(b)) and np.all(b >= 0)):
+            raise ValueError(f"bias instability must be ≥ 0 and finite, got {b.tolist()}")
         object.__setattr__(self, "white", w)
         object.__setattr__(self, "random_walk", k)
+        object.__setattr__(self, "flicker", b)
 
     def mean_var(self, seconds: _F) -> _F:
-        """Variance of a window mean per axis, shape (P, 3), for averaging times (P,)."""
+        """Variance of a window mean per axis, (P, 3): the Allan variance at each time (P,)."""
         t = np.asarray(seconds, dtype=float)[:, None]
-        return self.white**2 / t + self.random_walk**2 * t / 3.0
+        flicker = 2 * np.log(2) / np.pi * self.flicker**2
+        return self.white**2 / t + flicker + self.random_walk**2 * t / 3.0
 
 
 @dataclass(frozen=True)

@@ -219,7 +219,9 @@ def _solve(c: Criterion, P: int, *, x0_dirs: _F | None, fixed: _F | None,
         xs.append(t)
         lbx.append(1e-12)
         ubx.append(np.inf)
-        x0.append(1e6)
+        start = score(c, np.asarray(x0_dirs if fixed is None else fixed, float),
+                      np.full(P, 1.0 / P) if w0 is None else np.asarray(w0, float))
+        x0.append(start * 1.01 if np.isfinite(start) else 1e6)
     F = _info(c, u, [w[p] for p in range(P)])
     f, cons = _objective(c, F, t)
     g = ca.vertcat(ca.sum1(w), *cons)
@@ -276,9 +278,12 @@ def design_poses(c: Criterion, P: int, rng: np.random.Generator, *, starts: int 
     """
     lo = 0.25 / P if min_share is None else min_share
     best: tuple[_F, _F, float] | None = None
+    d_opt = Criterion("d", c.known, c.white, c.scale, c.g, c.targets)
     for _ in range(starts):
-        got = _solve(c, P, x0_dirs=_random_dirs(rng, P, bounds), fixed=None, bounds=bounds,
-                     min_share=lo)
+        x0 = _random_dirs(rng, P, bounds)
+        if c.kind == "targets":  # from a D-optimal design: the target problem has poorer starts
+            x0 = _solve(d_opt, P, x0_dirs=x0, fixed=None, bounds=bounds, min_share=lo)[0]
+        got = _solve(c, P, x0_dirs=x0, fixed=None, bounds=bounds, min_share=lo)
         if best is None or got[2] < best[2]:
             best = got
     assert best is not None

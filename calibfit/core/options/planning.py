@@ -157,6 +157,10 @@ class PlanOptions:
     random_walk: float | None = field(default=None, metadata=opt(
         conv=Number(parse=non_negative), flag="--random-walk", key="plan.random_walk",
         metavar="K", help="bias random walk K, raw units/√s (default the noise file's, else 0)"))
+    bias_instability: float | None = field(default=None, metadata=opt(
+        conv=Number(parse=non_negative), flag="--bias-instability", key="plan.bias_instability",
+        metavar="B", help="bias instability B (flicker; ADEV plateau 0.664·B), raw units "
+        "(default the noise file's, else 0)"))
     scale: float | None = field(default=None, metadata=opt(
         conv=Number(parse=positive), flag="--scale", key="plan.scale", metavar="K",
         help="nominal scale, raw units per m/s² (required; 208.8 for 2048 counts/g)"))
