@@ -26,10 +26,10 @@ Plans (VN-100-class unit: 0.14 mg/√Hz, 2048 counts/g):
 - ``rig``: any orientation, constant temperature, targets S=20ppm B=0.05mg M=0.1mrad;
 - ``rig-walk``: faces26 rig, white noise and a bias random walk (5e-4 mg/√s), the same targets;
 - ``hand``: hand placement (3° RMS), unknown orientation, moves 5 s, the same targets;
-- ``thermal``: faces26 rig, −40…85 °C, cubic in ΔT, the same targets over the range.
-
-data_synth simulates white noise and a bias random walk, not flicker (bias
-instability); the plans therefore cap no hold at a bias-instability time.
+- ``thermal``: faces26 rig, −40…85 °C, cubic in ΔT, the same targets over the range;
+- ``flicker``: any orientation, white noise and bias instability (flicker, B = 0.04 mg,
+  data_synth's ``bias_instability_mg``), holds capped at 30 s (so the poses are visited
+  again), targets S=10ppm B=0.02mg M=0.05mrad.
 
 Usage::
 
@@ -59,6 +59,7 @@ SCALE = 2048 / 9.80665  # counts per m/s²
 NOISE_MG = 0.14  # mg/√Hz
 WHITE = NOISE_MG * MG * SCALE / np.sqrt(2)  # N, raw·√s
 WALK_MG = 5e-4  # mg/√s
+FLICKER_MG = 0.04  # bias instability B, mg (VN-100 class: < 0.04 mg)
 TARGETS = (("S", 20.0), ("B", 0.05), ("M", 0.1))
 PLANS = {
     "rig": dict(rig=parse_rig("any"), targets=TARGETS),
@@ -66,6 +67,8 @@ PLANS = {
                      random_walk=WALK_MG * MG * SCALE),
     "hand": dict(rig=parse_rig("hand:3"), targets=TARGETS, move_s=5.0),
     "thermal": dict(rig=parse_rig("faces26"), targets=TARGETS, temperature_range_c=(-40.0, 85.0)),
+    "flicker": dict(rig=parse_rig("any"), targets=(("S", 10.0), ("B", 0.02), ("M", 0.05)),
+                    bias_instability=FLICKER_MG * MG * SCALE, max_hold_s=30.0),
 }
 
 

@@ -270,6 +270,10 @@ def make_plan(o: PlanOptions) -> Plan:
         if worst <= 1.0 + 1e-6:
             break
         inflate *= worst**2 * 1.001
+    if np.any(noise.flicker > 0):
+        notes.append("with bias instability the biases are known only to the bias level of the "
+                     "day: the prediction is their scatter between windows, not a floor "
+                     "averaging cannot pass")
     if np.max(exp.averaging_s) > cap + 1e-9:
         notes.append(f"holds up to {np.max(avg) + 2 * o.trim_s:.4g} s pass the noise floor's "
                      f"{h_max:.4g} s: allow more poses (leave out --poses) for this accuracy")
