@@ -292,3 +292,16 @@ def test_recipe_procedure_is_checked(rig_plan) -> None:
     bad = text.replace("poses = [\n  [", "poses = [\n  [2.0, 0.0, 0.0],\n  [", 1)
     with pytest.raises(RecipeError, match=r"procedure.poses\[0\]"):
         parse_recipe(bad, base_dir="/tmp")
+
+
+def test_window_variance_is_the_allan_variance() -> None:
+    """Each window mean's variance is the noise command's Allan model at the hold (IEEE 952)."""
+    from calibfit.core.noise_model import NoiseTerms, allan_variance
+
+    n = NoiseModel(np.array([0.2, 0.3, 0.4]), np.array([1e-3, 0.0, 2e-3]), 30.0,
+                   np.array([0.01, 0.02, 0.0]))
+    t = np.array([1.0, 10.0, 100.0, 1000.0])
+    for j in range(3):
+        terms = NoiseTerms(white=n.white[j], bias_instability=n.flicker[j],
+                           random_walk=n.random_walk[j])
+        np.testing.assert_allclose(n.mean_var(t)[:, j], allan_variance(terms, t), rtol=1e-12)
