@@ -109,8 +109,13 @@ def test_noise_file_sets_noise_and_caps_holds(tmp_path: Path) -> None:
     assert plan["noise"]["white_raw_sqrt_s"] == pytest.approx([WHITE] * 3)
     doc["schema"] = "calibfit-noise/9"
     path.write_text(json.dumps(doc))
-    code, _, err = _cli("plan", "--noise", str(path), "--scale", f"{SCALE}")
+    out = tmp_path / "plan.toml"
+    out.write_text("previous\n")
+    code, _, err = _cli("plan", "--noise", str(path), "--scale", f"{SCALE}", "-o", str(out))
     assert code == 2 and "schema" in err and str(path) in err
+    assert out.read_text() == "previous\n"  # an existing output is left as it was
+    code, _, err = _cli("plan", "--noise", str(path), "--scale", f"{SCALE}", "-o", str(path))
+    assert code == 2 and err.count("\n") == 1  # the output would overwrite the input
 
 
 # ----------------------------------------------------------------------------- the bound
