@@ -84,6 +84,8 @@ def test_json_schema_constant_and_thermal() -> None:
     (("--scale", "208", "--white-raw-sqrt-s", "0.2", "--rig", "three-axis"), "faces26"),
     (("--scale", "208", "--white-raw-sqrt-s", "0.2", "--temperature-range", "85", "-40"),
      "LOW < HIGH"),
+    (("--scale", "208", "--white-raw-sqrt-s", "0.2", "--rig", "hand:3", "--temperature-range",
+      "-40", "85"), "one temperature"),
 ])
 def test_bad_requests_are_one_line_exit_2(argv: tuple[str, ...], what: str) -> None:
     code, out, err = _cli("plan", *argv)

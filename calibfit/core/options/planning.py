@@ -227,6 +227,9 @@ class PlanOptions:
         r = self.temperature_range_c
         if r is not None and not (math.isfinite(r[0]) and math.isfinite(r[1]) and r[0] < r[1]):
             raise OptionValueError(f"--temperature-range must be LOW < HIGH, got {r}")
+        if r is not None and not self.rig.known:
+            raise OptionValueError("--rig hand plans one temperature: a thermal plan needs a "
+                                   "rig whose orientations are known in the chamber")
         if self.max_hold_s is not None and self.max_hold_s < self.min_hold_s:
             raise OptionValueError(f"--max-hold-s {self.max_hold_s:g} is below --min-hold-s "
                                    f"{self.min_hold_s:g}")
