@@ -33,7 +33,7 @@ Plans (VN-100-class unit: 0.14 mg/√Hz, 2048 counts/g):
 
 Usage::
 
-    python benchmarks/bench_plan.py [--units 100] [--plans rig,hand] [--no-standard]
+    python benchmarks/bench_plan.py [--units 100] [--plans rig,hand] [--no-standard] [--quick]
 """
 
 from __future__ import annotations
@@ -172,7 +172,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--units", type=int, default=100, help="units per plan (default 100)")
     ap.add_argument("--plans", default=",".join(PLANS), help="comma-separated plan names")
     ap.add_argument("--no-standard", action="store_true", help="skip the standard procedures")
+    ap.add_argument("--quick", action="store_true", help="smoke run: 5 units per plan")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.units = 5
     print(f"white noise N = {WHITE:.4f} counts·√s ({NOISE_MG} mg/√Hz), scale {SCALE:.2f} "
           f"counts/(m/s²); {args.units} units per plan")
     for name in args.plans.split(","):
