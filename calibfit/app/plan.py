@@ -271,9 +271,9 @@ def make_plan(o: PlanOptions) -> Plan:
             break
         inflate *= worst**2 * 1.001
     if np.any(noise.flicker > 0):
-        notes.append("with bias instability the biases are known only to the bias level of the "
-                     "day: the prediction is their scatter between windows, not a floor "
-                     "averaging cannot pass")
+        notes.append("with bias instability the fit finds the bias of the day: B's prediction is "
+                     "its scatter between windows; no averaging brings it nearer a long-run bias "
+                     "than the bias instability itself")
     if np.max(exp.averaging_s) > cap + 1e-9:
         notes.append(f"holds up to {np.max(avg) + 2 * o.trim_s:.4g} s pass the noise floor's "
                      f"{h_max:.4g} s: allow more poses (leave out --poses) for this accuracy")
