@@ -23,7 +23,7 @@ from calibfit.core.gravity import STANDARD_GRAVITY, normal_gravity
 from calibfit.core.recording import Recording
 from data_synth import navigation as nav
 from data_synth.options import resolve_options
-from data_synth.schedules import rotate, schedule, tilt
+from data_synth.schedules import pose_table, rotate, schedule, tilt
 from data_synth.sensor import RawRenderer, noise_terms_raw, white_sigma_raw
 from data_synth.thermal import ChamberProfile
 from data_synth.timeline import TimelineBuilder
@@ -135,6 +135,8 @@ class _Ctx:
         return float(25.0 + self.site.uniform(-0.5, 0.5) if t is None else t)
 
     def directions(self) -> NDArray[np.float64]:
+        if self.opts["directions"] is not None:
+            return pose_table(self.opts["directions"])
         name, n = self.opts["schedule"], self.opts["poses"]
         if n is not None and name != "random":
             n = int(n)
@@ -143,9 +145,20 @@ class _Ctx:
                 name = {6: "faces6", 18: "faces18", 26: "faces26"}.get(n, "random")
         return schedule(name, n if name == "random" else None, self.proc)
 
+    def holds(self, n: int) -> list[float]:
+        """The hold of each of ``n`` poses, s: ``holds_s`` when given, else ``hold_s``."""
+        given = self.opts["holds_s"]
+        if given is None:
+            return [float(self.opts["hold_s"])] * n
+        holds = [float(h) for h in given]
+        if len(holds) != n or not all(np.isfinite(h) and h > 0 for h in holds):
+            raise ValueError(f"holds_s must be {n} positive numbers (one per pose), got {given!r}")
+        return holds
+
     def tumble(self, b: TimelineBuilder, nominal: NDArray[np.float64],
                true: NDArray[np.float64], labelled: bool = True) -> None:
         """Add one hold per pose (nominal → label index), bumping the chosen one."""
+        holds = self.holds(nominal.shape[0])
         for p in range(nominal.shape[0]):
             u, off = true[p], np.zeros(3)
             if self.opts["bumped_hold"] is not None and self.hold_count == int(
@@ -160,7 +173,7 @@ class _Ctx:
                 if self._jitter is None:
                     self._jitter = np.random.default_rng([self.seed, _JITTER])
                 u = tilt(u[None, :], float(self.opts["jitter_deg"]), self._jitter)[0]
-            b.hold(u, float(self.opts["hold_s"]), p if labelled else -1, off)
+            b.hold(u, holds[p], p if labelled else -1, off)
             self.hold_count += 1
 
     def hysteresis(self, temp: NDArray[np.float64]) -> NDArray[np.float64]:

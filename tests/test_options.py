@@ -42,6 +42,7 @@ from calibfit.core.options import (
     as_record,
     leaves,
 )
+from calibfit.core.options.planning import PlanOptions
 from calibfit.core.options.table import (
     Choice,
     Labels,
@@ -61,7 +62,7 @@ from calibfit.core.options.values import positive
 #: The option class behind each verb's generated arguments.
 VERB_OPTIONS = {"fit": FitOptions, "validate": ValidateOptions, "export": ExportOptions,
                 "batch": FitOptions, "inspect": InspectOptions, "apply": LogOptions,
-                "noise": NoiseOptions}
+                "noise": NoiseOptions, "plan": PlanOptions}
 #: Each verb's own arguments (positional inputs, outputs, presentation), not options.
 VERB_OWN = {
     "fit": {"-h", "-o", "--quiet"},
@@ -71,13 +72,14 @@ VERB_OWN = {
     "inspect": {"-h", "--json", "--params", "--strict"},
     "apply": {"-h", "-o", "--also"},
     "noise": {"-h", "-o", "--json", "--plot"},
+    "plan": {"-h", "-o", "--json"},
     "batch": {"-h", "-o", "--quiet", "--scheduler", "--workers", "--force", "--no-report",
               "--outlier-z"},
 }
 #: Help texts batch rewords (its -o is a folder, its seed a batch seed).
 BATCH_RETITLED = {"--samples", "--no-samples", "--seed"}
 CLASSES = (FitOptions, ValidateOptions, ExportOptions, MCMCOptions, InspectOptions, LogOptions,
-           NoiseOptions)
+           NoiseOptions, PlanOptions)
 
 
 def _spelled(cls: type) -> list[Leaf]:

@@ -30,7 +30,7 @@ __all__ = ["main"]
 
 #: Verb modules of :mod:`calibfit.cli.commands`, in the order ``--help`` lists them.
 VERBS = ("synth", "fit", "apply", "validate", "export", "report", "noise", "run", "batch",
-         "inspect")
+         "inspect", "plan")
 
 
 class _Parser(argparse.ArgumentParser):
