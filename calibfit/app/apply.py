@@ -25,9 +25,9 @@ from calibfit.core.options import LogOptions
 from calibfit.core.recording import RecordingHeader
 from calibfit.io.atomic import atomic_hdf5
 from calibfit.io.chunks import RecordingSource, drain, with_progress
-from calibfit.io.coefficients import read_coefficients
 from calibfit.io.readers import file_sha256, open_sources, should_stream
 from calibfit.io.signals import check_signals
+from calibfit.io.unit_coefficients import read_unit_coefficients
 
 if TYPE_CHECKING:  # pragma: no cover
     import h5py
@@ -80,14 +80,7 @@ def apply_file(
         dataset; raw units that differ.
     """
     paths = [coeffs, *also]
-    cals = [read_coefficients(p) for p in paths]
-    seen: dict[str, object] = {}
-    for p, cal in zip(paths, cals, strict=True):
-        if cal.sensor_type in seen:
-            raise CalibfitError(f"is a second {cal.sensor_type} calibration (the first is "
-                                f"{seen[cal.sensor_type]}); give one coefficient file per "
-                                "sensor", file=p, field="--also")
-        seen[cal.sensor_type] = p
+    cals = read_unit_coefficients(paths)
     stream = should_stream([input_path], streaming)
     # a streamed output is too long to build in memory first
     with atomic_hdf5(output, in_memory=not stream) as fh:

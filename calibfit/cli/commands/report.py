@@ -1,9 +1,10 @@
-"""``calibfit report COEFFS.json [--data INPUT...] [--validate HELDOUT...] -o report.html``.
+"""``calibfit report COEFFS.json [--also MORE.json] [--data INPUT...] -o report.html``.
 
 Writes the uncertainty report of a coefficient file: a self-contained HTML
 page (no external resource), or a PDF when the output ends in ``.pdf``;
 ``--pdf`` also writes the PDF beside the HTML. Without ``-o`` the text
-report is printed to stdout.
+report is printed to stdout. With ``--also`` (the unit's other sensors, one
+file per sensor type) one report holds a part per sensor.
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``report`` sub-parser."""
     p = sub.add_parser("report", help=HELP, description=HELP + ".")
     p.add_argument("coeffs", metavar="COEFFS.json", help="contract coefficient file")
+    p.add_argument("--also", metavar="COEFFS.json", action="append", default=[],
+                   help="the coefficient file of another sensor of the unit (repeatable, one per "
+                   "sensor type): one report with a part per sensor, each reading its own "
+                   "dataset (gyro, mag, raw) of --data and --validate")  # fmt: skip
     p.add_argument("--data", nargs="+", default=[], metavar="INPUT",
                    help="the recordings the fit used: adds the static-window timeline and the "
                    "per-window residuals")  # fmt: skip
@@ -71,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
         if name not in COEFF_NAMES:
             raise CalibfitError(f"--corner {name}: not a coefficient (one of "
                                 f"{', '.join(COEFF_NAMES)})")  # fmt: skip
+    if args.also:
+        return _run_unit(args, inputs)
     cal = read_coefficients(args.coeffs)
     if args.output is None and args.pdf in (None, True):
         if args.pdf is True:
@@ -114,6 +121,56 @@ def run(args: argparse.Namespace) -> int:
             write_pdf(d, out, min_correl=args.min_correl, corner=corner)
         if pdf_out is not None and pdf_out is not out:
             write_pdf(d, pdf_out, min_correl=args.min_correl, corner=corner)
+    return 0
+
+
+def _run_unit(args: argparse.Namespace, inputs: list[tuple[str, str]]) -> int:
+    """One report of the unit: COEFFS.json and every ``--also`` file, a part per sensor."""
+    from calibfit.io.samples import samples_path  # reason: fast --help
+    from calibfit.io.unit_coefficients import read_unit_coefficients  # reason: fast --help
+    from calibfit.outputs.report import collect  # reason: fast --help
+    from calibfit.outputs.report.unit import (  # reason: fast --help
+        render_unit_html,
+        unit_text,
+        write_unit_pdf,
+    )
+
+    for flag, given in (("--cross-validate", args.cross_validate), ("--noise", args.noise)):
+        if given:
+            raise CalibfitError(f"{flag} is for one sensor's report: leave out --also (make "
+                                "that sensor's own report)")  # fmt: skip
+    paths = [args.coeffs, *args.also]
+    cals = read_unit_coefficients(paths)
+    inputs = [*inputs, *(("--also", p) for p in args.also)]
+    samples = [(f"the samples file {p} names", samples_path(c.fit, Path(p).parent))
+               for p, c in zip(paths, cals, strict=True)]
+    if args.pdf is True and args.output is None:
+        raise CalibfitError("--pdf without a FILE needs -o to know where to write")
+    out = Path(args.output) if args.output else None
+    pdf_out = None
+    if args.pdf is True:
+        pdf_out = out.with_suffix(".pdf") if out.suffix.lower() != ".pdf" else out
+    elif isinstance(args.pdf, str):
+        pdf_out = Path(args.pdf)
+    if out is not None and pdf_out is not None and out.suffix.lower() == ".pdf" \
+            and file_identity(pdf_out) == file_identity(out):
+        pdf_out = out  # the one PDF, named twice
+    plan = plan_outputs(inputs=[*inputs, *samples], outputs=[
+        ("-o", out), ("--pdf", pdf_out if pdf_out is not out else None)])
+    with plan.commit():  # the HTML and the PDF appear together
+        ds = [collect(c, coeffs_path=p, data=args.data, heldout=args.validate)
+              for p, c in zip(paths, cals, strict=True)]
+        kw = {"min_correl": args.min_correl, "corner": tuple(args.corner)}
+        if out is None and pdf_out is None:
+            print(unit_text(ds, min_correl=args.min_correl), end="")
+        elif out is not None and out.suffix.lower() != ".pdf":
+            from calibfit.io.atomic import atomic_write_text  # reason: fast --help
+
+            atomic_write_text(out, render_unit_html(ds, **kw))
+        elif out is not None:
+            write_unit_pdf(ds, out, **kw)
+        if pdf_out is not None and pdf_out is not out:
+            write_unit_pdf(ds, pdf_out, **kw)
     return 0
 
 

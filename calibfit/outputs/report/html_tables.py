@@ -65,11 +65,18 @@ def residual_table(d: ReportData, heldout: bool) -> Html:
         ).format(name, len(rs), trange, np.sqrt(np.mean(norm**2)), np.max(np.abs(norm)),
                  ref_rms))
     unit = res[0].unit if res else "mg"
+    norm_s, ref_s = _RESIDUAL_SYMBOLS.get(unit, _RESIDUAL_SYMBOLS["mg"])
     return Html("<table><thead><tr><th>recording</th><th class=num>windows</th>"
-                "<th class=num>T (°C)</th><th class=num>RMS |A|−g ({})</th>"
-                "<th class=num>max ||A|−g| ({})</th><th class=num>RMS |A−g·r| ({})</th></tr>"
-                "</thead><tbody>{}</tbody></table>").format(unit, unit, unit,
-                                                            Html("").join(rows))
+                "<th class=num>T (°C)</th><th class=num>RMS {} ({})</th>"
+                "<th class=num>max |{}| ({})</th><th class=num>RMS {} ({})</th></tr>"
+                "</thead><tbody>{}</tbody></table>").format(norm_s, unit, norm_s, unit, ref_s,
+                                                            unit, Html("").join(rows))
+
+
+#: The norm and reference residuals' symbols by the residual unit (accelerometer: gravity,
+#: magnetometer: the local field F, gyroscope: the table rate ω).
+_RESIDUAL_SYMBOLS = {"mg": ("|A|−g", "|A−g·r|"), "µT": ("|m|−F", "|m−F·r|"),
+                     "°/s": ("|Ω|−|ω|", "|Ω−ω|")}
 
 
 _VAL_COLS = (
