@@ -101,3 +101,24 @@ def _parts_of(html: str, kinds: tuple[str, ...]) -> dict[str, str]:
     starts = sorted((html.index(f'<section id="{k}">'), k) for k in kinds)
     return {k: html[s:(starts[i + 1][0] if i + 1 < len(starts) else len(html))]
             for i, (s, k) in enumerate(starts)}
+
+
+def test_recipe_report_also_writes_one_report_of_the_unit(tmp_path: Path) -> None:
+    """``outputs.report_also = ["accel"]``: the hand-tumble recipe's report holds both sensors."""
+    import warnings  # reason: this test only; lossy exports warn by design
+
+    from calibfit.app.recipe import load_recipe, run_recipe  # reason: this test only
+
+    path = Path(__file__).resolve().parents[1] / "recipes" / "imu_hand_tumble.toml"
+    recipe = load_recipe(path, base_dir=tmp_path, overrides=['outputs.report_also=["accel"]'])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = run_recipe(recipe, echo=None)
+    assert result.status == 0
+    (step,) = [s for s in result.steps if s.verb == "report"]
+    assert "--also" in step.argv and step.inputs[0].endswith("accel.json")
+    html = (tmp_path / recipe.section("outputs")["report"]).read_text()
+    assert re.findall(r"<h2>(\w+):", html) == ["Gyroscope", "Accelerometer"]
+    parts = _parts_of(html, ("gyroscope", "accelerometer"))
+    assert "counts/(rad/s)" in parts["gyroscope"] and "(mg)" in parts["accelerometer"]
+    assert "m/s^2" not in parts["gyroscope"]

@@ -43,8 +43,10 @@ from calibfit.io.atomic import atomic_write_text
 from calibfit.io.coefficients import jsonable, write_coefficients
 from calibfit.io.outputs import plan_outputs
 from calibfit.io.readers import read_recordings
+from calibfit.io.unit_coefficients import read_unit_coefficients
 from calibfit.outputs.export import format_module
-from calibfit.outputs.report import write_report
+from calibfit.outputs.report import ReportData, collect, write_report
+from calibfit.outputs.report.unit import write_unit_report
 
 __all__ = ["RunResult", "check_recipe", "run_recipe"]
 
@@ -302,17 +304,35 @@ class _Run:
         self.written.append(Path(step.output))
 
     def report(self, step: Step, cal: Calibration) -> None:
-        """The report (``calibfit report``) with the fit data and the held-out data."""
+        """The report (``calibfit report``) with the fit data and the held-out data.
+
+        With ``outputs.report_also`` (``step.inputs``) one report of the unit: the
+        other sensors' parts read the same recordings as their sensor (the
+        ``[metadata]`` overrides are the fitted sensor's and are not applied).
+        """
         self.say(f"calibfit run: report: {step.command()}")
         out = Path(step.output)
         plan = plan_outputs(inputs=[("outputs.coefficients", Path(self.coeffs)),
+                                    *(("outputs.report_also", Path(p)) for p in step.inputs),
                                     *(("inputs", Path(p)) for p in (*self.files,
                                                                     *self.held_files))],
                             outputs=[("outputs.report", out)])
         with plan.commit():
-            write_report(cal, out, coeffs_path=self.coeffs, recordings=self.recs,
-                         heldout_recordings=self.held_recs)
+            if not step.inputs:
+                write_report(cal, out, coeffs_path=self.coeffs, recordings=self.recs,
+                             heldout_recordings=self.held_recs)
+            else:
+                write_unit_report(self._unit_data(cal, list(step.inputs)), out)
         self.written.append(out)
+
+    def _unit_data(self, cal: Calibration, also: list[str]) -> list[ReportData]:
+        """The parts of a unit's report: the fitted sensor's, then each ``report_also`` file's."""
+        cals = read_unit_coefficients([self.coeffs, *also], field="outputs.report_also")
+        ds = [collect(cal, coeffs_path=self.coeffs, recordings=self.recs,
+                      heldout_recordings=self.held_recs)]
+        for p, c in zip(also, cals[1:], strict=True):
+            ds.append(collect(c, coeffs_path=p, data=self.files, heldout=self.held_files))
+        return ds
 
 
 def _fit_and_check(run: _Run, fit_step: Step, limits: AcceptanceLimits | None

@@ -82,7 +82,7 @@ _OWN: dict[str, dict[str, tuple[str, ...]]] = {
     "windows": {}, "model": {}, "mcmc": {}, "holdout": {}, "log": {},
     "acceptance": {"strict": ("boolean",)},
     "outputs": {"coefficients": ("string",), "validation": ("string",), "report": ("string",),
-                "exports": ("array of tables",)},
+                "report_also": ("string", "array of strings"), "exports": ("array of tables",)},
     "synth": {},  # tables of SYNTH_KEYS plus data_synth options, checked apart
 }
 #: The section of one ``[[outputs.exports]]`` entry in option keys.

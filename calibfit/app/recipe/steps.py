@@ -117,6 +117,17 @@ def _synth_step(r: Recipe, name: str, t: Mapping[str, Value]) -> Step:
     return Step(f"synth.{name}", "synth", tuple(argv), spec, output=out)
 
 
+def _report_also(r: Recipe, which: str) -> str:
+    """A file of ``outputs.report_also``: ``"accel"`` (``model.accel_out``) or a path."""
+    if which != "accel":
+        return str(r.resolve(which))
+    accel_out = r.section("model").get("accel_out")
+    if accel_out is None:
+        raise RecipeError("'accel' names model.accel_out, which this recipe does not set",
+                          file=r.where, field="outputs.report_also")
+    return str(r.resolve(str(accel_out)))
+
+
 def _coefficients(r: Recipe) -> str:
     return str(r.resolve(str(r.section("outputs")["coefficients"])))
 
@@ -197,5 +208,7 @@ def plan(recipe: Recipe, *, synth: bool = True,
     steps += [_export_step(recipe, i, e) for i, e in enumerate(outs.get("exports", []))]
     if "report" in outs:
         coeffs, report = _coefficients(recipe), str(recipe.resolve(str(outs["report"])))
-        steps.append(Step("report", "report", (coeffs, "-o", report), output=report))
+        also = [_report_also(recipe, x) for x in as_list(outs.get("report_also"))]
+        argv = (coeffs, *(a for x in also for a in ("--also", x)), "-o", report)
+        steps.append(Step("report", "report", argv, inputs=tuple(also), output=report))
     return tuple(steps)

@@ -130,9 +130,9 @@ def _run_unit(args: argparse.Namespace, inputs: list[tuple[str, str]]) -> int:
     from calibfit.io.unit_coefficients import read_unit_coefficients  # reason: fast --help
     from calibfit.outputs.report import collect  # reason: fast --help
     from calibfit.outputs.report.unit import (  # reason: fast --help
-        render_unit_html,
         unit_text,
         write_unit_pdf,
+        write_unit_report,
     )
 
     for flag, given in (("--cross-validate", args.cross_validate), ("--noise", args.noise)):
@@ -163,12 +163,8 @@ def _run_unit(args: argparse.Namespace, inputs: list[tuple[str, str]]) -> int:
         kw = {"min_correl": args.min_correl, "corner": tuple(args.corner)}
         if out is None and pdf_out is None:
             print(unit_text(ds, min_correl=args.min_correl), end="")
-        elif out is not None and out.suffix.lower() != ".pdf":
-            from calibfit.io.atomic import atomic_write_text  # reason: fast --help
-
-            atomic_write_text(out, render_unit_html(ds, **kw))
         elif out is not None:
-            write_unit_pdf(ds, out, **kw)
+            write_unit_report(ds, out, **kw)
         if pdf_out is not None and pdf_out is not out:
             write_unit_pdf(ds, pdf_out, **kw)
     return 0

@@ -14,14 +14,14 @@ import os
 from collections.abc import Iterable, Sequence
 
 from calibfit import __version__
-from calibfit.io.atomic import atomic_path
+from calibfit.io.atomic import atomic_path, atomic_write_text
 from calibfit.outputs._html import Html
 from calibfit.outputs.report.build import ReportData
 from calibfit.outputs.report.html import _PAGE_CSS, CSS, _sections, _summary_cards
 from calibfit.outputs.report.pdf import pdf_pages
 from calibfit.outputs.report.text import fit_report
 
-__all__ = ["SENSOR_TITLES", "render_unit_html", "unit_text", "write_unit_pdf"]
+__all__ = ["SENSOR_TITLES", "render_unit_html", "unit_text", "write_unit_pdf", "write_unit_report"]
 
 #: The heading of each sensor's part.
 SENSOR_TITLES = {"accelerometer": "Accelerometer", "gyroscope": "Gyroscope",
@@ -138,3 +138,21 @@ def write_unit_pdf(ds: Sequence[ReportData], path: str | os.PathLike[str], *,
         info = pdf.infodict()
         info["Title"] = f"Calibration report: {_unit_name(ds)}"
         info["Creator"] = "calibfit"
+
+
+def write_unit_report(ds: Sequence[ReportData], path: str | os.PathLike[str], *,
+                      min_correl: float = 0.5, corner: Iterable[str] = ()) -> None:
+    """Write the unit's report, atomically: a PDF when ``path`` ends in ``.pdf``, else HTML.
+
+    Parameters
+    ----------
+    ds : sequence of ReportData
+        One per sensor.
+    path : path
+    min_correl : float
+    corner : iterable of str
+    """
+    if str(path).lower().endswith(".pdf"):
+        write_unit_pdf(ds, path, min_correl=min_correl, corner=corner)
+    else:
+        atomic_write_text(path, render_unit_html(ds, min_correl=min_correl, corner=corner))
