@@ -151,12 +151,83 @@ def test_recipe_end_to_end(name: str, tmp_path: Path) -> None:
                 assert doc["overall"]["norm_residual_mg_rms"] < doc["overall"]["norm_limit_mg"]
         if result.holdout is not None:
             assert doc["holdout"]["overall"]["pass"] is True
+    if recipe.section("magnetometer"):
+        _check_magnetometer(recipe, result, tmp_path, first)
     for e in outs.get("exports", []):
         out = tmp_path / e["path"]
         assert out.is_file()
+        _check_autopilot_names(e, out, tmp_path, recipe)
         if e["format"] == "c-header":  # calibfit_correct, or its gyro / mag name (contract §5)
             assert re.search(r"void calibfit_correct(_gyro|_mag)?\(const double raw\[3\]",
                              out.read_text())
+
+
+#: The parameters an autopilot file of each sensor must hold, and the prefixes of the others'.
+AUTOPILOT_NAMES = {
+    "px4": {"accelerometer": ("CAL_ACC0_XOFF", "CAL_ACC0_ID"),
+            "gyroscope": ("CAL_GYRO0_XOFF", "CAL_GYRO0_ID"),
+            "magnetometer": ("CAL_MAG0_XOFF", "CAL_MAG0_XSCALE", "CAL_MAG0_XODIAG", "CAL_MAG0_ID")},
+    "ardupilot": {"accelerometer": ("INS_ACCOFFS_X", "INS_ACCSCAL_X"),
+                  "gyroscope": ("INS_GYROFFS_X",),
+                  "magnetometer": ("COMPASS_OFS_X", "COMPASS_DIA_X", "COMPASS_ODI_X")},
+}
+
+
+def _check_autopilot_names(entry, out: Path, tmp_path: Path, recipe) -> None:
+    """A PX4 / ArduPilot file holds its own sensor's parameters and none of another's."""
+    fmt = entry["format"]
+    if fmt not in AUTOPILOT_NAMES:
+        return
+    which = entry.get("coefficients", "fit")
+    src = {"fit": recipe.section("outputs")["coefficients"],
+           "accel": recipe.section("model").get("accel_out"),
+           "mag": recipe.section("magnetometer").get("coefficients")}[which]
+    sensor = read_coefficients(tmp_path / src).sensor_type
+    names = {line.split()[2] if fmt == "px4" else line.split()[0]
+             for line in out.read_text().splitlines() if line.strip() and line[0] != "#"}
+    for name in AUTOPILOT_NAMES[fmt][sensor]:
+        assert name in names, (out.name, name)
+    for other, wanted in AUTOPILOT_NAMES[fmt].items():
+        if other != sensor:
+            assert not names & set(wanted), (out.name, other)
+
+
+def _check_magnetometer(recipe, result, tmp_path: Path, first) -> None:
+    """A ``[magnetometer]`` fit: its file, against the unit's magnetometer truth, checked on
+    the held-out files (contract §5 keys in the validation file)."""
+    mag_path = tmp_path / recipe.section("magnetometer")["coefficients"]
+    mag = read_coefficients(mag_path)
+    assert mag.sensor_type == "magnetometer" and mag.frame == "accelerometer"
+    assert result.magnetometer is not None and mag_path in result.written
+    truth = read_coefficients(
+        tmp_path / Path(first["output"]).with_name(Path(first["output"]).stem
+                                                   + ".magnetometer.truth.json"))
+    z = _z_scores(mag, truth)
+    assert np.abs(z).max() < Z_MAX, np.round(z, 1)
+    assert result.mag_validation is not None and result.mag_validation.passed
+    doc = json.loads((tmp_path / recipe.section("outputs")["validation"]).read_text())
+    ov = doc["magnetometer"]["overall"]
+    assert ov["pass"] is True and doc["magnetometer"]["sensor_type"] == "magnetometer"
+    assert ov["windows"] >= 6  # held-out holds, not one lucky window
+    if "report" in recipe.section("magnetometer"):
+        assert (tmp_path / recipe.section("magnetometer")["report"]) in result.written
+
+
+def test_imu_hand_tumble_is_three_sensors() -> None:
+    """One recipe: three coefficient files, each checked, six autopilot files (issue 16)."""
+    recipe = load_recipe(RECIPES / "imu_hand_tumble.toml")
+    steps = check_recipe(recipe)
+    names = [s.name for s in steps]
+    assert "fit.magnetometer" in names and "validate.magnetometer" in names
+    assert names.index("fit") < names.index("fit.magnetometer") < names.index("validate")
+    fit = next(s for s in steps if s.name == "fit.magnetometer")
+    assert "--sensor=magnetometer" in fit.argv
+    assert f"--accel={recipe.resolve(recipe.section('model')['accel_out'])}" in fit.argv
+    exports = recipe.section("outputs")["exports"]
+    auto = {(e["format"], e.get("coefficients", "fit")) for e in exports
+            if e["format"] in ("px4", "ardupilot")}
+    assert auto == {(f, c) for f in ("px4", "ardupilot") for c in ("fit", "accel", "mag")}
+    assert all("device_id" in e for e in exports if e["format"] == "px4")
 
 
 def test_demo_is_the_whole_procedure() -> None:
@@ -207,6 +278,10 @@ coefficients = "c.json"
     ("[synth.a]\nscenario = \"rig6\"\noutput = \"x.h5\"\nhold_s = \"long\"\n", "synth.a.hold_s",
      "expected number, got string"),
     ("recipe_version = 9\n", "recipe_version", "upgrade calibfit"),
+    ("[magnetometer]\nreport = \"m.html\"\n", "magnetometer.coefficients", "required"),
+    ("[magnetometer]\ncoefficients = \"m.json\"\n", "magnetometer.accel", "model.accel_out"),
+    ("[[outputs.exports]]\nformat = \"csv\"\npath = \"x\"\ncoefficients = \"mag\"\n",
+     "outputs.exports[0].coefficients", "[magnetometer]"),
 ])
 def test_bad_recipe_names_the_key(extra: str, field: str, words: str, tmp_path: Path) -> None:
     text = (extra + MINIMAL) if not extra.startswith("[") else (MINIMAL + extra)

@@ -4,7 +4,9 @@ Each step calls the library function its verb calls, with the option object
 :func:`calibfit.app.recipe.steps.plan` built: :func:`calibfit.app.jobs.synthesize`,
 :func:`calibfit.app.pipeline.fit_recordings`,
 :func:`calibfit.checks.validate.validate_recordings`,
-:func:`calibfit.app.jobs.export_file`, :func:`calibfit.outputs.report.write_report`.
+:func:`calibfit.app.jobs.export_file`, :func:`calibfit.outputs.report.write_report`;
+a ``[magnetometer]`` table fits, validates and reports the same recordings'
+magnetometer after the fit (:mod:`calibfit.app.recipe.magnetometer`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from calibfit.app.jobs import check_samples_folder, export_file, fit_summary, sy
 from calibfit.app.pipeline import collect_windows, file_sha256, fit_imu_files, fit_recordings
 from calibfit.app.recipe.document import Recipe
 from calibfit.app.recipe.inputs import apply_metadata, expand_inputs
+from calibfit.app.recipe.magnetometer import MAG, mag_coefficients, mag_fit_values, mag_report
 from calibfit.app.recipe.options import given_values, options_of
 from calibfit.app.recipe.schema import RecipeError
 from calibfit.app.recipe.steps import ExportSpec, Step, SynthSpec, as_list, plan
@@ -74,6 +77,10 @@ class RunResult:
     status : int
         Exit status: 1 when a check failed and ``acceptance.strict`` (default
         true), else 0.
+    magnetometer : Calibration or None
+        The ``[magnetometer]`` fit, as written.
+    mag_validation : ValidationResult or None
+        Its check on the held-out files.
     """
 
     recipe: Recipe
@@ -84,6 +91,8 @@ class RunResult:
     written: tuple[Path, ...] = field(default=())
     passed: bool | None = None
     status: int = 0
+    magnetometer: Calibration | None = None
+    mag_validation: ValidationResult | None = None
 
 
 def _limits(recipe: Recipe) -> AcceptanceLimits:
@@ -148,6 +157,14 @@ def _planned_files(r: Recipe, synth: bool) -> tuple[list[Named], list[Named]]:
                 for k in ("validation", "report") if k in outs]
     if "accel_out" in r.section("model"):
         written.append(("model.accel_out", r.resolve(str(r.section("model")["accel_out"]))))
+    mag = mag_coefficients(r)
+    if mag is not None:
+        written.append((f"{MAG}.coefficients", Path(mag)))
+        samples = mag_fit_values(r)["thermal.samples"]
+        if mc.get("enabled") is not False and samples is not None:
+            written.append((f"{MAG}.coefficients (samples)", Path(str(samples))))
+        if mag_report(r) is not None:
+            written.append((f"{MAG}.report", Path(str(mag_report(r)))))
     exports = list(enumerate(outs.get("exports", [])))
     written += [(f"outputs.exports[{i}].path", r.resolve(str(e["path"]))) for i, e in exports]
     synthetic = {os.path.realpath(p) for _, p in made}
@@ -192,8 +209,9 @@ def _fit(recipe: Recipe, step: Step, recs: Sequence[Recording], say: Echo) -> Ca
     out = Path(step.output)
     check_samples_folder(options.thermal.samples)
     samples = options.thermal.samples if options.mcmc else None
+    key = f"{MAG}.coefficients" if step.name == f"fit.{MAG}" else "outputs.coefficients"
     fit_plan = plan_outputs(inputs=[("inputs.fit", Path(p)) for p in step.inputs],
-                            outputs=[("outputs.coefficients", out), ("mcmc.samples", samples)])
+                            outputs=[(key, out), ("mcmc.samples", samples)])
     prov = {"inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in step.inputs],
             "recipe": {**recipe.provenance(), "metadata": recipe.section("metadata")}}
     if options.sensor == "gyroscope" and is_hand_tumble(step.inputs):
@@ -234,7 +252,8 @@ def _holdout_check(cal: Calibration, recs: Sequence[Recording], options: FitOpti
 
 
 def _validation_json(result: ValidationResult | dict[str, Any] | None,
-                     holdout: ValidationResult | None, cal: Calibration, coeffs: str) -> str:
+                     holdout: ValidationResult | None, cal: Calibration, coeffs: str,
+                     mag: ValidationResult | None = None) -> str:
     doc: dict[str, object] = {"coefficients": {
         "path": coeffs, "sensor_id": cal.sensor_id, "frame": cal.frame,
         "valid_temperature_c": None if cal.valid_temperature_c is None
@@ -243,6 +262,8 @@ def _validation_json(result: ValidationResult | dict[str, Any] | None,
         doc.update(result if isinstance(result, dict) else result.to_dict())
     if holdout is not None:
         doc["holdout"] = holdout.to_dict()
+    if mag is not None:  # the [magnetometer] fit's check on the same held-out files
+        doc[MAG] = mag.to_dict()
     return json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
 
 
@@ -267,10 +288,40 @@ class _Run:
     checks: list[bool] = field(default_factory=list)
     validation: ValidationResult | None = None
     motion_check: dict[str, Any] | None = None
+    mag: Calibration | None = None
+    mag_recs: tuple[Recording, ...] = ()
+    mag_validation: ValidationResult | None = None
 
     @property
     def coeffs(self) -> str:
         return str(self.recipe.resolve(str(self.recipe.section("outputs")["coefficients"])))
+
+    def fit_mag(self, step: Step) -> None:
+        """The ``[magnetometer]`` fit of the same files, aligned to the accelerometer file."""
+        opts = step.spec
+        assert isinstance(opts, FitOptions)
+        self.say(f"calibfit run: {step.name}: {step.command()}")
+        self.mag_recs = apply_metadata(read_recordings(self.files, log=opts.log, sensor=MAG),
+                                       self.recipe.section("metadata"), self.recipe.where)
+        self.mag = _fit(self.recipe, step, self.mag_recs, self.say)
+        self.written.append(Path(step.output))
+        if self.mag.fit.get("samples_file"):
+            self.written.append(Path(step.output).parent / str(self.mag.fit["samples_file"]))
+
+    def validate_mag(self, step: Step) -> None:
+        """The magnetometer's check on the held-out files (``calibfit validate``)."""
+        opts = step.spec
+        assert isinstance(opts, ValidateOptions) and self.mag is not None
+        self.say(f"calibfit run: {step.name}: {step.command()}")
+        self.mag_validation = validate_recordings(
+            self.mag, self._held(opts, MAG), window_options=opts.windows, limits=opts.limits,
+            coeffs_file=step.argv[0], temperature_tolerance_c=opts.temperature_tolerance_c)
+        self.say(_table(self.mag_validation))
+        self.checks.append(self.mag_validation.passed)
+
+    def _held(self, opts: ValidateOptions, sensor: str) -> tuple[Recording, ...]:
+        return apply_metadata(read_recordings(self.held_files, log=opts.log, sensor=sensor),
+                              self.recipe.section("metadata"), self.recipe.where)
 
     def validate(self, step: Step, cal: Calibration) -> None:
         """The held-out files' check (``calibfit validate``), printed as its table."""
@@ -283,9 +334,7 @@ class _Run:
             self.say(format_hand_gyro(self.motion_check))
             self.checks.append(bool(self.motion_check["overall"]["pass"]))
             return
-        self.held_recs = apply_metadata(read_recordings(self.held_files, log=opts.log,
-                                                        sensor=cal.sensor_type),
-                                        self.recipe.section("metadata"), self.recipe.where)
+        self.held_recs = self._held(opts, cal.sensor_type)
         self.validation = validate_recordings(
             cal, self.held_recs, window_options=opts.windows, limits=opts.limits,
             coeffs_file=self.coeffs, temperature_tolerance_c=opts.temperature_tolerance_c)
@@ -303,15 +352,19 @@ class _Run:
 
     def report(self, step: Step, cal: Calibration) -> None:
         """The report (``calibfit report``) with the fit data and the held-out data."""
-        self.say(f"calibfit run: report: {step.command()}")
-        out = Path(step.output)
-        plan = plan_outputs(inputs=[("outputs.coefficients", Path(self.coeffs)),
+        self.say(f"calibfit run: {step.name}: {step.command()}")
+        out, coeffs = Path(step.output), step.argv[0]
+        mag = step.name == f"report.{MAG}"
+        recs, held = (self.mag_recs, ()) if mag else (self.recs, self.held_recs)
+        if mag and self.held_files:
+            held = self._held(ValidateOptions(), MAG)
+        plan = plan_outputs(inputs=[("outputs.coefficients", Path(coeffs)),
                                     *(("inputs", Path(p)) for p in (*self.files,
                                                                     *self.held_files))],
-                            outputs=[("outputs.report", out)])
+                            outputs=[(f"{MAG}.report" if mag else "outputs.report", out)])
         with plan.commit():
-            write_report(cal, out, coeffs_path=self.coeffs, recordings=self.recs,
-                         heldout_recordings=self.held_recs)
+            write_report(cal, out, coeffs_path=coeffs, recordings=recs,
+                         heldout_recordings=held)
         self.written.append(out)
 
 
@@ -374,12 +427,16 @@ def run_recipe(recipe: Recipe, *, synth: bool = True, echo: Echo | None = print)
     cal, holdout = _fit_and_check(run, steps[0], limits)
     done.append(steps[0])
     for s in steps[1:]:
-        if s.verb == "validate":
+        if s.name == f"fit.{MAG}":
+            run.fit_mag(s)
+        elif s.name == f"validate.{MAG}":
+            run.validate_mag(s)
+        elif s.verb == "validate":
             run.validate(s, cal)
         elif s.verb == "export":
             run.export(s)
         elif s.verb == "report":
-            run.report(s, cal)
+            run.report(s, run.mag if s.name == f"report.{MAG}" and run.mag else cal)
         done.append(s)
     outs = recipe.section("outputs")
     check = run.validation if run.motion_check is None else run.motion_check
@@ -387,7 +444,8 @@ def run_recipe(recipe: Recipe, *, synth: bool = True, echo: Echo | None = print)
         vpath = recipe.resolve(str(outs["validation"]))
         plan_outputs(inputs=[("outputs.coefficients", Path(run.coeffs))],
                      outputs=[("outputs.validation", vpath)])
-        atomic_write_text(vpath, _validation_json(check, holdout, cal, run.coeffs))
+        atomic_write_text(vpath, _validation_json(check, holdout, cal, run.coeffs,
+                                                  run.mag_validation))
         run.written.append(vpath)
     passed = all(run.checks) if run.checks else None
     status = 1 if passed is False and recipe.section("acceptance").get("strict", True) else 0
@@ -396,4 +454,5 @@ def run_recipe(recipe: Recipe, *, synth: bool = True, echo: Echo | None = print)
         f"held-out check {verdict}")
     return RunResult(recipe=recipe, steps=tuple(done), calibration=cal,
                      validation=run.validation, holdout=holdout, written=tuple(run.written),
-                     passed=passed, status=status)
+                     passed=passed, status=status, magnetometer=run.mag,
+                     mag_validation=run.mag_validation)

@@ -83,6 +83,7 @@ _OWN: dict[str, dict[str, tuple[str, ...]]] = {
     "acceptance": {"strict": ("boolean",)},
     "outputs": {"coefficients": ("string",), "validation": ("string",), "report": ("string",),
                 "exports": ("array of tables",)},
+    "magnetometer": {"coefficients": ("string",), "accel": ("string",), "report": ("string",)},
     "synth": {},  # tables of SYNTH_KEYS plus data_synth options, checked apart
 }
 #: The section of one ``[[outputs.exports]]`` entry in option keys.
@@ -231,6 +232,8 @@ def validate_schema(doc: Mapping[str, Value], path: object = None) -> None:
     for section, key in _REQUIRED:
         if key not in doc.get(section, {}):
             raise RecipeError("is required", file=path, field=f"{section}.{key}")
+    if "magnetometer" in doc and "coefficients" not in doc["magnetometer"]:
+        raise RecipeError("is required", file=path, field="magnetometer.coefficients")
     for i, entry in enumerate(doc.get("outputs", {}).get("exports", [])):
         _check_table(entry, EXPORT_KEYS, f"outputs.exports[{i}]", path)
         for key in ("format", "path"):

@@ -1,7 +1,9 @@
 """The steps of a recipe: what each runs, with its option objects and the equivalent command.
 
 :func:`plan` turns a recipe into its steps, in order: ``[synth]`` tables,
-the fit, the held-out files' check, the exports, the report. Each step holds
+the fit, the magnetometer's fit (``[magnetometer]``,
+:mod:`calibfit.app.recipe.magnetometer`), the held-out files' checks, the
+exports, the reports. Each step holds
 the option object its library call takes (built from the option table,
 :mod:`calibfit.app.recipe.options`) and, for ``--check`` and the progress
 lines, the ``calibfit`` command line that would do the same
@@ -16,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from calibfit.app.recipe.document import Recipe
+from calibfit.app.recipe.magnetometer import MAG, mag_coefficients, mag_fit_values, mag_report
 from calibfit.app.recipe.options import (
     export_key,
     export_values,
@@ -70,7 +73,8 @@ class Step:
     Attributes
     ----------
     name : str
-        ``synth.NAME``, ``fit``, ``validate``, ``export[i]``, ``report``.
+        ``synth.NAME``, ``fit``, ``validate``, ``export[i]``, ``report``, and
+        ``fit.magnetometer``, ``validate.magnetometer``, ``report.magnetometer``.
     verb : str
         The ``calibfit`` verb that does the same.
     argv : tuple of str
@@ -137,16 +141,44 @@ def _validate_step(r: Recipe, heldout: Sequence[str]) -> Step:
 
 
 def _export_source(r: Recipe, i: int, e: Mapping[str, Value]) -> str:
-    """The coefficient file an export reads: the fit's, or (``coefficients = "accel"``) the
-    accelerometer file a hand-tumble gyroscope fit also wrote (``model.accel_out``)."""
+    """The coefficient file an export reads: the fit's, (``coefficients = "accel"``) the
+    accelerometer file a hand-tumble gyroscope fit also wrote (``model.accel_out``), or
+    (``"mag"``) the magnetometer's (``[magnetometer]``)."""
     which = e.get("coefficients", "fit")
     if which == "fit":
         return _coefficients(r)
     accel_out = r.section("model").get("accel_out")
+    mag = mag_coefficients(r)
+    if which == "mag" and mag is not None:
+        return mag
     if which != "accel" or accel_out is None:
-        raise RecipeError("must be 'fit' (default) or 'accel' (with model.accel_out)",
-                          file=r.where, field=f"outputs.exports[{i}].coefficients")
+        raise RecipeError("must be 'fit' (default), 'accel' (with model.accel_out) or 'mag' "
+                          "(with [magnetometer])", file=r.where,
+                          field=f"outputs.exports[{i}].coefficients")
     return str(r.resolve(str(accel_out)))
+
+
+def _mag_steps(r: Recipe, inputs: Sequence[str], heldout: Sequence[str]
+               ) -> tuple[list[Step], list[Step], list[Step]]:
+    """The magnetometer's (fit, validate, report) steps, each a list of zero or one step."""
+    out = mag_coefficients(r)
+    if out is None:
+        return [], [], []
+    values = mag_fit_values(r)
+    options = options_of(FitOptions, {**values, "progress": False}, r)
+    shown = {k: v for k, v in values.items() if k != "thermal.samples" or v is None}
+    argv = (*inputs, "-o", out, "--quiet", *argv_of(FitOptions, shown))
+    fit = [Step(f"fit.{MAG}", "fit", argv, options, tuple(inputs), out)]
+    val = []
+    if heldout:
+        given = given_values(ValidateOptions, r)
+        val = [Step(f"validate.{MAG}", "validate",
+                    (out, *heldout, *argv_of(ValidateOptions, given)),
+                    options_of(ValidateOptions, given, r), tuple(heldout))]
+    report = mag_report(r)
+    rep = [] if report is None else [Step(f"report.{MAG}", "report", (out, "-o", report),
+                                          output=report)]
+    return fit, val, rep
 
 
 def _export_step(r: Recipe, i: int, e: Mapping[str, Value]) -> Step:
@@ -191,11 +223,14 @@ def plan(recipe: Recipe, *, synth: bool = True,
     if synth:
         steps += [_synth_step(recipe, n, t) for n, t in recipe.section("synth").items()]
     steps.append(_fit_step(recipe, fit_in))
+    mag_fit, mag_validate, mag_rep = _mag_steps(recipe, fit_in, held)
+    steps += mag_fit
     if held:
         steps.append(_validate_step(recipe, held))
+    steps += mag_validate
     outs = recipe.section("outputs")
     steps += [_export_step(recipe, i, e) for i, e in enumerate(outs.get("exports", []))]
     if "report" in outs:
         coeffs, report = _coefficients(recipe), str(recipe.resolve(str(outs["report"])))
         steps.append(Step("report", "report", (coeffs, "-o", report), output=report))
-    return tuple(steps)
+    return (*steps, *mag_rep)
