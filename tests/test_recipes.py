@@ -162,34 +162,49 @@ def test_recipe_end_to_end(name: str, tmp_path: Path) -> None:
                              out.read_text())
 
 
-#: The parameters an autopilot file of each sensor must hold, and the prefixes of the others'.
+#: The parameter prefixes of each sensor in an autopilot file (instance 0 / IMU 1).
+AUTOPILOT_PREFIXES = {
+    "px4": {"accelerometer": ("CAL_ACC0_", "TC_A0_", "TC_A_"),
+            "gyroscope": ("CAL_GYRO0_", "TC_G0_", "TC_G_"),
+            "magnetometer": ("CAL_MAG0_",)},
+    "ardupilot": {"accelerometer": ("INS_ACCOFFS_", "INS_ACCSCAL_", "INS_ACC1_", "INS_TCAL1_ACC1_"),
+                  "gyroscope": ("INS_GYROFFS_", "INS_GYR1_", "INS_TCAL1_GYR1_"),
+                  "magnetometer": ("COMPASS_",)},
+}
+#: The parameters a whole-IMU recipe's files must hold: offsets, scales, soft iron.
 AUTOPILOT_NAMES = {
-    "px4": {"accelerometer": ("CAL_ACC0_XOFF", "CAL_ACC0_ID"),
-            "gyroscope": ("CAL_GYRO0_XOFF", "CAL_GYRO0_ID"),
-            "magnetometer": ("CAL_MAG0_XOFF", "CAL_MAG0_XSCALE", "CAL_MAG0_XODIAG", "CAL_MAG0_ID")},
-    "ardupilot": {"accelerometer": ("INS_ACCOFFS_X", "INS_ACCSCAL_X"),
-                  "gyroscope": ("INS_GYROFFS_X",),
-                  "magnetometer": ("COMPASS_OFS_X", "COMPASS_DIA_X", "COMPASS_ODI_X")},
+    "px4": {"accelerometer": ("CAL_ACC0_XOFF", "CAL_ACC0_ZSCALE", "CAL_ACC0_ID"),
+            "gyroscope": ("CAL_GYRO0_XOFF", "CAL_GYRO0_ZOFF", "CAL_GYRO0_ID"),
+            "magnetometer": ("CAL_MAG0_XOFF", "CAL_MAG0_ZSCALE", "CAL_MAG0_ZODIAG",
+                             "CAL_MAG0_ID")},
+    "ardupilot": {"accelerometer": ("INS_ACCOFFS_X", "INS_ACCSCAL_Z"),
+                  "gyroscope": ("INS_GYROFFS_X", "INS_GYROFFS_Z"),
+                  "magnetometer": ("COMPASS_OFS_X", "COMPASS_DIA_Z", "COMPASS_ODI_Z")},
 }
 
 
 def _check_autopilot_names(entry, out: Path, tmp_path: Path, recipe) -> None:
     """A PX4 / ArduPilot file holds its own sensor's parameters and none of another's."""
     fmt = entry["format"]
-    if fmt not in AUTOPILOT_NAMES:
+    if fmt not in AUTOPILOT_PREFIXES:
         return
     which = entry.get("coefficients", "fit")
     src = {"fit": recipe.section("outputs")["coefficients"],
            "accel": recipe.section("model").get("accel_out"),
            "mag": recipe.section("magnetometer").get("coefficients")}[which]
     sensor = read_coefficients(tmp_path / src).sensor_type
-    names = {line.split()[2] if fmt == "px4" else line.split()[0]
-             for line in out.read_text().splitlines() if line.strip() and line[0] != "#"}
-    for name in AUTOPILOT_NAMES[fmt][sensor]:
-        assert name in names, (out.name, name)
-    for other, wanted in AUTOPILOT_NAMES[fmt].items():
+    rows = {(r := line.split())[2 if fmt == "px4" else 0]: r[3 if fmt == "px4" else 1]
+            for line in out.read_text().splitlines() if line.strip() and line[0] != "#"}
+    own = AUTOPILOT_PREFIXES[fmt][sensor]
+    assert rows and any(n.startswith(own) for n in rows), out.name
+    for other, prefixes in AUTOPILOT_PREFIXES[fmt].items():
         if other != sensor:
-            assert not names & set(wanted), (out.name, other)
+            assert not [n for n in rows if n.startswith(prefixes)], (out.name, other)
+    if recipe.section("magnetometer"):  # the whole-IMU recipe: every sensor's own names
+        for name in AUTOPILOT_NAMES[fmt][sensor]:
+            assert name in rows, (out.name, name)
+        if fmt == "px4":  # CAL_<S>0_ID holds the device id given
+            assert int(rows[AUTOPILOT_NAMES[fmt][sensor][-1]]) == entry["device_id"]
 
 
 def _check_magnetometer(recipe, result, tmp_path: Path, first) -> None:
