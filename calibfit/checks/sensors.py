@@ -193,8 +193,8 @@ def format_sensor_validation(doc: Mapping[str, Any]) -> str:
         return "—" if x is None else f"{x:.4g}"
 
     gyro = doc.get("sensor_type") == "gyroscope"
-    head = ("recording  windows  rate residual °/s RMS  expected" if gyro else
-            "recording  windows  norm residual µT RMS  expected  dip residual ° RMS")
+    head = ("recording  windows  poses  rate residual °/s RMS  expected" if gyro else
+            "recording  windows  poses  norm residual µT RMS  expected  dip residual ° RMS")
     lines = [head]
     for name, r in {**doc["recordings"], "overall": doc["overall"]}.items():
         if gyro:
@@ -202,6 +202,6 @@ def format_sensor_validation(doc: Mapping[str, Any]) -> str:
         else:
             cells = [f(r.get("norm_residual_ut_rms")), f(r.get("expected_norm_residual_ut_rms")),
                      f(r.get("dip_residual_deg_rms"))]
-        lines.append(f"{name}  {r.get('poses', '')}  " + "  ".join(cells)
+        lines.append(f"{name}  {r.get('windows', '')}  {r.get('poses', '')}  " + "  ".join(cells)
                      + f"  {'PASS' if r.get('pass') else 'FAIL'}")
     return "\n".join(lines)
