@@ -226,6 +226,10 @@ def _check_magnetometer(recipe, result, tmp_path: Path, first) -> None:
     assert ov["windows"] >= 6  # held-out holds, not one lucky window
     if "report" in recipe.section("magnetometer"):
         assert (tmp_path / recipe.section("magnetometer")["report"]) in result.written
+    if recipe.section("outputs").get("report_also"):  # one report of the whole unit
+        html = (tmp_path / recipe.section("outputs")["report"]).read_text(encoding="utf-8")
+        for kind in ("gyroscope", "accelerometer", "magnetometer"):
+            assert f'id="{kind}-coefficients"' in html, kind
 
 
 def test_imu_hand_tumble_is_three_sensors() -> None:

@@ -122,7 +122,14 @@ def _synth_step(r: Recipe, name: str, t: Mapping[str, Value]) -> Step:
 
 
 def _report_also(r: Recipe, which: str) -> str:
-    """A file of ``outputs.report_also``: ``"accel"`` (``model.accel_out``) or a path."""
+    """A file of ``outputs.report_also``: ``"accel"`` (``model.accel_out``), ``"mag"``
+    (``magnetometer.coefficients``) or a path."""
+    if which == "mag":
+        mag = mag_coefficients(r)
+        if mag is None:
+            raise RecipeError("'mag' names magnetometer.coefficients, and this recipe has no "
+                              "[magnetometer] section", file=r.where, field="outputs.report_also")
+        return mag
     if which != "accel":
         return str(r.resolve(which))
     accel_out = r.section("model").get("accel_out")
