@@ -29,8 +29,13 @@ defaults (``extra_scatter`` auto, MCMC for thermal fits) and scored on:
 - **validate 95 %**: coverage of ``validate``'s expectation on held-out holds
   (a second session of the same unit, fresh placement and noise): a held-out
   window is covered when its reference residual ``|A − g·r|`` is within the
-  95 % quantile its expected RMS implies (``χ²(3)`` scaled, known
-  orientation) or its norm residual within ±1.96 expected (unknown);
+  95 % quantile of validate's covariance ``C`` of it (known orientation:
+  ``dᵀC⁻¹d ≤ χ²₀.₉₅(3)``, or when τ was estimated from ν degrees of freedom
+  the predictive Student-t quantile ``3·F₀.₉₅(3, ν)/t_factor``,
+  :func:`calibfit.checks.residuals.predictive_limit`) or its norm residual
+  within ±1.96 expected (unknown orientation: one dimension, where the t
+  factor in ``C`` is already the predictive); column *χ²(3)*: the known
+  case against ``χ²₀.₉₅(3)`` always;
 - **obs/exp**: the held-out RMS residual over the RMS validate expects (1:
   the expectation is right on average, whatever the shape of the error);
 - **held-out RMS**: RMS of those residuals (reference, or norm) under
@@ -59,7 +64,7 @@ import warnings
 import numpy as np
 
 from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
-from calibfit.checks.residuals import window_accel, window_residual
+from calibfit.checks.residuals import predictive_limit, t_factor, window_accel, window_residual
 from calibfit.core import model
 from calibfit.core.errors import CalibfitWarning
 from calibfit.core.gravity import MG
@@ -164,11 +169,14 @@ def one_unit(key: str, seed: int) -> dict:
     ours = _residuals(cal.terms, cal.b_d, hw, known)
     theirs = _residuals(terms_u, cal.b_d, hw, known)
     rows = [window_residual(cal, w, None) for w in hw]
-    if known:  # the residual vector against validate's covariance of it: χ²(3)
-        covered = np.array([_mahalanobis(cal, w) <= CHI2_3_95 for w in hw])
+    if known:  # the residual vector against validate's covariance of it: χ²(3), or with
+        # τ estimated the predictive (Student-t) quantile, 3·F(3, ν)/t_factor
+        limit = CHI2_3_95 if t_factor(cal) <= 1.0 else predictive_limit(cal, 3)
+        maha = np.array([_mahalanobis(cal, w) for w in hw])
+        covered, covered_chi2 = maha <= limit, maha <= CHI2_3_95
     else:
         exp = np.array([r.expected_norm_mg for r in rows])
-        covered = np.abs(ours) <= Z95 * exp
+        covered = covered_chi2 = np.abs(ours) <= Z95 * exp  # 1-D: the t factor is exact
     info = cal.fit.get("extra_scatter", {})
     # a joint fit's stage-1 bins only start it (they misfit by design): its own τ counts
     stages = ([info] if "stage1" not in info else
@@ -178,7 +186,8 @@ def one_unit(key: str, seed: int) -> dict:
     if info.get("coefficient_scatter"):
         taus.append(float("nan"))  # a stage-2 scatter (coefficient units) counts as on
     exp_rms = np.array([r.expected_reference_mg if known else r.expected_norm_mg for r in rows])
-    return {"coef": _coef_cover(cal, sc, windows), "validate": covered, "ours2": ours**2,
+    return {"coef": _coef_cover(cal, sc, windows), "validate": covered,
+            "validate_chi2": covered_chi2, "ours2": ours**2,
             "exp2": exp_rms**2,
             "theirs2": theirs**2, "on": bool(taus), "tau": max(taus) if taus else 0.0,
             "seconds": seconds, "method": cal.uncertainty_method}
@@ -201,6 +210,7 @@ def run(key: str, units: int, seed0: int) -> dict:
     return {
         "coef": float(np.mean(np.concatenate(acc["coef"]))),
         "validate": float(np.mean(np.concatenate(acc["validate"]))),
+        "validate_chi2": float(np.mean(np.concatenate(acc["validate_chi2"]))),
         "rms_ours": float(np.sqrt(np.mean(np.concatenate(acc["ours2"])))),
         "rms_expected": float(np.sqrt(np.mean(np.concatenate(acc["exp2"])))),
         "rms_unweighted": float(np.sqrt(np.mean(np.concatenate(acc["theirs2"])))),
@@ -224,18 +234,21 @@ def main(argv: list[str] | None = None) -> None:
         ap.error(f"unknown scenario(s) {', '.join(bad)}")
     print(f"Model-error benchmark: {args.units} units per scenario, seeds {args.seed}…")
     head = (f"{'scenario':<12} {'method':<7} {'τ on':>5} {'τ mg':>6} {'coef 95%':>8} "
-            f"{'valid 95%':>9} {'obs/exp':>7} {'held-out mg':>11} {'unweighted':>10} {'ratio':>6} "
+            f"{'valid 95%':>9} {'χ²(3)':>6} {'obs/exp':>7} {'held-out mg':>11} "
+            f"{'unweighted':>10} {'ratio':>6} "
             f"{'≤ unw.':>6} {'s/fit':>6}")
     print(head)
     for k in keys:
         r = run(k, args.units, args.seed)
         print(f"{k:<12} {r['method']:<7} {r['on']:>5.0%} {r['tau']:>6.3g} {r['coef']:>8.1%} "
-              f"{r['validate']:>9.1%} {r['rms_ours'] / r['rms_expected']:>7.3f} "
+              f"{r['validate']:>9.1%} {r['validate_chi2']:>6.1%} "
+              f"{r['rms_ours'] / r['rms_expected']:>7.3f} "
               f"{r['rms_ours']:>11.4g} {r['rms_unweighted']:>10.4g} "
               f"{r['rms_ours'] / r['rms_unweighted']:>6.3f} {r['better_units']:>6.0%} "
               f"{r['seconds']:>6.2f}", flush=True)
     print("coef 95 %: coverage of the 95 % intervals of the coefficients (C(T) at the groups "
           "for thermal fits); valid 95 %: of validate's expectation on held-out holds; "
+          "χ²(3): the same against χ²₀.₉₅(3) whatever τ (the Gaussian quantile); "
           "held-out mg: RMS reference (rig) or norm (hand) residual on them, calibfit and an "
           "unweighted fit of the same windows; ratio = calibfit / unweighted; ≤ unw.: units "
           "where calibfit is at least as accurate; obs/exp: held-out RMS over the RMS validate "

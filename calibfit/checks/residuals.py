@@ -23,7 +23,7 @@ from calibfit.checks.results import (
     WindowResidual,
     rms,
 )
-from calibfit.core import model
+from calibfit.core import model, stats
 from calibfit.core.calibration import Calibration
 from calibfit.core.gravity import MG
 from calibfit.core.options import AcceptanceLimits
@@ -38,8 +38,10 @@ __all__ = [
     "distinct_poses",
     "group_temperatures",
     "model_error",
+    "predictive_limit",
     "relative_to_level",
     "summarise",
+    "t_factor",
     "temperature_groups",
     "window_accel",
     "window_residual",
@@ -93,9 +95,9 @@ def model_error(cal: Calibration) -> tuple[float, float, NDArray[np.float64]]:
     (``coefficient_scatter``). Zero when the fit did not use one (or the file
     predates it), both scaled by the Student-t factor the fit used (``t_factor``).
     """
-    info = cal.fit.get("extra_scatter") if isinstance(cal.fit, Mapping) else None
+    info = _scatter_info(cal)
     var_c = np.zeros(len(model.COEFF_NAMES))
-    if not isinstance(info, Mapping):
+    if info is None:
         return 0.0, 0.0, var_c
     tau_mg = info.get("window_tau_mg", info.get("tau_mg")) or 0.0
     tilt_mg = info.get("window_tilt_mg", info.get("tilt_mg")) or 0.0
@@ -103,8 +105,24 @@ def model_error(cal: Calibration) -> tuple[float, float, NDArray[np.float64]]:
         if name in model.COEFF_NAMES:
             var_c[model.COEFF_NAMES.index(name)] = float(s) ** 2
     # a scatter estimated from few degrees of freedom predicts with Student-t tails
-    f = math.sqrt(float(info.get("t_factor") or 1.0))
+    f = math.sqrt(t_factor(cal))
     return float(tau_mg) * MG * f, float(tilt_mg) * MG * f, var_c
+
+
+def _scatter_info(cal: Calibration) -> Mapping | None:
+    info = cal.fit.get("extra_scatter") if isinstance(cal.fit, Mapping) else None
+    return info if isinstance(info, Mapping) else None
+
+
+def t_factor(cal: Calibration) -> float:
+    """The predictive factor on the extra scatter's variances: ``fit.extra_scatter.t_factor``.
+
+    ``(t₀.₉₇₅(dof)/1.96)²`` when the fit estimated τ from ``dof`` degrees of
+    freedom (1.56 with six faces), the factor its intervals carry; 1 when no
+    scatter was estimated (or the file predates it).
+    """
+    info = _scatter_info(cal)
+    return float((info or {}).get("t_factor") or 1.0)
 
 
 def _mean_accel(cal: Calibration, source: RecordingSource, w: StaticWindow
@@ -129,6 +147,26 @@ def _mean_accel(cal: Calibration, source: RecordingSource, w: StaticWindow
         total += acc.sum(axis=0)
         count += acc.shape[0]
     return total / count
+
+
+def predictive_limit(cal: Calibration, k: int, q: float = 0.95) -> float:
+    """The ``q`` quantile of ``dᵀ·C⁻¹·d`` for a held-out residual ``d`` of ``k`` components.
+
+    ``C`` is the covariance :func:`window_accel` gives. With no extra scatter
+    estimated (``t_factor`` 1) that is ``χ²(k)``. With τ estimated from ``ν``
+    degrees of freedom the predictive distribution of ``d`` is a Student t
+    (multivariate, ``ν`` dof, scale ``C/t_factor``), so the quantile is
+    ``k·F_q(k, ν)/t_factor``: for ``k = 1`` exactly ``z²`` (the t factor in
+    ``C`` is the one-dimensional predictive), for ``k = 3`` and six faces
+    (ν = 6) 9.16 instead of χ²₀.₉₅(3) = 7.81. ``ν`` is read back from
+    ``t_factor = (t₀.₉₇₅(ν)/1.96)²``.
+    """
+    f = t_factor(cal)
+    if f <= 1.0:
+        return float(stats.chi2_ppf(q, k))
+    z = math.sqrt(float(stats.chi2_ppf(0.95, 1)))
+    nu = float(stats.t_dof(0.975, z * math.sqrt(f)))
+    return k * float(stats.f_ppf(q, k, nu)) / f
 
 
 def window_accel(
@@ -175,6 +213,11 @@ def window_accel(
     jc = jac[:, :: model.N_TERMS]  # ∂A/∂C at any ΔT: the column of its constant term
     u = np.asarray(accel, float) / float(np.linalg.norm(accel))
     cov = cov + tau**2 * np.eye(3) + tilt**2 * (np.eye(3) - np.outer(u, u)) + (jc * var_c) @ jc.T
+    if tilt > 0.0:
+        # a tilt also shortens A along u by g·δθ²/2 (variance τ_t⁴/g², as in the fit's
+        # weights): the predictive factor once on that variance, tilt² already carrying it
+        g = float(np.linalg.norm(accel))
+        cov = cov + tilt**4 / (t_factor(cal) * g**2) * np.outer(u, u)
     return np.asarray(accel, dtype=float), cov, bool(per_sample)
 
 

@@ -16,7 +16,7 @@ if TYPE_CHECKING:  # pragma: no cover
 #: A number or an array of them (the functions broadcast like numpy ufuncs).
 Real: TypeAlias = "float | NDArray[np.float64]"
 
-__all__ = ["chi2_isf", "chi2_ppf", "chi2_sf", "f_sf", "t_ppf"]
+__all__ = ["chi2_isf", "chi2_ppf", "chi2_sf", "f_ppf", "f_sf", "t_dof", "t_ppf"]
 
 
 def chi2_sf(x: Real, dof: Real) -> Real:
@@ -45,6 +45,20 @@ def f_sf(x: Real, dfn: Real, dfd: Real) -> Real:
     from scipy import special  # heavy (~0.3 s): on the first test, not on import
 
     return special.fdtrc(dfn, dfd, x)
+
+
+def f_ppf(q: Real, dfn: Real, dfd: Real) -> Real:
+    """``x`` with ``P(F(dfn, dfd) ≤ x) = q`` (``scipy.stats.f.ppf``)."""
+    from scipy import special  # heavy (~0.3 s): on the first test, not on import
+
+    return special.fdtri(dfn, dfd, q)
+
+
+def t_dof(q: Real, x: Real) -> Real:
+    """The degrees of freedom ``ν`` with ``P(t(ν) ≤ x) = q`` (the inverse of :func:`t_ppf` in ν)."""
+    from scipy import special  # heavy (~0.3 s): on the first test, not on import
+
+    return special.stdtridf(q, x)
 
 
 def t_ppf(q: Real, dof: Real) -> Real:
