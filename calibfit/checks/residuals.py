@@ -160,6 +160,21 @@ def predictive_limit(cal: Calibration, k: int, q: float = 0.95) -> float:
     ``C`` is the one-dimensional predictive), for ``k = 3`` and six faces
     (ν = 6) 9.16 instead of χ²₀.₉₅(3) = 7.81. ``ν`` is read back from
     ``t_factor = (t₀.₉₇₅(ν)/1.96)²``.
+
+    Parameters
+    ----------
+    cal : Calibration
+        The fit whose ``fit.extra_scatter`` says whether τ was estimated.
+    k : int
+        Components of the residual: 3 for a reference residual, 1 for a norm.
+    q : float
+        The coverage probability.
+
+    Returns
+    -------
+    float
+        The limit on ``dᵀ·C⁻¹·d``; the χ² quantile itself, bit for bit, when
+        no scatter was estimated.
     """
     f = t_factor(cal)
     if f <= 1.0:
@@ -189,9 +204,12 @@ def window_accel(
     cov : ndarray, shape (3, 3)
         Its covariance: window noise ``K·cov_mean·Kᵀ``, the calibration's
         ``J·Σ·Jᵀ``, and the fit's extra scatter (:func:`model_error`):
-        ``τ²·I + τ_t²·(I − u·uᵀ)`` per window (``u`` the direction of ``Ā``: an
-        orientation error moves it across itself) and each coefficient's
-        scatter about its polynomial.
+        ``τ²·I + τ_t²·(I − u·uᵀ) + τ_t⁴/g²·u·uᵀ`` per window (``u`` the
+        direction of ``Ā``: an orientation error moves it across itself, and
+        shortens it to second order, as in the fit's weights), the τ part
+        times the fit's Student-t factor (:func:`t_factor`), and each
+        coefficient's scatter about its polynomial. Judge a residual vector
+        against :func:`predictive_limit`, not ``χ²(k)``, when τ was estimated.
     per_sample : bool
         Whether ``Ā`` was averaged over samples.
     """
