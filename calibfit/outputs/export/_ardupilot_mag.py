@@ -22,13 +22,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError
 from calibfit.core.firmware import ardupilot as fw
 from calibfit.outputs.export import _common as c
 from calibfit.outputs.export._ardupilot_imu import instance
-from calibfit.outputs.export._loss import Loss, compute_loss, matrix_dropped
+from calibfit.outputs.export._loss import Loss, compute_loss, soft_iron, soft_iron_dropped
 
 __all__ = ["MILLIGAUSS_PER_UT", "loss", "render"]
 
@@ -37,17 +36,6 @@ MILLIGAUSS_PER_UT = 10.0
 _AXES = "XYZ"
 
 
-def _matrix(cal: Calibration, k: float, t: float) -> tuple[NDArray[np.float64], ...]:
-    M, S, B = model.unpack(cal.values_at(t))
-    C = M @ np.diag(-k / S)
-    return C, (C + C.T) / 2, B / k
-
-
-def _dropped(cal: Calibration, k: float, t: float) -> tuple[str, ...]:
-    C, sym, _ = _matrix(cal, k, t)
-    w = float(np.linalg.norm(C - sym))
-    return matrix_dropped(cal, C, sym, f"antisymmetric part of M·diag(-k/S) (norm {w:.3g})")
-
 
 def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tuple[str, ...]]:
     """The ``.parm`` text, notes for the user, and the dropped terms."""
@@ -55,7 +43,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     n = instance(opts)
     ofs, dia, odi, scale = fw.compass_names(n)
     t = float(opts.temperature_c)
-    _, sym, b = _matrix(cal, k, t)
+    _, sym, b = soft_iron(cal, k, t)
     if np.any(np.diag(sym) <= 0):
         raise CalibfitError("a diagonal soft-iron term would not be positive: the sign of "
                             "--nominal-scale or of a driver axis disagrees with S", field="S")
@@ -76,7 +64,8 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
          f"x = (raw - B_D)/k in uT, k = {k:.17g} {cal.raw_units} per uT; 1 uT = 10 mG",
          "calibration taken in the body frame (after COMPASS_ORIENT/AHRS_ORIENTATION)",
          *notes, *info])
-    return head + "".join(f"{name} {val}\n" for name, val in lines), notes, _dropped(cal, k, t)
+    text = head + "".join(f"{name} {val}\n" for name, val in lines)
+    return text, notes, soft_iron_dropped(cal, k, t)
 
 
 def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> Loss:
@@ -88,4 +77,4 @@ def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> L
         x = c.driver_input(raw, cal, k) * MILLIGAUSS_PER_UT
         return fw.apply_mag(x, params, instance=n) / MILLIGAUSS_PER_UT
 
-    return compute_loss(cal, correct, _dropped(cal, k, float(opts.temperature_c)))
+    return compute_loss(cal, correct, soft_iron_dropped(cal, k, float(opts.temperature_c)))

@@ -278,3 +278,22 @@ def matrix_dropped(cal: Calibration, matrix: NDArray[np.float64], kept: NDArray[
     if np.any(np.asarray(kept, dtype=float) != np.asarray(matrix, dtype=float)):
         out.append(what)
     return tuple(out)
+
+
+def soft_iron(cal: Calibration, k: float, t: float) -> tuple[NDArray[np.float64], ...]:
+    """A magnetometer file's correction at ``t`` in driver units: ``(C, sym(C), B/k)``.
+
+    ``C = M·diag(−k/S)`` is the matrix the firmware would need; PX4's and
+    ArduPilot's compass parameters hold only its symmetric part (diagonal and
+    off-diagonal soft iron) and the offsets ``B/k``.
+    """
+    M, S, B = model.unpack(cal.values_at(t))
+    C = M @ np.diag(-k / S)
+    return C, (C + C.T) / 2, B / k
+
+
+def soft_iron_dropped(cal: Calibration, k: float, t: float) -> tuple[str, ...]:
+    """What a symmetric soft-iron matrix cannot hold of the file (:func:`matrix_dropped`)."""
+    C, sym, _ = soft_iron(cal, k, t)
+    w = float(np.linalg.norm(C - sym))
+    return matrix_dropped(cal, C, sym, f"antisymmetric part of M·diag(-k/S) (norm {w:.3g})")

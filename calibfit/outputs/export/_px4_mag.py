@@ -21,12 +21,17 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError
 from calibfit.core.firmware import px4 as fw
 from calibfit.outputs.export import _common as c
-from calibfit.outputs.export._loss import Correct, Loss, compute_loss, matrix_dropped
+from calibfit.outputs.export._loss import (
+    Correct,
+    Loss,
+    compute_loss,
+    soft_iron,
+    soft_iron_dropped,
+)
 from calibfit.outputs.export._px4_common import (
     INT32,
     REAL32,
@@ -43,17 +48,6 @@ GAUSS_UT = 100.0
 _AXES = "XYZ"
 
 
-def _matrix(cal: Calibration, k: float, t: float) -> tuple[NDArray[np.float64], ...]:
-    M, S, B = model.unpack(cal.values_at(t))
-    C = M @ np.diag(-k / S)
-    return C, (C + C.T) / 2, B / k
-
-
-def _dropped(cal: Calibration, k: float, t: float) -> tuple[str, ...]:
-    C, sym, _ = _matrix(cal, k, t)
-    w = float(np.linalg.norm(C - sym))
-    return matrix_dropped(cal, C, sym, f"antisymmetric part of M·diag(-k/S) (norm {w:.3g})")
-
 
 def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tuple[str, ...]]:
     """The ``.params`` text, notes for the user, and the dropped terms."""
@@ -62,7 +56,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     dev = device_id(cal, opts)
     pre = f"CAL_MAG{n}"
     t = float(opts.temperature_c)
-    _, sym, b = _matrix(cal, k, t)
+    _, sym, b = soft_iron(cal, k, t)
     if np.any(np.diag(sym) <= 0):
         raise CalibfitError("a diagonal soft-iron term would not be positive: the sign of "
                             "--nominal-scale or of a driver axis disagrees with S", field="S")
@@ -102,7 +96,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
         "CAL_MAGn_*COMP (motor compensation) and CAL_MAGn_ROT are left as the vehicle has them",
         *notes, *info,
     ], rows)
-    return text, notes, _dropped(cal, k, t)
+    return text, notes, soft_iron_dropped(cal, k, t)
 
 
 def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> Loss:
@@ -122,5 +116,5 @@ def loss(cal: Calibration, opts: c.ExportOptions, params: dict[str, float]) -> L
     if dev is None:
         alt = {**params, f"CAL_MAG{n}_ID": fw.device_id_param(phys)}
         scenarios.append((f"CAL_MAG{n}_ID already holds this device's id", path(alt)))
-    return compute_loss(cal, path(params), _dropped(cal, k, float(opts.temperature_c)),
+    return compute_loss(cal, path(params), soft_iron_dropped(cal, k, float(opts.temperature_c)),
                         scenarios=scenarios)
