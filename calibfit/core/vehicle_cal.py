@@ -37,7 +37,7 @@ from calibfit.core.errors import CalibfitError
 from calibfit.core.firmware import ardupilot as ap
 from calibfit.core.firmware import px4
 
-__all__ = ["VehicleCal", "ardupilot_cal", "px4_cal"]
+__all__ = ["VehicleCal", "ardupilot_cal", "px4_cal", "triad_correct"]
 
 
 @dataclass(frozen=True)
@@ -212,3 +212,82 @@ def ardupilot_cal(params: Mapping[str, float], instance: int) -> VehicleCal:
         text = f"ArduPilot defaults on IMU {n} (offsets 0, scales 1): no calibration"
     return VehicleCal("ardupilot", dict(params), 0, n, np.eye(3), tc.enabled, text,
                       bool(identity))
+
+
+#: PX4 parameter family of each triad (``CAL_GYROn_*``, ``CAL_MAGn_*``).
+_PX4_FAMILY = {"gyroscope": "GYRO", "magnetometer": "MAG"}
+
+
+def _triad_checks(firmware: str, params: Mapping[str, float], sensor: str,
+                  slot: int | None) -> None:
+    """Refuse the rotations the gyroscope/magnetometer model leaves out (by parameter name)."""
+    if firmware == "ardupilot":
+        if int(params.get("AHRS_ORIENTATION", 0)) != 0:
+            raise CalibfitError(f"is {int(params['AHRS_ORIENTATION'])}: a rotated board is not "
+                                "supported", field="AHRS_ORIENTATION")
+        return
+    rot = int(params.get(f"CAL_{_PX4_FAMILY[sensor]}{slot}_ROT", -1)) if slot is not None else -1
+    if rot not in (-1, 0):
+        raise CalibfitError(f"is {rot}: a rotated external sensor is not supported",
+                            field=f"CAL_{_PX4_FAMILY[sensor]}{slot}_ROT")
+    if rot == -1:
+        for name in ("SENS_BOARD_ROT", "SENS_BOARD_X_OFF", "SENS_BOARD_Y_OFF",
+                     "SENS_BOARD_Z_OFF"):
+            if float(params.get(name, 0.0)) != 0.0:
+                raise CalibfitError(f"is {params[name]:g}: the board rotation of gyroscope and "
+                                    "magnetometer streams is not modelled", field=name)
+
+
+def triad_correct(firmware: str, params: Mapping[str, float], sensor: str,
+                  x: NDArray[np.float64], temperature: NDArray[np.float64] | None, *,
+                  device_id: int | None, instance: int, undo: bool) -> NDArray[np.float64]:
+    """A gyroscope or magnetometer stream through the vehicle's calibration, or back.
+
+    The firmware's arithmetic (:mod:`calibfit.core.firmware.px4`:
+    ``CAL_GYROn_*OFF`` and ``TC_G*``, ``CAL_MAGn_*OFF``/``*SCALE``/``*ODIAG``
+    at zero power; :mod:`calibfit.core.firmware.ardupilot`: ``INS_GYROFFS``
+    and ``INS_TCALn`` gyro terms, ``COMPASS_OFS``/``DIA``/``ODI``/``SCALE``),
+    with no board rotation (refused when the parameters name one).
+
+    Parameters
+    ----------
+    firmware : str
+        ``px4`` or ``ardupilot``.
+    params : mapping
+    sensor : str
+        ``gyroscope`` or ``magnetometer``.
+    x : ndarray, shape (n, 3)
+        Driver output (``undo`` False) or the vehicle's corrected output.
+    temperature : ndarray, shape (n,), or None
+        °C (the gyroscope's thermal terms; 25 °C when absent).
+    device_id : int or None
+        PX4: the device, matched to a ``CAL_*n_ID`` slot (None: no slot).
+    instance : int
+        ArduPilot: the 0-based instance (``I``).
+    undo : bool
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+
+    Raises
+    ------
+    CalibfitError
+        A board or sensor rotation the model leaves out.
+    """
+    t = np.full(len(x), 25.0) if temperature is None else np.asarray(temperature, float)
+    if firmware == "px4":
+        fam = _PX4_FAMILY[sensor]
+        dev = 0 if device_id is None else int(device_id) % 2**32
+        _triad_checks(firmware, params, sensor, px4.calibration_slot(params, fam, dev))
+        if sensor == "gyroscope":
+            f = px4.undo_gyro if undo else px4.apply_gyro
+            return f(x, t, params, device_id=dev)
+        g = px4.undo_mag if undo else px4.apply_mag
+        return g(x, params, device_id=dev)
+    _triad_checks(firmware, params, sensor, None)
+    if sensor == "gyroscope":
+        h = ap.undo_gyro if undo else ap.apply_gyro
+        return h(x, t, params, instance=instance + 1)
+    k = ap.undo_mag if undo else ap.apply_mag
+    return k(x, params, instance=instance + 1)

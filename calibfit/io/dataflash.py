@@ -7,6 +7,12 @@ Messages read (see ``docs/flight-logs.md``):
 - ``IMU`` (``I``; older ``IMU``, ``IMU2``, ``IMU3``): the filtered output at
   the logging rate, with the temperature ``T`` (°C); ``ACC`` samples take the
   temperature of the nearest earlier ``IMU`` of the same instance;
+- ``GYR`` (``I``; older ``GYR1``…``GYR3``): each gyroscope sample in rad/s
+  (time ``SampleUS``, temperature from ``IMU``); ``IMU``'s ``GyrX…`` the
+  filtered rate; device ids ``INS_GYR_ID``, ``INS_GYR2_ID``, ``INS_GYR3_ID``;
+- ``MAG`` (``I``; older ``MAG``, ``MAG2``, ``MAG3``): the compass field in
+  milligauss, after ``COMPASS_OFS``/``DIA``/``ODI``/``SCALE``, no
+  temperature; device ids ``COMPASS_DEV_ID``, ``COMPASS_DEV_ID2``, ``…3``;
 - ``PARM``: the parameters (the value first logged is kept); the device ids
   are ``INS_ACC_ID``, ``INS_ACC2_ID``, ``INS_ACC3_ID``;
 - ``GPS`` (``Status`` ≥ 3): the site for ``g_local``; ``MSG``: the firmware's name.
@@ -34,6 +40,11 @@ __all__ = ["DATAFLASH_MAGIC", "is_dataflash_text", "read_dataflash"]
 #: The first two bytes of every binary DataFlash message.
 DATAFLASH_MAGIC = b"\xa3\x95"
 _ACC_IDS = ("INS_ACC_ID", "INS_ACC2_ID", "INS_ACC3_ID")
+#: Device-id parameters per (message, sensor) family.
+_IDS = {"accelerometer": _ACC_IDS, "gyroscope": ("INS_GYR_ID", "INS_GYR2_ID", "INS_GYR3_ID"),
+        "magnetometer": ("COMPASS_DEV_ID", "COMPASS_DEV_ID2", "COMPASS_DEV_ID3")}
+#: Sensor-sample message families (instance field ``I`` or a numeric suffix).
+_FAMILIES = ("IMU", "ACC", "GYR", "MAG")
 
 
 def is_dataflash_text(path: Path) -> bool:
@@ -49,7 +60,7 @@ def _instance(m: Any, name: str) -> tuple[str, int]:
     suffix = name[len(base):]
     if "I" in m.get_fieldnames():
         return base, int(m.I)
-    if base == "ACC":  # ACC1, ACC2, ACC3
+    if base in ("ACC", "GYR"):  # ACC1, ACC2, ACC3
         return base, max(int(suffix or 1) - 1, 0)
     return base, int(suffix) - 1 if suffix else 0  # IMU, IMU2, IMU3
 
@@ -64,7 +75,7 @@ def _open(path: Path, text: bool) -> Any:
 
 
 class _Collect:
-    """One pass over the log's messages: accelerometer samples, parameters, sites, counts."""
+    """One pass over the log's messages: sensor samples, parameters, sites, counts."""
 
     def __init__(self) -> None:
         self.samples: dict[tuple[str, int], list[tuple[float, ...]]] = defaultdict(list)
@@ -77,7 +88,7 @@ class _Collect:
         name = m.get_type()
         if name in ("FMT", "FMTU", "UNIT", "MULT", "FILE"):
             return
-        base, inst = (_instance(m, name) if name.rstrip("0123456789") in ("IMU", "ACC")
+        base, inst = (_instance(m, name) if name.rstrip("0123456789") in _FAMILIES
                       else (name, int(getattr(m, "I", 0)) if "I" in m.get_fieldnames() else 0))
         t = float(getattr(m, "TimeUS", 0.0))
         c = self.counts.setdefault((base, inst), [0, t, t])
@@ -86,9 +97,17 @@ class _Collect:
         if base == "ACC":
             t_s = float(getattr(m, "SampleUS", 0) or t)
             self.samples[(base, inst)].append((t_s, m.AccX, m.AccY, m.AccZ))
+        elif base == "GYR":
+            t_s = float(getattr(m, "SampleUS", 0) or t)
+            self.samples[(base, inst)].append((t_s, m.GyrX, m.GyrY, m.GyrZ))
+        elif base == "MAG":
+            self.samples[(base, inst)].append((t, m.MagX, m.MagY, m.MagZ))
         elif base == "IMU":
             self.samples[(base, inst)].append((t, m.AccX, m.AccY, m.AccZ,
-                                               float(getattr(m, "T", np.nan))))
+                                               float(getattr(m, "T", np.nan)),
+                                               float(getattr(m, "GyrX", np.nan)),
+                                               float(getattr(m, "GyrY", np.nan)),
+                                               float(getattr(m, "GyrZ", np.nan))))
         elif base == "PARM":
             self.params.setdefault(str(m.Name), float(m.Value))
         elif base == "GPS" and int(getattr(m, "Status", 0)) >= 3:
@@ -100,8 +119,16 @@ class _Collect:
                 self.info["firmware"] = text
 
 
+def _device(c: _Collect, sensor: str, inst: int) -> int | None:
+    names = _IDS[sensor]
+    name = names[inst] if inst < len(names) else None
+    return (int(c.params[name]) & 0xFFFFFFFF or None) if name in c.params else None
+
+
 def _streams(c: _Collect) -> tuple[AccelStream, ...]:
+    """Every sensor stream: ``ACC``/``IMU`` accelerometer, ``GYR``/``IMU`` gyroscope, ``MAG``."""
     out = []
+    kinds = {"ACC": "accelerometer", "GYR": "gyroscope", "MAG": "magnetometer"}
     imu_t: dict[int, np.ndarray] = {}
     imu_T: dict[int, np.ndarray] = {}
     for (base, inst), rows in sorted(c.samples.items()):
@@ -113,13 +140,20 @@ def _streams(c: _Collect) -> tuple[AccelStream, ...]:
             continue
         a = np.array(rows, dtype=np.float64)
         temp = a[:, 4] if base == "IMU" else None
-        if base == "ACC" and inst in imu_t:  # the nearest earlier IMU temperature
+        if base in ("ACC", "GYR") and inst in imu_t:  # the nearest earlier IMU temperature
             k = np.clip(np.searchsorted(imu_t[inst], a[:, 0], side="right") - 1, 0, None)
             temp = imu_T[inst][k]
-        dev_name = _ACC_IDS[inst] if inst < len(_ACC_IDS) else None
-        dev = int(c.params[dev_name]) & 0xFFFFFFFF if dev_name in c.params else None
-        out.append(AccelStream(base, inst, a[:, 0].astype(np.int64), a[:, 1:4], temp,
-                               dev or None, corrected=True))
+        t_us = a[:, 0].astype(np.int64)
+        if base == "IMU":
+            out.append(AccelStream(base, inst, t_us, a[:, 1:4], temp,
+                                   _device(c, "accelerometer", inst), corrected=True))
+            if np.isfinite(a[:, 5:8]).all():
+                out.append(AccelStream(base, inst, t_us, a[:, 5:8], temp,
+                                       _device(c, "gyroscope", inst), corrected=True,
+                                       sensor="gyroscope"))
+            continue
+        out.append(AccelStream(base, inst, t_us, a[:, 1:4], temp, _device(c, kinds[base], inst),
+                               corrected=True, sensor=kinds[base]))
     return tuple(out)
 
 
@@ -156,9 +190,10 @@ def read_dataflash(path: str | Path) -> FlightLog:
     except Exception as exc:  # DFReader raises bare exceptions of many kinds on damaged files
         raise RecordingError(f"cannot be read as a DataFlash log ({type(exc).__name__}: "
                              f"{exc})", file=p) from None
-    streams = _streams(c)
+    every = _streams(c)
+    streams = tuple(s for s in every if s.sensor == "accelerometer")
     topics = []
-    devs = {(s.topic, s.instance): s.device_id for s in streams}
+    devs = {(s.topic, s.instance): s.device_id for s in every[::-1]}
     for (name, inst), (n, t0, t1) in sorted(c.counts.items()):
         dur = (t1 - t0) * 1e-6
         topics.append(TopicInfo(name, inst, int(n), (n - 1) / dur if dur > 0 else 0.0, dur,
@@ -169,4 +204,5 @@ def read_dataflash(path: str | Path) -> FlightLog:
         site = (float(np.median(f[:, 0])), float(np.median(f[:, 1])))
     return FlightLog(path=p, log_format="dataflash-text" if text else "dataflash",
                      firmware="ardupilot", streams=streams, topics=tuple(topics),
-                     params=c.params, site=site, info=c.info)
+                     params=c.params, site=site, info=c.info,
+                     triad_streams=tuple(s for s in every if s.sensor != "accelerometer"))

@@ -16,6 +16,11 @@ rules like any other:
   sample); non-increasing samples are dropped and gaps (steps above 1.5
   nominal steps, where static windows are split) reported, both as warnings;
 - ``g_local`` from the GPS fix (WGS84 normal gravity), else 9.80665;
+- gyroscope and magnetometer streams (``sensor=``, :data:`SENSOR_UNITS`)
+  the same way: ``raw`` the driver's (or vehicle's) output in its own unit,
+  rad/s, gauss (PX4) or milligauss (ArduPilot), so ``S`` is about −1, −0.01
+  or −10 (raw units per output unit: rad/s, µT); ``g_local`` is 1
+  (gyroscope) or the field's magnitude ``--log-field-ut`` (magnetometer);
 - ``attrs``: ``device_id``, ``log_format``, ``firmware``, ``log_topic``,
   ``log_instance``, ``log_calibration`` and ``active_calibration`` (the
   stored parameters, in words).
@@ -36,9 +41,10 @@ from calibfit.core.errors import CalibfitError, CalibfitWarning, RecordingError
 from calibfit.core.gravity import STANDARD_GRAVITY, normal_gravity
 from calibfit.core.options.reading import LogOptions
 from calibfit.core.recording import Recording
-from calibfit.core.vehicle_cal import VehicleCal, ardupilot_cal, px4_cal
+from calibfit.core.vehicle_cal import VehicleCal, ardupilot_cal, px4_cal, triad_correct
 
 __all__ = [
+    "SENSOR_UNITS",
     "AccelStream",
     "FlightLog",
     "LogWarning",
@@ -51,8 +57,22 @@ __all__ = [
 
 #: A step above this many nominal steps is a gap (the windows' rule, windows.moving).
 GAP_STEPS = 1.5
-#: Streams ``auto`` prefers, per firmware: uncorrected first.
-_PREFERENCE = {"px4": ("sensor_accel", "sensor_combined"), "ardupilot": ("ACC", "IMU")}
+#: Streams ``auto`` prefers, per firmware and sensor: uncorrected first.
+_PREFERENCE = {
+    ("px4", "accelerometer"): ("sensor_accel", "sensor_combined"),
+    ("ardupilot", "accelerometer"): ("ACC", "IMU"),
+    ("px4", "gyroscope"): ("sensor_gyro", "sensor_combined"),
+    ("ardupilot", "gyroscope"): ("GYR", "IMU"),
+    ("px4", "magnetometer"): ("sensor_mag",),
+    ("ardupilot", "magnetometer"): ("MAG",),
+}
+#: The raw unit of each sensor's stream, per firmware (the driver's output unit).
+SENSOR_UNITS = {
+    ("px4", "accelerometer"): "m/s^2", ("ardupilot", "accelerometer"): "m/s^2",
+    ("px4", "gyroscope"): "rad/s", ("ardupilot", "gyroscope"): "rad/s",
+    ("px4", "magnetometer"): "gauss", ("ardupilot", "magnetometer"): "mGauss",
+}
+_SHORT = {"accelerometer": "accel", "gyroscope": "gyro", "magnetometer": "mag"}
 
 
 class LogWarning(CalibfitWarning):
@@ -85,22 +105,25 @@ class TopicInfo:
 
 @dataclass(frozen=True)
 class AccelStream:
-    """One accelerometer stream of a log, as logged.
+    """One sensor stream of a log (accelerometer, gyroscope or magnetometer), as logged.
 
     Attributes
     ----------
     topic : str
-        ``sensor_accel``, ``sensor_combined`` (PX4), ``ACC``, ``IMU`` (ArduPilot).
+        ``sensor_accel``, ``sensor_gyro``, ``sensor_mag``, ``sensor_combined``
+        (PX4), ``ACC``, ``GYR``, ``MAG``, ``IMU`` (ArduPilot).
     instance : int
     time_us : ndarray of int64, shape (n,)
         Sample times, µs since boot (``timestamp_sample`` when logged).
     xyz : ndarray, shape (n, 3)
-        m/s², as logged.
+        As logged, in :data:`SENSOR_UNITS` of the firmware and sensor.
     temperature : ndarray, shape (n,), or None
         °C.
     device_id : int or None
     corrected : bool
         True when the vehicle's calibration has been applied before logging.
+    sensor : str
+        ``accelerometer``, ``gyroscope`` or ``magnetometer``.
     """
 
     topic: str
@@ -110,6 +133,7 @@ class AccelStream:
     temperature: NDArray[np.float64] | None
     device_id: int | None
     corrected: bool
+    sensor: str = "accelerometer"
 
     @property
     def label(self) -> str:
@@ -129,6 +153,7 @@ class FlightLog:
     firmware : str
         ``px4`` or ``ardupilot``.
     streams : tuple of AccelStream
+        The accelerometer streams.
     topics : tuple of TopicInfo
         Every topic or message type (accelerometer streams included).
     params : mapping of str to float
@@ -139,6 +164,8 @@ class FlightLog:
         Free-form facts (firmware version, hardware, dropouts, …).
     dropouts_s : tuple of (float, float)
         Logger dropouts: (time since boot, duration), seconds.
+    triad_streams : tuple of AccelStream
+        The gyroscope and magnetometer streams.
     """
 
     path: Path
@@ -150,6 +177,13 @@ class FlightLog:
     site: tuple[float, float] | None = None
     info: Mapping[str, str] = field(default_factory=dict)
     dropouts_s: tuple[tuple[float, float], ...] = ()
+    triad_streams: tuple[AccelStream, ...] = ()
+
+    def streams_of(self, sensor: str) -> tuple[AccelStream, ...]:
+        """The streams of ``sensor`` (``accelerometer``, ``gyroscope``, ``magnetometer``)."""
+        if sensor == "accelerometer":
+            return self.streams
+        return tuple(s for s in self.triad_streams if s.sensor == sensor)
 
 
 def _fail(log: FlightLog, fld: str, msg: str) -> RecordingError:
@@ -157,8 +191,8 @@ def _fail(log: FlightLog, fld: str, msg: str) -> RecordingError:
 
 
 def choose_stream(log: FlightLog, options: LogOptions | None = None, *,
-                  quiet: bool = False) -> AccelStream:
-    """The accelerometer stream ``options`` ask for (default: the preferred, first instance).
+                  quiet: bool = False, sensor: str = "accelerometer") -> AccelStream:
+    """The ``sensor`` stream ``options`` ask for (default: the preferred, first instance).
 
     Parameters
     ----------
@@ -166,6 +200,8 @@ def choose_stream(log: FlightLog, options: LogOptions | None = None, *,
     options : LogOptions, optional
     quiet : bool
         No warning when the choice was ambiguous (``inspect``).
+    sensor : str
+        ``accelerometer`` (default), ``gyroscope`` or ``magnetometer``.
 
     Returns
     -------
@@ -174,22 +210,24 @@ def choose_stream(log: FlightLog, options: LogOptions | None = None, *,
     Raises
     ------
     RecordingError
-        The log has no accelerometer stream, or not the one asked for (the
-        message lists what it has).
+        The log has no such stream, or not the one asked for (the message
+        lists what it has).
     """
     opts = options or LogOptions()
-    have = ", ".join(s.label for s in log.streams) or "none"
-    if not log.streams:
-        raise _fail(log, "accelerometer", f"the log holds no accelerometer stream (looked for "
-                    f"{', '.join(_PREFERENCE[log.firmware])}); see calibfit inspect")
+    streams = log.streams_of(sensor)
+    order = _PREFERENCE[(log.firmware, sensor)]
+    have = ", ".join(s.label for s in streams) or "none"
+    if not streams:
+        raise _fail(log, sensor, f"the log holds no {sensor} stream (looked for "
+                    f"{', '.join(order)}); see calibfit inspect")
     if opts.topic != "auto":
-        cands = [s for s in log.streams if s.topic == opts.topic]
+        cands = [s for s in streams if s.topic == opts.topic]
         if not cands:
-            raise _fail(log, "--log-topic", f"the log has no {opts.topic} (it has {have})")
+            raise _fail(log, "--log-topic", f"the log has no {opts.topic} for the {sensor} "
+                        f"(it has {have})")
     else:
-        order = _PREFERENCE[log.firmware]
-        best = min(order.index(s.topic) for s in log.streams if s.topic in order)
-        cands = [s for s in log.streams if s.topic == order[best]]
+        best = min(order.index(s.topic) for s in streams if s.topic in order)
+        cands = [s for s in streams if s.topic == order[best]]
     if opts.instance is not None:
         pick = [s for s in cands if s.instance == opts.instance]
         if not pick:
@@ -286,19 +324,47 @@ def _calibrated(log: FlightLog, s: AccelStream, how: str
     return cal.correct(s.xyz, s.temperature), "applied: the vehicle's output", cal
 
 
-def log_recording(log: FlightLog, options: LogOptions | None = None) -> Recording:
-    """The chosen accelerometer stream of ``log`` as a checked recording.
+def _triad_calibrated(log: FlightLog, s: AccelStream, how: str
+                      ) -> tuple[NDArray[np.float64], str]:
+    """A gyroscope or magnetometer stream with the vehicle's calibration kept, undone or applied."""
+    state = "after" if s.corrected else "before"
+    if how != "as-logged" and (how == "undo") != s.corrected:  # nothing to undo or apply
+        return s.xyz, f"as logged ({state} the vehicle's calibration: nothing to {how})"
+    try:
+        out = triad_correct(log.firmware, log.params, s.sensor, s.xyz, s.temperature,
+                            device_id=s.device_id, instance=s.instance,
+                            undo=how != "vehicle")
+    except CalibfitError as exc:
+        if how != "as-logged":
+            raise RecordingError(exc.reason, file=log.path, field=exc.field) from None
+        out = None  # a rotation the model leaves out: as logged, with the warning below
+    if how == "as-logged":
+        if s.corrected and (out is None or not np.array_equal(out, s.xyz)):
+            warnings.warn(f"{log.path}: {s.label} is the vehicle's output, already corrected "
+                          "by its stored calibration; --log-calibration undo fits the driver "
+                          "output the parameters apply to", LogWarning, stacklevel=3)
+        return s.xyz, f"as logged ({state} the vehicle's calibration)"
+    assert out is not None
+    return out, "undone: driver output" if how == "undo" else "applied: the vehicle's output"
+
+
+def log_recording(log: FlightLog, options: LogOptions | None = None,
+                  sensor: str = "accelerometer") -> Recording:
+    """The chosen ``sensor`` stream of ``log`` as a checked recording.
 
     Parameters
     ----------
     log : FlightLog
     options : LogOptions, optional
+    sensor : str
+        ``accelerometer`` (default), ``gyroscope`` or ``magnetometer`` (which
+        needs ``options.field_ut``).
 
     Returns
     -------
     Recording
         Named ``<file stem>.<topic>.<instance>``; its ``sensor_id`` is
-        ``<firmware>-accel-<device id>`` (the same unit in two logs is one
+        ``<firmware>-<accel|gyro|mag>-<device id>`` (the same unit in two logs is one
         sensor), or the file stem when the log has no device id.
 
     Raises
@@ -307,7 +373,10 @@ def log_recording(log: FlightLog, options: LogOptions | None = None) -> Recordin
         No such stream, too few samples, or a broken contract rule.
     """
     opts = options or LogOptions()
-    s = _increasing(log, choose_stream(log, opts))
+    s = _increasing(log, choose_stream(log, opts, sensor=sensor))
+    if sensor == "magnetometer" and opts.field_ut is None:
+        raise _fail(log, "--log-field-ut", "a magnetometer fit needs the local field's "
+                    "magnitude in µT, which a flight log does not hold: give --log-field-ut")
     if s.time_us.size < 2:
         raise _fail(log, s.topic, f"{s.label} has {s.time_us.size} sample(s); nothing to fit")
     steps = np.diff(s.time_us.astype(np.float64)) * 1e-6
@@ -322,14 +391,20 @@ def log_recording(log: FlightLog, options: LogOptions | None = None) -> Recordin
                       f"{rate:.4g} Hz); static windows are split at gaps", LogWarning,
                       stacklevel=2)
     s = replace(s, temperature=_temperature(log, s))
+    cal = None
     try:
-        raw, done, cal = _calibrated(log, s, opts.calibration)
+        if sensor == "accelerometer":
+            raw, done, cal = _calibrated(log, s, opts.calibration)
+        else:
+            raw, done = _triad_calibrated(log, s, opts.calibration)
     except RecordingError:
         raise
     except CalibfitError as exc:  # thermal terms without a temperature
         raise RecordingError(exc.reason, file=log.path, recording=_name(log, s),
                              field=exc.field) from None
     g = STANDARD_GRAVITY if log.site is None else normal_gravity(*log.site)
+    if sensor != "accelerometer":  # a rate fit's field is 1; a magnetometer's is µT
+        g = 1.0 if sensor == "gyroscope" else float(opts.field_ut or 0.0)
     attrs: dict[str, object] = {
         "log_format": log.log_format, "firmware": log.firmware, "log_topic": s.topic,
         "log_instance": s.instance, "log_calibration": done,
@@ -341,10 +416,11 @@ def log_recording(log: FlightLog, options: LogOptions | None = None) -> Recordin
         attrs["device_id"] = int(s.device_id)
     if log.site is not None:
         attrs["latitude_deg"], attrs["height_m"] = log.site
-    sensor = (f"{log.firmware}-accel-{s.device_id}" if s.device_id is not None
-              else re.sub(r"[^A-Za-z0-9_.\-]", "_", log.path.stem) or "log")
+    sensor_id = (f"{log.firmware}-{_SHORT[sensor]}-{s.device_id}" if s.device_id is not None
+                 else re.sub(r"[^A-Za-z0-9_.\-]", "_", log.path.stem) or "log")
     return Recording(
-        name=_name(log, s), sensor_id=sensor, sample_rate_hz=rate, raw_units="m/s^2",
+        name=_name(log, s), sensor_id=sensor_id, sample_rate_hz=rate,
+        raw_units=SENSOR_UNITS[(log.firmware, sensor)], sensor=sensor,
         time=(s.time_us - s.time_us[0]).astype(np.float64) * 1e-6, raw=raw,
         temperature=s.temperature, g_local=g, source=str(log.path), attrs=attrs,
         raw_dtype="float32" if raw is s.xyz else None)

@@ -189,7 +189,7 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
         Samples per chunk when streaming.
     log : LogOptions, optional
         How flight logs (:func:`is_flight_log`) are read: one recording each,
-        the accelerometer stream chosen (:func:`calibfit.io.flightlog.log_recording`).
+        the ``sensor``'s stream chosen (:func:`calibfit.io.flightlog.log_recording`).
     sensor : str
         Which triad each recording's ``raw`` holds (contract section 5):
         ``'accelerometer'`` (``raw``), ``'gyroscope'`` (``gyro``) or
@@ -220,11 +220,7 @@ def open_sources(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
                                      "recording must be HDF5 (contract section 5)", file=path)
             sources: Iterable[RecordingSource] = [MemorySource(r) for r in read_csv(path)]
         elif is_flight_log(path):
-            if sensor != "accelerometer":
-                raise RecordingError(f"is a flight log, whose accelerometer stream only is read "
-                                     f"so far: a {sensor} recording must be HDF5 (see "
-                                     "docs/flight-logs.md)", file=path)
-            sources = [MemorySource(log_recording(read_flight_log(path), log))]
+            sources = [MemorySource(log_recording(read_flight_log(path), log, sensor))]
         else:
             sources = _hdf5_sources(path, streaming, chunk_samples, sensor)
         names = []

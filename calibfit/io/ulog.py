@@ -12,6 +12,11 @@ Topics read (see ``docs/flight-logs.md``):
   accelerometer_timestamp_relative``. Its
   device is ``sensor_selection.accel_device_id`` (else ``CAL_ACC_PRIME``,
   else ``CAL_ACC0_ID``).
+- ``sensor_gyro`` (rad/s) and ``sensor_mag`` (gauss), each ``multi_id`` an
+  instance: driver output **before** ``CAL_GYRO*``/``CAL_MAG*``, with
+  ``device_id`` and ``temperature``; ``sensor_combined.gyro_rad`` (after the
+  calibration; device ``sensor_selection.gyro_device_id``, else
+  ``CAL_GYRO0_ID``; temperature from that device's ``sensor_gyro``).
 - ``sensor_gps`` / ``vehicle_gps_position`` (3-D fix): the site for ``g_local``.
 
 Parameters are the log's ``initial_parameters`` (changes during the log are
@@ -52,24 +57,41 @@ def _topic_info(data: Any) -> TopicInfo:
                      None if dev is None or not n else int(dev[0]))
 
 
-def _sensor_accel(data: Any) -> AccelStream:
+#: The driver-output topics and the sensor each holds.
+_RAW_TOPICS = {"sensor_accel": "accelerometer", "sensor_gyro": "gyroscope",
+               "sensor_mag": "magnetometer"}
+
+
+def _sensor_raw(data: Any) -> AccelStream:
+    """``sensor_accel``, ``sensor_gyro`` or ``sensor_mag``: driver output, device id, °C."""
     d = data.data
     t = (d["timestamp_sample"] if "timestamp_sample" in d else d["timestamp"]).astype(np.int64)
     dev = d.get("device_id")
     temp = d["temperature"].astype(np.float64) if "temperature" in d else None
-    return AccelStream("sensor_accel", int(data.multi_id), t, _xyz(d, ("x", "y", "z")), temp,
-                       None if dev is None else int(dev[0]), corrected=False)
+    return AccelStream(data.name, int(data.multi_id), t, _xyz(d, ("x", "y", "z")), temp,
+                       None if dev is None else int(dev[0]), corrected=False,
+                       sensor=_RAW_TOPICS[data.name])
 
 
-def _primary_device(ulog: Any, params: dict[str, float]) -> int | None:
+def _primary_device(ulog: Any, params: dict[str, float], kind: str = "accel",
+                    family: str = "ACC") -> int | None:
     for d in ulog.data_list:
-        if d.name == "sensor_selection" and "accel_device_id" in d.data and d.data[
-                "accel_device_id"].size:
-            return int(d.data["accel_device_id"][0])
-    for name in ("CAL_ACC_PRIME", "CAL_ACC0_ID"):
+        if d.name == "sensor_selection" and f"{kind}_device_id" in d.data and d.data[
+                f"{kind}_device_id"].size:
+            return int(d.data[f"{kind}_device_id"][0])
+    for name in (f"CAL_{family}_PRIME", f"CAL_{family}0_ID"):
         if int(params.get(name, 0)):
             return int(params[name]) & 0xFFFFFFFF
     return None
+
+
+def _combined_gyro(data: Any, device: int | None) -> AccelStream | None:
+    d = data.data
+    if "gyro_rad[0]" not in d:
+        return None
+    xyz = _xyz(d, ("gyro_rad[0]", "gyro_rad[1]", "gyro_rad[2]"))
+    return AccelStream("sensor_combined", int(data.multi_id), d["timestamp"].astype(np.int64),
+                       xyz, None, device, corrected=True, sensor="gyroscope")
 
 
 def _sensor_combined(data: Any, device: int | None) -> AccelStream:
@@ -85,10 +107,11 @@ def _sensor_combined(data: Any, device: int | None) -> AccelStream:
 
 
 def _borrow_temperature(s: AccelStream, streams: list[AccelStream]) -> AccelStream:
-    """``sensor_combined`` with its device's ``sensor_accel`` temperature (nearest earlier)."""
+    """``sensor_combined`` with its device's driver-topic temperature (nearest earlier)."""
     if s.temperature is not None or s.device_id is None:
         return s
-    src = [a for a in streams if a.topic == "sensor_accel" and a.device_id == s.device_id
+    src = [a for a in streams if not a.corrected and a.sensor == s.sensor
+           and a.device_id == s.device_id
            and a.temperature is not None and a.time_us.size]
     if not src:
         return s
@@ -146,13 +169,22 @@ def read_ulog(path: str | Path) -> FlightLog:
                              file=p) from None
     params = {str(k): v for k, v in ulog.initial_parameters.items()}
     device = _primary_device(ulog, params)
-    streams = []
+    gyro_device = _primary_device(ulog, params, "gyro", "GYRO")
+    streams, triads = [], []
     for d in sorted(ulog.data_list, key=lambda x: (x.name, x.multi_id)):
-        if d.name == "sensor_accel" and d.data["timestamp"].size:
-            streams.append(_sensor_accel(d))
-        elif d.name == "sensor_combined" and d.data["timestamp"].size:
+        if not d.data["timestamp"].size:
+            continue
+        if d.name == "sensor_accel":
+            streams.append(_sensor_raw(d))
+        elif d.name in _RAW_TOPICS:
+            triads.append(_sensor_raw(d))
+        elif d.name == "sensor_combined":
             streams.append(_sensor_combined(d, device))
+            gyro = _combined_gyro(d, gyro_device)
+            if gyro is not None:
+                triads.append(gyro)
     streams = [_borrow_temperature(s, streams) for s in streams]
+    triads = [_borrow_temperature(s, triads) for s in triads]
     if ulog.file_corruption:
         warnings.warn(f"{p}: the ULog file is damaged in places (pyulog skipped what it could "
                       "not read)", LogWarning, stacklevel=2)
@@ -165,4 +197,5 @@ def read_ulog(path: str | Path) -> FlightLog:
                      topics=tuple(_topic_info(d) for d in sorted(
                          ulog.data_list, key=lambda x: (x.name, x.multi_id))
                          if d.data["timestamp"].size),
-                     params=params, site=_site(ulog), info=info, dropouts_s=dropouts)
+                     params=params, site=_site(ulog), info=info, dropouts_s=dropouts,
+                     triad_streams=tuple(triads))
