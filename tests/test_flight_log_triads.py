@@ -24,11 +24,18 @@ import pytest
 
 import data_synth.imu as imu
 from calibfit.app.pipeline import fit_files
+from calibfit.core.errors import CalibfitError
 from calibfit.core.model import COEFF_NAMES
 from calibfit.core.options import FitOptions, LogOptions
 from calibfit.core.recording import Recording
 from calibfit.io.readers import read_flight_log, read_recordings
-from data_synth.flightlog_out import GYRO_DEVICE_ID, MAG_DEVICE_ID, dataflash_bytes, ulog_bytes
+from data_synth.flightlog_out import (
+    GYRO_DEVICE_ID,
+    MAG_DEVICE_ID,
+    dataflash_bytes,
+    site_for_gravity,
+    ulog_bytes,
+)
 
 FIELD_UT = 49.5
 #: Counts per unit of the simulated unit (data_synth.imu._S_NOMINAL) → driver units.
@@ -52,12 +59,15 @@ def unit(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     rec = Recording(name="tumble", sensor_id="sim", sample_rate_hz=100.0, raw_units="m/s^2",
                     time=data["time"], raw=accel, g_local=g)
     t_us = np.round(data["time"] * 1e6)  # the log's time base: whole µs
+    lat, height = site_for_gravity(g)
     h5 = d / "tumble.h5"
     with h5py.File(h5, "w") as fh:
         grp = fh.create_group("recordings/tumble")
         grp.attrs.update({"sensor_id": "sim", "sample_rate_hz": 100.0, "raw_units": "m/s^2",
                           "gyro_units": "rad/s", "mag_units": "gauss", "g_local": g,
-                          "field_ut": FIELD_UT, "temperature_c": 25.0})
+                          "field_ut": FIELD_UT, "temperature_c": 25.0,
+                          # the log's GPS fix (Earth's rate in the gyroscope fit)
+                          "latitude_deg": lat, "height_m": height})
         for k, v in (("time", (t_us - t_us[0]) * 1e-6), ("raw", accel), ("gyro", gyro),
                      ("mag", gauss)):
             grp.create_dataset(k, data=v)
@@ -113,6 +123,17 @@ def test_magnetometer_fit_from_a_log_is_the_hdf5_fit(unit) -> None:
     k = COEFF_NAMES.index("S_X")
     s = b.terms[k:k + 3, 0]  # the simulated scale errors are within ±10 % (data_synth.imu)
     assert np.all((s < -0.01 * 0.85) & (s > -0.01 * 1.15))
+
+
+def test_hand_tumble_gyroscope_fit_from_a_log_is_the_hdf5_fit(unit) -> None:
+    """The log's gyroscope paired with its accelerometer stream: the HDF5 fit to 1e-9."""
+    opts = FitOptions(sensor="gyroscope", mcmc=False, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a = fit_files([unit["paths"]["h5"]], opts)
+        b = fit_files([unit["paths"]["bin"]], opts)
+    assert b.sensor_type == "gyroscope" and b.frame == "accelerometer"
+    np.testing.assert_allclose(b.terms, a.terms, rtol=1e-9, atol=1e-12)
 
 
 def test_cli_magnetometer_fit_needs_the_field(unit, tmp_path, capsys) -> None:
@@ -188,3 +209,5 @@ def test_real_px4_gyroscope_and_magnetometer(real_data_dir) -> None:
     assert g.sensor_id == f"px4-gyro-{gyro[0].device_id}" and g.raw_units == "rad/s"
     m = _read(path, "magnetometer")
     assert m.raw_units == "gauss" and m.attrs["device_id"] == mag[0].device_id
+    with pytest.raises(CalibfitError, match="different time bases"):
+        fit_files([path], FitOptions(sensor="gyroscope", mcmc=False, progress=False))

@@ -23,7 +23,7 @@ import numpy as np
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
 from calibfit.core.errors import CalibfitError, IdentifiabilityError
-from calibfit.core.options import FitOptions
+from calibfit.core.options import FitOptions, LogOptions
 from calibfit.core.recording import Recording
 from calibfit.fit.gravity_directions import GravityDirections, gravity_directions
 from calibfit.fit.gyro_motion import GyroMotionFit, fit_gyro_motion
@@ -98,16 +98,30 @@ def accel_directions(accel: Calibration, windows: Sequence[StaticWindow], *,
         frame=accel.frame, same_data=same_data)
 
 
-def _one_recording(inputs: Sequence[str | os.PathLike[str]]) -> tuple[Recording, Recording]:
-    gyros = read_recordings(inputs, sensor="gyroscope")
+def _one_recording(inputs: Sequence[str | os.PathLike[str]], log: LogOptions | None = None
+                   ) -> tuple[Recording, Recording]:
+    gyros = read_recordings(inputs, sensor="gyroscope", log=log)
     if len(gyros) != 1:
         raise CalibfitError(
             f"a hand-tumble gyroscope fit takes one recording (one tumble); the inputs hold "
             f"{len(gyros)}: fit them one at a time", field="gyro")
     g = gyros[0]
-    accels = [a for a in read_recordings([g.source] if g.source else inputs)
-              if a.name == g.name]
-    return g, accels[0]
+    if "log_topic" not in g.attrs:
+        accels = [a for a in read_recordings([g.source] if g.source else inputs)
+                  if a.name == g.name]
+        return g, accels[0]
+    # a flight log: its accelerometer stream, from the same message when that holds both
+    topic = g.attrs["log_topic"] if g.attrs["log_topic"] in ("IMU", "sensor_combined") else "auto"
+    a = read_recordings([g.source], log=replace(log or LogOptions(), topic=topic))[0]
+    t0g, t0a = g.attrs["log_time_offset_s"], a.attrs["log_time_offset_s"]
+    if a.n_samples != g.n_samples or not np.allclose(g.time + t0g, a.time + t0a, rtol=0,
+                                                     atol=0.5e-6):
+        raise CalibfitError(
+            f"{g.source}: the gyroscope stream {g.attrs['log_topic']} and the accelerometer "
+            f"stream {a.attrs['log_topic']} are on different time bases; a hand-tumble "
+            "gyroscope fit from a log needs them on one (ArduPilot: --log-topic IMU)",
+            field="--log-topic")
+    return g, a
 
 
 def _diagnostics(fit: GyroMotionFit, g: Recording, windows: Sequence[StaticWindow],
@@ -164,7 +178,7 @@ def fit_hand_tumble(inputs: Sequence[str | os.PathLike[str]], opts: FitOptions,
         Not one recording, an ``--accel`` file that is not an accelerometer's,
         too few holds or motions.
     """
-    g, a = _one_recording(inputs)
+    g, a = _one_recording(inputs, opts.log)
     if opts.accel is not None:
         accel = read_coefficients(opts.accel)
         if accel.sensor_type != "accelerometer":
