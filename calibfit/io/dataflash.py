@@ -181,6 +181,7 @@ def read_dataflash(path: str | Path) -> FlightLog:
         raise RecordingError("is not a DataFlash log (neither the binary header A3 95 nor "
                              "text FMT lines)", file=p)
     c = _Collect()
+    reader = None
     try:
         reader = _open(p, text)
         with contextlib.redirect_stdout(io.StringIO()):
@@ -190,6 +191,10 @@ def read_dataflash(path: str | Path) -> FlightLog:
     except Exception as exc:  # DFReader raises bare exceptions of many kinds on damaged files
         raise RecordingError(f"cannot be read as a DataFlash log ({type(exc).__name__}: "
                              f"{exc})", file=p) from None
+    finally:
+        if reader is not None and hasattr(reader, "close"):
+            with contextlib.suppress(Exception):  # the file and its map, not left to the GC
+                reader.close()
     every = _streams(c)
     streams = tuple(s for s in every if s.sensor == "accelerometer")
     topics = []
