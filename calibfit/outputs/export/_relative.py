@@ -2,7 +2,7 @@
 
 A soak-only fit without a base (``fit.soak.relative`` true,
 :mod:`calibfit.fit.soak`) calibrates only the offset curve
-``B(T) − B(T_ref)``; its M, S and ``B(T_ref)`` are nominal placeholders. A
+``B(T) − B(T_ref)``; its M, S and ``B(T_ref)`` are nominal values, not calibrated. A
 PX4 or ArduPilot export of it writes only the thermal block (``TC_An*``,
 ``INS_TCALn*``): the vehicle keeps its own offsets and scales, and the curve
 adds to them. Writing the nominal 0 and ≈1 as ``CAL_ACC*``/``INS_ACC*``
