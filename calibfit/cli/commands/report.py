@@ -96,15 +96,7 @@ def run(args: argparse.Namespace) -> int:
             for note in d.notes:
                 print(f"note: {note}")
         return 0
-    out = Path(args.output) if args.output else None
-    pdf_out = None
-    if args.pdf is True:
-        pdf_out = out.with_suffix(".pdf") if out.suffix.lower() != ".pdf" else out
-    elif isinstance(args.pdf, str):
-        pdf_out = Path(args.pdf)
-    if out is not None and pdf_out is not None and out.suffix.lower() == ".pdf" \
-            and file_identity(pdf_out) == file_identity(out):
-        pdf_out = out  # the one PDF, named twice
+    out, pdf_out = _output_paths(args)
     samples = ("the samples file COEFFS.json names",
                samples_path(cal.fit, Path(args.coeffs).parent))
     plan = plan_outputs(inputs=[*inputs, samples], outputs=[
@@ -146,15 +138,7 @@ def _run_unit(args: argparse.Namespace, inputs: list[tuple[str, str]]) -> int:
                for p, c in zip(paths, cals, strict=True)]
     if args.pdf is True and args.output is None:
         raise CalibfitError("--pdf without a FILE needs -o to know where to write")
-    out = Path(args.output) if args.output else None
-    pdf_out = None
-    if args.pdf is True:
-        pdf_out = out.with_suffix(".pdf") if out.suffix.lower() != ".pdf" else out
-    elif isinstance(args.pdf, str):
-        pdf_out = Path(args.pdf)
-    if out is not None and pdf_out is not None and out.suffix.lower() == ".pdf" \
-            and file_identity(pdf_out) == file_identity(out):
-        pdf_out = out  # the one PDF, named twice
+    out, pdf_out = _output_paths(args)
     plan = plan_outputs(inputs=[*inputs, *samples], outputs=[
         ("-o", out), ("--pdf", pdf_out if pdf_out is not out else None)])
     with plan.commit():  # the HTML and the PDF appear together
@@ -168,6 +152,20 @@ def _run_unit(args: argparse.Namespace, inputs: list[tuple[str, str]]) -> int:
         if pdf_out is not None and pdf_out is not out:
             write_unit_pdf(ds, pdf_out, **kw)
     return 0
+
+
+def _output_paths(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
+    """``-o`` and ``--pdf`` as paths: ``--pdf`` alone beside ``-o``; one PDF named twice is one."""
+    out = Path(args.output) if args.output else None
+    pdf_out = None
+    if args.pdf is True:
+        pdf_out = out.with_suffix(".pdf") if out.suffix.lower() != ".pdf" else out
+    elif isinstance(args.pdf, str):
+        pdf_out = Path(args.pdf)
+    if out is not None and pdf_out is not None and out.suffix.lower() == ".pdf" \
+            and file_identity(pdf_out) == file_identity(out):
+        pdf_out = out  # the one PDF, named twice
+    return out, pdf_out
 
 
 def _cross_validation_text(cv: dict) -> str:
