@@ -14,7 +14,11 @@ recordings do, and a white-noise control:
 ``jitter``      18-pose rig, every hold off by a fresh 0.1° RMS (pose jitter)
 ``hysteresis``  9 plateaus −20→80→−20 °C, an 18-pose rig tumble at each, the
                 bias 2 mg apart on the heating and cooling branches
-                (two-stage fit, MCMC)
+                (two-stage fit, MCMC; the branch offset modelled, the default
+                ``--hysteresis auto``)
+``hysteresis-off`` the same with ``--hysteresis off`` (the extra scatter alone
+                carries the branches: the behaviour before the offset was
+                modelled)
 ``ramp``        one ramp −40→85 °C with rig tumbles (joint fit, joint MCMC)
 ``ramp-jitter`` the ramp with 0.1° RMS pose jitter (joint fit, joint MCMC)
 ============== ================================================================
@@ -35,7 +39,9 @@ defaults (``extra_scatter`` auto, MCMC for thermal fits) and scored on:
   :func:`calibfit.checks.residuals.predictive_limit`) or its norm residual
   within ±1.96 expected (unknown orientation: one dimension, where the t
   factor in ``C`` is already the predictive); column *χ²(3)*: the known
-  case against ``χ²₀.₉₅(3)`` always;
+  case against ``χ²₀.₉₅(3)`` always. With hysteresis modelled the residual
+  is taken about validate's expected branch offset ``μ`` and ``C`` carries
+  the offset's uncertainty (:mod:`calibfit.checks.branches`);
 - **obs/exp**: the held-out RMS residual over the RMS validate expects (1:
   the expectation is right on average, whatever the shape of the error);
 - **held-out RMS**: RMS of those residuals (reference, or norm) under
@@ -64,6 +70,7 @@ import warnings
 import numpy as np
 
 from calibfit.app.pipeline import FitOptions, collect_windows, fit_recordings
+from calibfit.checks.branches import branch_offset, held_out_branches
 from calibfit.checks.residuals import predictive_limit, t_factor, window_accel, window_residual
 from calibfit.core import model
 from calibfit.core.errors import CalibfitWarning
@@ -80,9 +87,12 @@ SCENARIOS = {
     "bumped": ("rig18", {"bumped_hold": 7, "bump_deg": 0.1, "bump_mg": 0.5}),
     "jitter": ("rig18", {"jitter_deg": 0.1}),
     "hysteresis": ("thermal-hysteresis", {}),
+    "hysteresis-off": ("thermal-hysteresis", {}),
     "ramp": ("thermal-ramp", {}),
     "ramp-jitter": ("thermal-ramp", {"jitter_deg": 0.1}),
 }
+#: Fit options other than the defaults, by scenario (the side-by-side "before").
+THERMAL = {"hysteresis-off": {"hysteresis": "off"}}
 Z95 = 1.959963984540054
 CHI2_3_95 = 7.814727903251178
 HELD_OUT = 500_000  # seed offset of the held-out session
@@ -94,22 +104,29 @@ def _unweighted(windows):
     return [dataclasses.replace(w, cov_mean=np.eye(3) * c) for w in windows]
 
 
-def _residuals(terms, b_d, windows, known):
-    """Reference (known) or norm residual of every window, mg."""
+def _residuals(terms, b_d, windows, known, offsets=None):
+    """Reference (known) or norm residual of every window, mg, about ``g·r + μ``.
+
+    ``offsets`` (m/s², one per window) are the expected branch offsets ``μ`` of a
+    calibration with modelled hysteresis; none: about gravity.
+    """
     out = []
-    for w in windows:
+    for i, w in enumerate(windows):
         t = None if np.isnan(w.temperature_c) else w.temperature_c
         a = model.forward(w.mean, terms, t, b_d)
-        out.append(np.linalg.norm(a - w.g_local * w.reference) if known
-                   else np.linalg.norm(a) - w.g_local)
+        mu = np.zeros(3) if offsets is None else offsets[i]
+        out.append(np.linalg.norm(a - w.g_local * w.reference - mu) if known
+                   else np.linalg.norm(a) - w.g_local - a @ mu / np.linalg.norm(a))
     return np.array(out) / MG
 
 
-def _mahalanobis(cal, w) -> float:
-    """``dᵀ·C⁻¹·d`` of a window's reference residual ``d`` and validate's covariance ``C``."""
+def _mahalanobis(cal, w, branch: float) -> float:
+    """``(d − μ)ᵀ·C⁻¹·(d − μ)`` of a window's reference residual ``d`` under validate's
+    expectation: mean ``μ`` (the branch offset when hysteresis is modelled) and covariance ``C``."""
     accel, cov, _ = window_accel(cal, w, None)
-    d = accel - w.g_local * w.reference
-    return float(d @ np.linalg.solve(cov, d))
+    mu, cov_mu = branch_offset(cal, w, branch)
+    d = accel - w.g_local * w.reference - mu
+    return float(d @ np.linalg.solve(cov + cov_mu, d))
 
 
 def _coef_cover(cal, sc, windows):
@@ -160,23 +177,34 @@ def one_unit(key: str, seed: int) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CalibfitWarning)
         cal = fit_recordings(sc.recordings, FitOptions(
-            progress=False, seed=seed, thermal=ThermalOptions(samples=None)))
+            progress=False, seed=seed,
+            thermal=ThermalOptions(samples=None, **THERMAL.get(key, {}))))
         seconds = time.perf_counter() - t0
         known = cal.frame == "reference"
         windows = collect_windows(sc.recordings)
         terms_u = _unweighted_terms(cal, windows, known)
     hw = collect_windows(held.recordings)
-    ours = _residuals(cal.terms, cal.b_d, hw, known)
+    labels = held_out_branches(cal, hw)  # hysteresis modelled: each window's branch
+    labels = np.zeros(len(hw)) if labels is None else labels
+    shifts = [branch_offset(cal, w, b) for w, b in zip(hw, labels, strict=True)]
+    ours = _residuals(cal.terms, cal.b_d, hw, known, [mu for mu, _c in shifts])
+    midline = _residuals(cal.terms, cal.b_d, hw, known)  # the coefficient file alone
     theirs = _residuals(terms_u, cal.b_d, hw, known)
-    rows = [window_residual(cal, w, None) for w in hw]
+    rows = [window_residual(cal, w, None, b if b else None) for w, b in zip(hw, labels,
+                                                                            strict=True)]
+    # validate's expected spread about μ: √trace C (known), √(uᵀCu) (norm), offset's part in
+    exp_rms = np.array([np.sqrt(max(r.expected_reference_mg**2 if known else
+                                    r.expected_norm_mg**2, 0.0)
+                                - (np.sum(mu**2) if known else
+                                   (r.accel @ mu / np.linalg.norm(r.accel)) ** 2) / MG**2)
+                        for r, (mu, _c) in zip(rows, shifts, strict=True)])
     if known:  # the residual vector against validate's covariance of it: χ²(3), or with
         # τ estimated the predictive (Student-t) quantile, 3·F(3, ν)/t_factor
         limit = CHI2_3_95 if t_factor(cal) <= 1.0 else predictive_limit(cal, 3)
-        maha = np.array([_mahalanobis(cal, w) for w in hw])
+        maha = np.array([_mahalanobis(cal, w, b) for w, b in zip(hw, labels, strict=True)])
         covered, covered_chi2 = maha <= limit, maha <= CHI2_3_95
     else:
-        exp = np.array([r.expected_norm_mg for r in rows])
-        covered = covered_chi2 = np.abs(ours) <= Z95 * exp  # 1-D: the t factor is exact
+        covered = covered_chi2 = np.abs(ours) <= Z95 * exp_rms  # 1-D: the t factor is exact
     info = cal.fit.get("extra_scatter", {})
     # a joint fit's stage-1 bins only start it (they misfit by design): its own τ counts
     stages = ([info] if "stage1" not in info else
@@ -185,9 +213,8 @@ def one_unit(key: str, seed: int) -> dict:
             for s in stages if s.get("on")]
     if info.get("coefficient_scatter"):
         taus.append(float("nan"))  # a stage-2 scatter (coefficient units) counts as on
-    exp_rms = np.array([r.expected_reference_mg if known else r.expected_norm_mg for r in rows])
     return {"coef": _coef_cover(cal, sc, windows), "validate": covered,
-            "validate_chi2": covered_chi2, "ours2": ours**2,
+            "validate_chi2": covered_chi2, "ours2": ours**2, "mid2": midline**2,
             "exp2": exp_rms**2,
             "theirs2": theirs**2, "on": bool(taus), "tau": max(taus) if taus else 0.0,
             "seconds": seconds, "method": cal.uncertainty_method}
@@ -212,6 +239,7 @@ def run(key: str, units: int, seed0: int) -> dict:
         "validate": float(np.mean(np.concatenate(acc["validate"]))),
         "validate_chi2": float(np.mean(np.concatenate(acc["validate_chi2"]))),
         "rms_ours": float(np.sqrt(np.mean(np.concatenate(acc["ours2"])))),
+        "rms_midline": float(np.sqrt(np.mean(np.concatenate(acc["mid2"])))),
         "rms_expected": float(np.sqrt(np.mean(np.concatenate(acc["exp2"])))),
         "rms_unweighted": float(np.sqrt(np.mean(np.concatenate(acc["theirs2"])))),
         "better_units": float(np.mean(ours <= theirs * (1 + 1e-9))),
@@ -235,7 +263,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"Model-error benchmark: {args.units} units per scenario, seeds {args.seed}…")
     head = (f"{'scenario':<12} {'method':<7} {'τ on':>5} {'τ mg':>6} {'coef 95%':>8} "
             f"{'valid 95%':>9} {'χ²(3)':>6} {'obs/exp':>7} {'held-out mg':>11} "
-            f"{'unweighted':>10} {'ratio':>6} "
+            f"{'unweighted':>10} {'ratio':>6} {'mid':>6} "
             f"{'≤ unw.':>6} {'s/fit':>6}")
     print(head)
     for k in keys:
@@ -244,13 +272,17 @@ def main(argv: list[str] | None = None) -> None:
               f"{r['validate']:>9.1%} {r['validate_chi2']:>6.1%} "
               f"{r['rms_ours'] / r['rms_expected']:>7.3f} "
               f"{r['rms_ours']:>11.4g} {r['rms_unweighted']:>10.4g} "
-              f"{r['rms_ours'] / r['rms_unweighted']:>6.3f} {r['better_units']:>6.0%} "
+              f"{r['rms_ours'] / r['rms_unweighted']:>6.3f} "
+              f"{r['rms_midline'] / r['rms_unweighted']:>6.3f} {r['better_units']:>6.0%} "
               f"{r['seconds']:>6.2f}", flush=True)
     print("coef 95 %: coverage of the 95 % intervals of the coefficients (C(T) at the groups "
           "for thermal fits); valid 95 %: of validate's expectation on held-out holds; "
           "χ²(3): the same against χ²₀.₉₅(3) whatever τ (the Gaussian quantile); "
           "held-out mg: RMS reference (rig) or norm (hand) residual on them, calibfit and an "
-          "unweighted fit of the same windows; ratio = calibfit / unweighted; ≤ unw.: units "
+          "unweighted fit of the same windows, calibfit's about its expected branch offset when it "
+          "models hysteresis; ratio = calibfit / unweighted; mid: the same ratio for the "
+          "coefficient file's mid-line alone (what a firmware applies; = ratio without "
+          "hysteresis); ≤ unw.: units "
           "where calibfit is at least as accurate; obs/exp: held-out RMS over the RMS validate "
           "expects; τ mg: median extra scatter (larger of τ and τ_t) when on.")
 

@@ -125,7 +125,8 @@ def test_provenance_record_keeps_its_layout() -> None:
                          "log"]  # flight logs (issue 15): appended, the rest unchanged
     assert list(rec["thermal"]) == [
         "enabled", "grouping", "temperature_bin_c", "plateau_gap_c", "plateau_span_c", "order",
-        "estimate", "bias_only", "base", "samples", "n_walkers", "max_steps"]
+        "estimate", "bias_only", "base", "samples", "n_walkers", "max_steps",
+        "hysteresis"]  # thermal hysteresis modelled (issue 14): appended
     assert rec["tumble"]["extra_scatter"] == "auto"  # moved from thermal: every stage uses it
     full = dataclasses.asdict(FitOptions())
     assert set(full["thermal"]) - set(rec["thermal"]) == {"tau_factor", "band_points"}

@@ -177,13 +177,15 @@ def test_hysteresis_is_named_when_heating_and_cooling_differ() -> None:
 
 
 def test_soak_hysteresis_is_named_and_its_scatter_kept() -> None:
-    """A bias-only soak up and down the chamber, 3 mg between branches: named and carried."""
+    """A bias-only soak up and down the chamber, 3 mg between branches, with the offset not
+    modelled (``--hysteresis off``): named, and carried by the extra scatter."""
     sc = make_scenario("bias-soak", seed=5, unit_seed=5, bias_rw_mg=0.0, hysteresis_mg=3.0,
                        temperatures=(-20.0, 10.0, 40.0, 70.0, 40.0, 10.0, -20.0))
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")
         cal = fit_recordings(sc.recordings, FitOptions(
-            progress=False, mcmc=False, thermal=ThermalOptions(bias_only=True, samples=None)))
+            progress=False, mcmc=False,
+            thermal=ThermalOptions(bias_only=True, samples=None, hysteresis="off")))
     msgs = [str(w.message) for w in rec]
     assert any("in the soak the heating and cooling branches differ by 3" in m for m in msgs)
     soak = cal.fit["extra_scatter"]["stage2"]

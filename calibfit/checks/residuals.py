@@ -17,6 +17,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
+from calibfit.checks.branches import branch_offset
 from calibfit.checks.results import (
     RecordingSummary,
     TemperatureSummary,
@@ -240,17 +241,25 @@ def window_accel(
 
 
 def window_residual(
-    cal: Calibration, w: StaticWindow, rec: Recording | RecordingSource | None
+    cal: Calibration, w: StaticWindow, rec: Recording | RecordingSource | None,
+    branch: float | None = None,
 ) -> WindowResidual:
-    """The residuals of one window (:class:`~calibfit.checks.results.WindowResidual`)."""
+    """The residuals of one window (:class:`~calibfit.checks.results.WindowResidual`).
+
+    ``branch`` (``±½``, :func:`calibfit.checks.branches.held_out_branches`)
+    adds the offset a calibration with modelled hysteresis expects on that
+    branch to the expected residuals (:func:`calibfit.checks.branches.branch_offset`).
+    """
     accel, cov, per_sample = window_accel(cal, w, rec)
+    mu, cov_mu = branch_offset(cal, w, branch or 0.0)
+    cov = cov + cov_mu
     g = w.g_local
     norm = float(np.linalg.norm(accel))
     u = accel / norm
-    exp_norm = math.sqrt(max(float(u @ cov @ u), 0.0)) / MG
+    exp_norm = math.sqrt(max(float(u @ cov @ u) + float(u @ mu) ** 2, 0.0)) / MG
     if w.reference is not None:
         ref = float(np.linalg.norm(accel - g * np.asarray(w.reference))) / MG
-        exp_ref = math.sqrt(max(float(np.trace(cov)), 0.0)) / MG
+        exp_ref = math.sqrt(max(float(np.trace(cov)) + float(mu @ mu), 0.0)) / MG
     else:
         ref = exp_ref = float("nan")
     temp = w.temperature_c
@@ -261,7 +270,7 @@ def window_residual(
         n=w.n, temperature_c=temp, temperature_span_c=w.temperature_span_c, accel=accel,
         norm_mg=(norm - g) / MG, reference_mg=ref, expected_norm_mg=exp_norm,
         expected_reference_mg=exp_ref, per_sample=per_sample,
-        extrapolated=cal.extrapolated(lo_hi),
+        extrapolated=cal.extrapolated(lo_hi), branch=branch,
     )
 
 

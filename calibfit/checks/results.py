@@ -57,6 +57,10 @@ class WindowResidual:
         ``Ā`` averaged over samples (temperature varied in the window).
     extrapolated : bool
         The window's temperature lies outside the fitted range.
+    branch : float or None
+        ``+½`` heating, ``−½`` cooling when the calibration modelled thermal
+        hysteresis (the expected residuals then include the branch's
+        offset, :mod:`calibfit.checks.branches`); None otherwise.
     """
 
     recording: str
@@ -74,6 +78,7 @@ class WindowResidual:
     expected_reference_mg: float
     per_sample: bool
     extrapolated: bool
+    branch: float | None = None
 
     @property
     def has_reference(self) -> bool:
@@ -97,6 +102,9 @@ class WindowResidual:
             "expected_reference_mg": num(self.expected_reference_mg),
             "per_sample": self.per_sample,
             "extrapolated": self.extrapolated,
+            **({} if self.branch is None else
+               {"branch": "heating" if self.branch > 0 else
+                "cooling" if self.branch < 0 else None}),
         }
 
 

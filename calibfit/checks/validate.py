@@ -35,6 +35,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from calibfit.checks.branches import held_out_branches
 from calibfit.checks.residuals import (
     align_to_reference,
     distinct_poses,
@@ -128,7 +129,10 @@ def validate_windows(
         raise CalibfitError("no static windows to validate")
     sources = [MemorySource(r) if isinstance(r, Recording) else r for r in recordings]
     by_key = {(s.header.source, s.header.name): s for s in sources}
-    rows = [window_residual(cal, w, by_key.get((w.source, w.recording))) for w in windows]
+    labels = held_out_branches(cal, windows)  # hysteresis modelled: the branch of each window
+    branch = [None] * len(windows) if labels is None else [float(b) for b in labels]
+    rows = [window_residual(cal, w, by_key.get((w.source, w.recording)), b)
+            for w, b in zip(windows, branch, strict=True)]
     notes: list[str] = []
     alignment = None
     relative = bool((cal.fit.get("soak") or {}).get("relative"))
@@ -154,6 +158,13 @@ def validate_windows(
              "residuals are taken about each recording's level |A| (the fit's, for its own "
              "recordings; else their mean), which tests the offset curve; no reference "
              "residual is formed", CalibfitWarning)
+    if labels is not None:
+        h_mg = float(cal.fit["hysteresis"]["h_mg"])
+        warn(f"the calibration models thermal hysteresis (fit.hysteresis: branches {h_mg:.3g} "
+             f"mg apart): {int(np.sum(labels > 0))} held-out windows on the heating branch are "
+             f"expected {h_mg / 2:.3g} mg to one side of gravity, {int(np.sum(labels < 0))} on "
+             "the cooling branch to the other (the windows before the first temperature turn "
+             "take the branch their residuals favour)", CalibfitWarning)
     rec_rows, temp_rows = summarise(cal, rows, limits, temperature_tolerance_c, windows)
     for r in rec_rows:
         label = f"{r.source}: recording '{r.name}'" if r.source else f"recording '{r.name}'"

@@ -55,10 +55,23 @@ class BranchCheck:
         force), the F statistic, p-value, windows per branch.
     notes : tuple of str
         Warnings for the flagged tests.
+    found : tuple of Hysteresis
+        The tests themselves (their offsets ``h`` and covariances), in the
+        order of ``tests``.
+    finding : str
+        What the flagged tests found, without the advice ("" when none is):
+        the head of the warning, for :mod:`calibfit.fit.hysteresis_model`.
     """
 
     tests: list[dict[str, Any]]
     notes: tuple[str, ...]
+    found: tuple[Hysteresis, ...] = ()
+    finding: str = ""
+
+    @property
+    def flagged(self) -> bool:
+        """Whether a test rejected equal branches."""
+        return bool(self.notes)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready ``fit.thermal_check.branches``."""
@@ -77,7 +90,9 @@ def _tumble(fit: TumbleFit, b: _F) -> Hysteresis | None:
     drift = np.zeros(design.drift.n) if fit.drift is None else np.ravel(fit.drift)
     e, J, V, _, _ = linearised(design, fit.values, drift)
     cols = [design.free.index(9 + j) for j in range(3)]
-    return hysteresis_test(e, V, J, J[:, :, cols], b)
+    # a norm residual |A| − g grows where the raw output falls: its bias columns are the
+    # negative of the raw prediction's, so that h is the raw output's offset either way
+    return hysteresis_test(e, V, J, J[:, :, cols] if known else -J[:, :, cols], b)
 
 
 def _soak(ws: Sequence[StaticWindow], fit: ThermalFit, b: _F) -> Hysteresis | None:
@@ -127,7 +142,9 @@ def branch_check(fit: ThermalFit, tumble: TumbleOptions, *, where: str = "") -> 
     if fit.joint is not None:
         e, V, J, dB = joint_linearised(fit.joint, noise=True)
         b = np.array([b_all[pos[id(w)]] for w in used])
-        hy = hysteresis_test(e, V, J, dB, b)
+        # the joint's Jacobians are of its residuals (the observation less the prediction,
+        # or |A| − g): −dB is the prediction's, so that h is the raw output's offset
+        hy = hysteresis_test(e, V, J, -dB, b)
         mid = model.coefficients_at(fit.terms, model.REFERENCE_TEMPERATURE_C)
         if hy is not None:
             found.append(("the joint thermal fit", hy, _mg(hy.h, mid)))
@@ -147,6 +164,7 @@ def branch_check(fit: ThermalFit, tumble: TumbleOptions, *, where: str = "") -> 
     level = tumble.chi2_p_warn / max(len(found), 1)
     flagged = [(n, hy, h) for n, hy, h in found if hy.p_value < level]
     notes: tuple[str, ...] = ()
+    finding = ""
     if flagged:
         inflated = ("the extra scatter carries it into the uncertainty (fit.extra_scatter)"
                     if tumble.extra_scatter != "off" else
@@ -157,8 +175,9 @@ def branch_check(fit: ThermalFit, tumble: TumbleOptions, *, where: str = "") -> 
                  f"{len(flagged)} of {len(found)} tested groups ("
                  + ", ".join(n.removeprefix("the group at ") for n, _hy, _h in flagged) + ")")
         p = max(hy.p_value for _n, hy, _h in flagged)
-        notes = (f"{where}thermal-model check: in {names} the heating and cooling branches "
-                 f"differ by {size} mg (p ≤ {p:.1e}): thermal hysteresis, or a temperature "
-                 "reading that lags the sensor; one model cannot follow both branches, "
-                 f"{inflated}",)
-    return BranchCheck([_row(n, hy, h) for n, hy, h in found], notes)
+        finding = (f"{where}thermal-model check: in {names} the heating and cooling branches "
+                   f"differ by {size} mg (p ≤ {p:.1e}): thermal hysteresis, or a temperature "
+                   "reading that lags the sensor")
+        notes = (f"{finding}; one model cannot follow both branches, {inflated}",)
+    return BranchCheck([_row(n, hy, h) for n, hy, h in found], notes,
+                       tuple(hy for _n, hy, _h in found), finding)

@@ -44,6 +44,7 @@ from calibfit.core.errors import (
     FitQualityWarning,
     IdentifiabilityError,
     recorded_warnings,
+    reissue,
 )
 from calibfit.core.options import FitOptions, ThermalOptions, TumbleOptions
 from calibfit.core.recording import Recording
@@ -56,8 +57,9 @@ from calibfit.fit.grouping import (
     reference_known,
     temperatures,
 )
-from calibfit.fit.headline import soak_warnings
-from calibfit.fit.hysteresis import branch_check
+from calibfit.fit.headline import final_residuals, soak_warnings
+from calibfit.fit.hysteresis import BranchCheck, branch_check
+from calibfit.fit.hysteresis_model import model_branches, models_branches
 from calibfit.fit.joint import JointFit, fit_joint
 from calibfit.fit.joint_mcmc import sample_joint
 from calibfit.fit.polynomial import band as band_of
@@ -82,6 +84,7 @@ __all__ = [
 
 _NC = len(model.COEFF_NAMES)
 _NT = model.N_TERMS
+_ETA_SEED = 0x4859  # the stream of the branch offset's draws (fit/hysteresis_model.py)
 
 
 # ----------------------------------------------------------------------------- grouping
@@ -284,6 +287,14 @@ def _where(windows: Sequence[StaticWindow]) -> str:
     return f"{w.source + ': ' if w.source else ''}"
 
 
+def _unmoved_rms(fit: ThermalFit, windows: Sequence[StaticWindow]) -> float:
+    """The final model's norm residual RMS (mg) on the windows as recorded, not moved."""
+    original = {(w.source, w.recording, w.start): w for w in windows}
+    unmoved = [original[(w.source, w.recording, w.start)] for w in fit.windows_used]
+    relative = bool(fit.extra.get("soak", {}).get("relative", False))
+    return final_residuals(fit.terms, unmoved, relative=relative).rms_mg
+
+
 def calibration_from_windows(
     windows: Sequence[StaticWindow], rec0: Recording, opts: FitOptions, *,
     provenance: dict[str, Any], fitter: Callable[..., ThermalFit] | None = None,
@@ -312,21 +323,36 @@ def calibration_from_windows(
     Calibration
     """
     topts = opts.thermal
-    rng = np.random.default_rng(opts.seed)
     fit_of = fitter or (fit_bias_only if topts.bias_only else fit_thermal)
     mode = mode or ("bias-only" if topts.bias_only else "full")
-    with recorded_warnings() as caught:
-        fit = fit_of(windows, topts, tumble=opts.tumble, mcmc=opts.mcmc, rng=rng,
-                     progress=opts.progress, sensor=rec0.kind)
+    where = _where(windows)
+
+    def checked(ws: Sequence[StaticWindow], *, mcmc: bool = opts.mcmc
+                ) -> tuple[ThermalFit, BranchCheck]:
+        fit = fit_of(ws, topts, tumble=opts.tumble, mcmc=mcmc,
+                     rng=np.random.default_rng(opts.seed), progress=opts.progress and mcmc,
+                     sensor=rec0.kind)
         if mode != "full":  # the soak windows have no tumble fit to check them: check here
             soak = fit.windows_used[sum(len(f.windows) for f in fit.stage1):]
             n_terms = max(fit.orders[9:12]) + 1
             for msg in soak_warnings(fit.final_residuals(), soak, n_terms,
                                      opts.tumble.chi2_p_warn):
                 warnings.warn(msg, FitQualityWarning, stacklevel=2)
-        branch = branch_check(fit, opts.tumble, where=_where(windows))
-        for msg in branch.notes:
+        check = branch_check(fit, opts.tumble, where=where)
+        for msg in check.notes:
             warnings.warn(msg, FitQualityWarning, stacklevel=2)
+        return fit, check
+
+    with recorded_warnings(passed_on=False) as caught:
+        fit, branch = checked(windows)
+    first_branch, branch_model = branch, None
+    if models_branches(branch, topts.hysteresis, rec0.sensor):
+        fit, branch, branch_model, caught = model_branches(
+            windows, fit, branch, checked=checked,
+            deterministic=lambda ws: checked(ws, mcmc=False)[0],
+            rng=np.random.default_rng(None if opts.seed is None else [opts.seed, _ETA_SEED]),
+            where=where, p_warn=opts.tumble.chi2_p_warn)
+    reissue(caught)
     info = fit.diagnostics(
         mode=mode,
         n_recordings=len({(w.source, w.recording) for w in windows}),
@@ -340,8 +366,12 @@ def calibration_from_windows(
                             "label": w.label, "n": w.n,
                             "temperature_c": None if np.isnan(w.temperature_c)
                             else w.temperature_c} for w in fit.windows_used]
-    info["thermal_check"] = {"branches": branch.to_dict(),
+    info["thermal_check"] = {"branches": first_branch.to_dict(),
                              "polynomials": info["extra_scatter"].get("stage2", {})}
+    if branch_model is not None:
+        info["hysteresis"] = {**branch_model.to_dict(fit.terms),
+                              "check_after": branch.to_dict(),
+                              "midline_norm_residual_mg_rms": _unmoved_rms(fit, windows)}
     if fit.posteriors and topts.samples:
         write_samples(topts.samples, fit.posterior(rec0.sensor_id))
         info["samples_file"] = Path(topts.samples).name

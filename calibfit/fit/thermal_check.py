@@ -33,8 +33,8 @@ from calibfit.core import stats
 from calibfit.fit.scatter import reml_tau2
 from calibfit.windows.static import StaticWindow
 
-__all__ = ["Hysteresis", "PolyCheck", "branches", "hysteresis_test", "poly_check",
-           "window_scatter"]
+__all__ = ["Hysteresis", "PolyCheck", "branch_runs", "branches", "hysteresis_test",
+           "poly_check", "window_scatter"]
 
 _F = NDArray[np.float64]
 
@@ -131,7 +131,24 @@ def branches(windows: Sequence[StaticWindow], width_c: float = 1.0) -> _F:
     ordered by time over a whole file when its recordings follow each other
     (plateaus recorded one after another), else within each recording.
     """
+    return branch_runs(windows, width_c)[0]
+
+
+def branch_runs(windows: Sequence[StaticWindow], width_c: float = 1.0
+                ) -> tuple[_F, list[NDArray[np.int64]]]:
+    """:func:`branches`, and per time-ordered chain the windows before its first turn.
+
+    Returns
+    -------
+    labels : ndarray, shape (W,)
+        As :func:`branches`.
+    unknown : list of ndarray of int
+        For each chain (a file whose recordings follow each other, else one
+        recording) the indices, in time order, of its windows with a finite
+        temperature and label 0: the branch the temperatures cannot tell.
+    """
     out = np.zeros(len(windows))
+    unknown: list[NDArray[np.int64]] = []
     by_src: dict[str, list[int]] = {}
     for i, w in enumerate(windows):
         by_src.setdefault(w.source, []).append(i)
@@ -146,6 +163,7 @@ def branches(windows: Sequence[StaticWindow], width_c: float = 1.0) -> _F:
         runs = [idx] if follow else [[i for i in idx if windows[i].recording == r] for r in spans]
         for run in runs:
             br, lo, hi = 0.0, math.inf, -math.inf
+            first: list[int] = []
             for i in sorted(run, key=lambda i: windows[i].t_start):
                 t = windows[i].temperature_c
                 if not math.isfinite(t):
@@ -156,7 +174,11 @@ def branches(windows: Sequence[StaticWindow], width_c: float = 1.0) -> _F:
                 elif br <= 0 and t > lo + width_c:  # turned up: heating from here
                     br, hi = 0.5, t
                 out[i] = br
-    return out
+                if br == 0.0:
+                    first.append(i)
+            if first:
+                unknown.append(np.array(first, dtype=np.int64))
+    return out, unknown
 
 
 @dataclass(frozen=True)
@@ -166,7 +188,11 @@ class Hysteresis:
     Attributes
     ----------
     h : ndarray, shape (3,)
-        Heating minus cooling bias offset, raw units.
+        Heating minus cooling offset of the raw output, raw units (the
+        heating windows read ``+h/2`` above the model, the cooling ``−h/2``).
+    cov : ndarray, shape (3, 3)
+        Its covariance: the GLS one, times the residual χ²/dof when that
+        exceeds 1 (a model error the branches do not explain).
     chi2 : float
         The F statistic (named for the row it fills): F(3, dof) when the branches agree.
     p_value : float
@@ -174,6 +200,7 @@ class Hysteresis:
     """
 
     h: _F
+    cov: _F
     chi2: float
     p_value: float
     n_heating: int
@@ -230,7 +257,8 @@ def hysteresis_test(e: _F, V: _F, J: _F, dpred_db: _F, b: _F) -> Hysteresis | No
     without, with_h = _gls(J, Vi, e), _gls(Z, Vi, e)
     if without is None or with_h is None:
         return None
-    theta, _cov, chi2_1 = with_h
+    theta, cov, chi2_1 = with_h
     chi2_0 = without[2]
     F = max(chi2_0 - chi2_1, 0.0) / 3.0 / max(chi2_1 / dof, 1e-300)
-    return Hysteresis(theta[-3:], float(F), float(stats.f_sf(F, 3, dof)), n_h, n_c)
+    cov_h = cov[-3:, -3:] * max(chi2_1 / dof, 1.0)
+    return Hysteresis(theta[-3:], cov_h, float(F), float(stats.f_sf(F, 3, dof)), n_h, n_c)

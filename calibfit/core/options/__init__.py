@@ -28,8 +28,8 @@ import importlib
 _EXPORTS = {
     **dict.fromkeys(("AcceptanceLimits", "InspectOptions", "ValidateOptions"), "checking"),
     **dict.fromkeys(("REFERENCE_TEMPERATURE_C", "ExportOptions"), "exporting"),
-    **dict.fromkeys(("ESTIMATES", "GROUPINGS", "ORDERS", "ORIENTATIONS", "FitOptions",
-                     "HoldoutSpec", "MCMCOptions", "ThermalOptions", "TumbleOptions",
+    **dict.fromkeys(("ESTIMATES", "GROUPINGS", "HYSTERESIS_MODES", "ORDERS", "ORIENTATIONS",
+                     "FitOptions", "HoldoutSpec", "MCMCOptions", "ThermalOptions", "TumbleOptions",
                      "WindowOptions"), "fitting"),
     **dict.fromkeys(("NOISE_SENSORS", "NOISE_STRETCHES", "NoiseOptions"), "noise"),
     **dict.fromkeys(("Leaf", "Opt", "argv_of", "as_record", "build", "leaves"), "table"),

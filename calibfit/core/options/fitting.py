@@ -32,6 +32,7 @@ from calibfit.core.options.values import non_negative, positive, whole_at_least
 __all__ = [
     "ESTIMATES",
     "GROUPINGS",
+    "HYSTERESIS_MODES",
     "ORDERS",
     "ORIENTATIONS",
     "SENSOR_TYPES",
@@ -48,6 +49,8 @@ BIAS_DRIFTS = ("none", "linear")
 GROUPINGS = ("auto", "plateaus", "bins")
 ESTIMATES = ("auto", "two-stage", "joint")
 SCATTERS = ("auto", "on", "off")
+#: ``--hysteresis`` (:mod:`calibfit.fit.hysteresis_model`).
+HYSTERESIS_MODES = ("auto", "on", "off")
 ORDERS = ("auto", "auto-bic", "0", "1", "2", "3")
 #: The triads a fit calibrates (contract section 5; :data:`calibfit.core.sensor.SENSORS`).
 SENSOR_TYPES = ("accelerometer", "gyroscope", "magnetometer")
@@ -217,6 +220,12 @@ class ThermalOptions:
         ``auto`` calls the data plateaus when no plateau spans more than this.
     order : {'auto', 'auto-bic'} or int
     estimate : {'auto', 'two-stage', 'joint'}
+    hysteresis : {'auto', 'on', 'off'}
+        Thermal hysteresis (:mod:`calibfit.fit.hysteresis_model`): 'auto'
+        models a bias offset between the heating and cooling branches when
+        the branch test flags one (the coefficients are then the mid-line),
+        'on' whenever both branches can be tested, 'off' never (the extra
+        scatter carries the difference).
     bias_only : bool
         Base tumble plus single-orientation soak: thermal biases only.
     base : str or None
@@ -288,12 +297,19 @@ class ThermalOptions:
     max_steps: int = field(default=_SAMPLER.max_steps, metadata=opt(
         conv=Whole(), flag="--max-steps", key="mcmc.max_steps",
         metavar="N", help="longest MCMC chain before giving up with a warning (default {default})"))
+    hysteresis: str = field(default="auto", metadata=opt(
+        conv=Choice(choices=HYSTERESIS_MODES), flag="--hysteresis", key="model.hysteresis",
+        help="heating and cooling branches that differ (thermal hysteresis): 'auto' "
+        "(default: when the branch test flags them, model a bias offset between the "
+        "branches; the coefficients are the mid-line), 'on' (whenever both branches are "
+        "present), 'off' (the extra scatter carries the difference)"))
     tau_factor: float = field(default=_SAMPLER.tau_factor, metadata=opt(record=False))
     band_points: int = field(default=11, metadata=opt(record=False))
 
     def __post_init__(self) -> None:
         for name, flag, choices in (("grouping", "--grouping", GROUPINGS),
                                     ("estimate", "--estimate", ESTIMATES),
+                                    ("hysteresis", "--hysteresis", HYSTERESIS_MODES),
                                     ("order", "--order", ORDERS)):
             value = getattr(self, name)
             if str(value) not in choices:

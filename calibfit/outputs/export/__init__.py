@@ -214,6 +214,7 @@ def export_calibration(
     from calibfit.outputs.export._common import (  # reason: as in __getattr__
         ExportResult,
         ExportWarning,
+        hysteresis_note,
     )
 
     mod = format_module(fmt)
@@ -231,6 +232,8 @@ def export_calibration(
     else:
         text, notes, loss = render_checked(cal, fmt, opts)
         atomic_write_text(path, text)
+    lost = hysteresis_note(cal) if fmt not in ("json", "hdf5") else None
+    notes = [*notes, *([lost] if lost else [])]  # json and hdf5 keep fit.hysteresis
     for note in notes:
         warnings.warn(f"export {fmt}: {note}", ExportWarning, stacklevel=2)
     return ExportResult(format=fmt, path=str(path), loss=loss, notes=tuple(notes))

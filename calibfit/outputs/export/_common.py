@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -48,6 +49,7 @@ __all__ = [
     "driver_offset_terms",
     "driver_scale",
     "float32_text",
+    "hysteresis_note",
     "nominal_scale",
     "sensor_of",
 ]
@@ -61,6 +63,25 @@ _DRIVER_UNITS: Final = {
     "magnetometer": ("µT", {"ut": 1.0, "µt": 1.0, "microtesla": 1.0, "gauss": 0.01, "g": 0.01,
                             "mg": 10.0, "milligauss": 10.0, "mgauss": 10.0}),
 }
+
+
+def hysteresis_note(cal: Calibration) -> str | None:
+    """What a file without ``fit`` loses of a calibration that modelled hysteresis, or None.
+
+    The coefficients are the mid-line between the heating and cooling
+    branches (``fit.hysteresis``, docs/thermal.md §4b); no firmware format
+    applies a branch offset.
+    """
+    info = cal.fit.get("hysteresis") if isinstance(cal.fit, Mapping) else None
+    if not isinstance(info, Mapping) or not info.get("modelled"):
+        return None
+    h = float(info["h_mg"])
+    xyz = ", ".join(f"{a} {float(v) / 2:+.3g}" for a, v in zip("xyz", info["h_mg_xyz"],
+                                                             strict=True))
+    return (f"the calibration models thermal hysteresis (fit.hysteresis): this file holds "
+            f"the mid-line between the heating and cooling branches, {h:.3g} mg apart, and "
+            f"no parameter here holds the offset, so the sensor reads {h / 2:.3g} mg off it "
+            f"on either branch (heating: {xyz} mg)")
 
 
 def sensor_of(cal: Calibration) -> str:

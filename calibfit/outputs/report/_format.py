@@ -128,10 +128,40 @@ def stat_lines(fit: Mapping[str, Any]) -> list[tuple[str, str]]:
     scatter = scatter_text(fit.get("extra_scatter"))
     if scatter is not None:
         out.append(("extra scatter (model error)", scatter))
+    hysteresis = hysteresis_text(fit.get("hysteresis"))
+    if hysteresis is not None:
+        out.append(("thermal hysteresis (modelled)", hysteresis))
     for key, val in fit.items():
         if key not in seen and key != "warnings" and _is_scalar(val):
             out.append((key.replace("_", " "), fmt_num(val)))
     return out
+
+
+def hysteresis_text(info: Any) -> str | None:
+    """One line for ``fit.hysteresis``: the branch offset, and what the file's mid-line leaves.
+
+    Parameters
+    ----------
+    info : mapping or None
+        The ``fit.hysteresis`` diagnostics of a thermal fit that modelled it.
+
+    Returns
+    -------
+    str or None
+        None when the fit did not model hysteresis.
+    """
+    if not isinstance(info, Mapping) or not info.get("modelled"):
+        return None
+    xyz = info.get("h_mg_xyz") or [float("nan")] * 3
+    sd = float(sum(float(x) ** 2 for x in info.get("h_mg_xyz_std") or [0.0]) ** 0.5)
+    h = float(info.get("h_mg", float("nan")))
+    axes = ", ".join(f"{a} {fmt_num(float(v))}" for a, v in zip("xyz", xyz, strict=True))
+    text = (f"heating − cooling {fmt_num(h)} ± {fmt_num(sd, 2)} mg ({axes}); the coefficients "
+            f"are the mid-line, {fmt_num(h / 2)} mg from either branch")
+    mid = info.get("midline_norm_residual_mg_rms")
+    if isinstance(mid, float):
+        text += f"; the mid-line alone leaves {fmt_num(mid)} mg RMS"
+    return text
 
 
 def scatter_text(info: Any) -> str | None:
