@@ -92,3 +92,26 @@ def test_mpu6050_scatter_stays_off(real_data_dir: Path) -> None:
     # one degree of freedom per fold: noise weights against equal weights, within 15 %
     assert ours < 1.15 * theirs, (ours, theirs)
     print(f"MPU-6050, leave one out: calibfit {ours:.3f} mg, unweighted {theirs:.3f} mg")
+
+
+def test_mpu6050_held_out_expectation_is_honest(real_data_dir: Path) -> None:
+    """Leave one window out: validate's expected norm residual against the observed one.
+
+    Eleven folds: the observed RMS over the expected has a sampling spread of about
+    1/√22 ≈ 0.21, so 0.37–1.64 is ±3 of it about 1 (measured 0.71: the pooled noise
+    factor overstates the still period's error, as ``calibfit noise`` shows).
+    """
+    from calibfit.app.pipeline import FitOptions, fit_windows  # the defaults, as `fit`
+    from calibfit.checks.residuals import window_residual  # validate's expectation
+
+    src = real_data_dir / "mpu6050_tomisuarez2" / "calibration_session.csv"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibfitWarning)
+        recs = read_recordings([src])
+        ws = list(collect_windows(recs))
+        rows = [window_residual(fit_windows(ws[:i] + ws[i + 1:], recs[0],
+                                            FitOptions(progress=False)), ws[i], None)
+                for i in range(len(ws))]
+    obs = np.sqrt(np.mean([r.norm_mg**2 for r in rows]))
+    exp = np.sqrt(np.mean([r.expected_norm_mg**2 for r in rows]))
+    assert 0.37 < obs / exp < 1.64, (obs, exp)
