@@ -294,3 +294,27 @@ def test_a_ramp_up_and_down_models_the_offset_in_the_joint_fit() -> None:
     # what is left once the branches are modelled is a fraction of the scatter without it
     tau = [c.fit["extra_scatter"]["joint"]["tau_mg"] for c in (cal, cals["off"])]
     assert tau[0] < 0.3 * tau[1], tau
+
+
+def test_a_soak_alone_models_the_offset_about_its_own_level() -> None:
+    """Soak-only (nominal M and S, a relative fit): the offset, and validate about the level."""
+    temps = (-20.0, 10.0, 40.0, 70.0, 40.0, 10.0, -20.0)
+    sc = make_scenario("soak", seed=5, unit_seed=5, bias_rw_mg=0.0, hysteresis_mg=3.0,
+                       temperatures=temps)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = fit_recordings(sc.recordings, FitOptions(
+            progress=False, mcmc=False, seed=5, thermal=ThermalOptions(samples=None)))
+    assert cal.fit["soak"]["relative"]
+    hy = cal.fit["hysteresis"]
+    assert abs(hy["h_mg"] - 3.0) < 4 * float(np.linalg.norm(hy["h_mg_xyz_std"])), hy
+    assert [r["branch"] for r in hy["inferred"]] == ["heating"]
+    held = make_scenario("soak", seed=505, unit_seed=5, bias_rw_mg=0.0, hysteresis_mg=3.0,
+                         temperatures=temps)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = validate_windows(cal, collect_windows(held.recordings))
+    assert {r["branch"] for r in res.to_dict()["windows"]} == {"heating", "cooling"}
+    # seven windows: the observed RMS over the expected within a factor 2 either way
+    # (a sampling spread of about 1/√14 ≈ 0.27 on the ratio); scatter alone gave 0.48
+    assert 0.5 < res.norm_rms_mg / res.expected_norm_rms_mg < 2.0

@@ -48,7 +48,9 @@ def held_out_branches(cal: Calibration, windows: Sequence[StaticWindow]) -> _F |
     hy = hysteresis_offset(cal)
     if hy is None:
         return None
-    labels, _ = label_windows(windows, np.asarray(cal.terms), hy[0], cal.frame == "reference")
+    relative = bool((cal.fit.get("soak") or {}).get("relative"))
+    labels, _ = label_windows(windows, np.asarray(cal.terms), hy[0], cal.frame == "reference",
+                              relative=relative)
     return labels
 
 

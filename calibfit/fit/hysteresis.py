@@ -9,7 +9,7 @@ chose:
 - joint fit: every window against the 48-term model;
 - two-stage fit: each stage-1 temperature group against its own tumble fit
   (a group that pools a heating and a cooling visit of one temperature);
-- bias-only fit: the soak windows against a polynomial per axis.
+- bias-only and soak-only fits: the soak windows against a polynomial per axis.
 
 Each is an F test (the χ² the branch offset explains against the χ² left,
 :func:`~calibfit.fit.thermal_check.hysteresis_test`), so a model error that
@@ -148,13 +148,14 @@ def branch_check(fit: ThermalFit, tumble: TumbleOptions, *, where: str = "") -> 
         mid = model.coefficients_at(fit.terms, model.REFERENCE_TEMPERATURE_C)
         if hy is not None:
             found.append(("the joint thermal fit", hy, _mg(hy.h, mid)))
-    elif "bias_only" in fit.extra:
-        base = set(map(id, fit.stage1[0].windows))
+    elif "bias_only" in fit.extra or "soak" in fit.extra:  # a soak, with or without a base
+        base = set(map(id, fit.stage1[0].windows)) if fit.stage1 else set()
         soak = [w for w in used if id(w) not in base]
         b = np.array([b_all[pos[id(w)]] for w in soak])
         hy = _soak(soak, fit, b) if soak else None
         if hy is not None:
-            found.append(("the soak", hy, _mg(hy.h, fit.stage1[0].values)))
+            mid = model.coefficients_at(fit.terms, model.REFERENCE_TEMPERATURE_C)
+            found.append(("the soak", hy, _mg(hy.h, mid)))
     else:
         for f in fit.stage1:
             b = np.array([b_all[pos[id(w)]] for w in f.windows])

@@ -141,7 +141,8 @@ def pooled_offset(found: Sequence[Hysteresis]) -> tuple[_F, _F, dict[str, Any]]:
     return h, cov, {"chi2": chi2, "dof": dof, "p_value": None if math.isnan(p) else p}
 
 
-def window_chi2(windows: Sequence[StaticWindow], terms: _F, shift: _F, known: bool) -> float:
+def window_chi2(windows: Sequence[StaticWindow], terms: _F, shift: _F, known: bool, *,
+                about_mean: bool = False) -> float:
     """χ² of windows, their means moved by ``−shift``, under ``terms`` (noise only).
 
     Reference residuals ``A − g·r`` where the orientation is known and the
@@ -154,8 +155,10 @@ def window_chi2(windows: Sequence[StaticWindow], terms: _F, shift: _F, known: bo
     shift : ndarray, shape (W, 3)
         Raw offsets subtracted from the means.
     known : bool
+    about_mean : bool
+        Residuals about their mean over the windows (a relative calibration).
     """
-    total = 0.0
+    res, var = [], []
     for w, s in zip(windows, shift, strict=True):
         t = model.REFERENCE_TEMPERATURE_C if math.isnan(w.temperature_c) else w.temperature_c
         a = model.forward(np.asarray(w.mean) - s, terms, t, w.b_d)
@@ -163,22 +166,42 @@ def window_chi2(windows: Sequence[StaticWindow], terms: _F, shift: _F, known: bo
         K = model.k_from_ms(M, S)
         C = K @ np.asarray(w.cov_mean) @ K.T
         if known and w.reference is not None:
-            d = a - w.g_local * np.asarray(w.reference)
-            total += float(d @ np.linalg.solve(C, d))
+            res.append(a - w.g_local * np.asarray(w.reference))
+            var.append(C)
         else:
             n = float(np.linalg.norm(a))
             u = a / n
-            total += (n - w.g_local) ** 2 / max(float(u @ C @ u), 1e-300)
-    return total
+            res.append(np.array([n - w.g_local]))
+            var.append(np.array([[max(float(u @ C @ u), 1e-300)]]))
+    if about_mean and len({r.size for r in res}) == 1:
+        mean = np.mean(res, axis=0)
+        res = [r - mean for r in res]
+    return float(sum(r @ np.linalg.solve(v, r) for r, v in zip(res, var, strict=True)))
 
 
 def label_windows(windows: Sequence[StaticWindow], terms: _F, h: _F, known: bool,
-                  width_c: float = 1.0) -> tuple[_F, list[dict[str, Any]]]:
+                  width_c: float = 1.0, *, relative: bool = False
+                  ) -> tuple[_F, list[dict[str, Any]]]:
     """Heating (``+½``) or cooling (``−½``) for every window with a temperature.
 
     The play operator labels what the temperatures tell; each chain's
     windows before its first turn take the branch under which their χ²
     (:func:`window_chi2`) is the smaller.
+
+    Parameters
+    ----------
+    windows : sequence of StaticWindow
+    terms : ndarray, shape (12, 4)
+    h : ndarray, shape (3,)
+        Heating minus cooling raw offset.
+    known : bool
+        Reference residuals (else norm residuals).
+    width_c : float
+        The play operator's width.
+    relative : bool
+        A relative calibration (soak-only, nominal M and S): residuals are
+        taken about their recording's mean, so that the level the relative
+        fit leaves open does not decide the branch.
 
     Returns
     -------
@@ -190,13 +213,19 @@ def label_windows(windows: Sequence[StaticWindow], terms: _F, h: _F, known: bool
     labels, unknown = branch_runs(windows, width_c)
     rows = []
     for run in unknown:
-        ws = [windows[i] for i in run]
-        chi = {s: window_chi2(ws, terms, np.tile(s * h, (len(ws), 1)), known)
-               for s in (0.5, -0.5)}
+        first = windows[run[0]]
+        pool = ([i for i, w in enumerate(windows) if (w.source, w.recording)
+                 == (first.source, first.recording)] if relative else list(run))
+        chi = {}
+        for s in (0.5, -0.5):
+            b = labels[pool].copy()
+            b[np.isin(pool, run)] = s
+            chi[s] = window_chi2([windows[i] for i in pool], terms, b[:, None] * h, known,
+                                 about_mean=relative)
         s = 0.5 if chi[0.5] <= chi[-0.5] else -0.5
         labels[run] = s
-        rows.append({"recording": ws[0].recording, "source": ws[0].source,
-                     "windows": len(ws), "branch": "heating" if s > 0 else "cooling",
+        rows.append({"recording": first.recording, "source": first.source,
+                     "windows": len(run), "branch": "heating" if s > 0 else "cooling",
                      "delta_chi2": abs(chi[0.5] - chi[-0.5])})
     return labels, rows
 
@@ -312,7 +341,9 @@ def model_branches(
         The warnings of the mid-line fit and the hysteresis note.
     """
     h, cov, consistency = pooled_offset(check.found)
-    labels, inferred = label_windows(windows, fit.terms, h, fit.frame == "reference")
+    relative = bool(fit.extra.get("soak", {}).get("relative", False))
+    labels, inferred = label_windows(windows, fit.terms, h, fit.frame == "reference",
+                                     relative=relative)
     bm = BranchModel(h, cov, labels, inferred, consistency)
     info = bm.to_dict(fit.terms)
     finding = check.finding or (f"{where}thermal-model check: the heating and cooling "
