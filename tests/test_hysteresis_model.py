@@ -318,3 +318,17 @@ def test_a_soak_alone_models_the_offset_about_its_own_level() -> None:
     # seven windows: the observed RMS over the expected within a factor 2 either way
     # (a sampling spread of about 1/√14 ≈ 0.27 on the ratio); scatter alone gave 0.48
     assert 0.5 < res.norm_rms_mg / res.expected_norm_rms_mg < 2.0
+
+
+def test_a_midline_that_cannot_be_fitted_keeps_the_first_fit(monkeypatch) -> None:
+    from calibfit.core.errors import IdentifiabilityError  # what a refit may raise
+    from calibfit.fit import thermal  # the front end whose refit is replaced
+
+    def refuse(*_a, **_k):
+        raise IdentifiabilityError("too few poses in a group")
+
+    monkeypatch.setattr(thermal, "model_branches", refuse)
+    _, cal, msgs = _fit()
+    assert "hysteresis" not in cal.fit
+    assert any("offset could not be modelled (too few poses in a group)" in m for m in msgs)
+    assert any(s["on"] for s in cal.fit["extra_scatter"]["stage1"])  # the scatter carries it

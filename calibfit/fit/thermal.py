@@ -347,11 +347,18 @@ def calibration_from_windows(
         fit, branch = checked(windows)
     first_branch, branch_model = branch, None
     if models_branches(branch, topts.hysteresis, rec0.sensor):
-        fit, branch, branch_model, caught = model_branches(
-            windows, fit, branch, checked=checked,
-            deterministic=lambda ws: checked(ws, mcmc=False)[0],
-            rng=np.random.default_rng(None if opts.seed is None else [opts.seed, _ETA_SEED]),
-            where=where, p_warn=opts.tumble.chi2_p_warn)
+        try:
+            fit, branch, branch_model, caught = model_branches(
+                windows, fit, branch, checked=checked,
+                deterministic=lambda ws: checked(ws, mcmc=False)[0],
+                rng=np.random.default_rng(None if opts.seed is None else [opts.seed, _ETA_SEED]),
+                where=where, p_warn=opts.tumble.chi2_p_warn)
+        except CalibfitError as exc:  # the mid-line cannot be fitted: keep the fit as it was
+            with recorded_warnings(passed_on=False) as more:
+                warnings.warn(f"{where}the heating/cooling offset could not be modelled "
+                              f"({exc}); the extra scatter carries it", FitQualityWarning,
+                              stacklevel=2)
+            caught = [*caught, *more]
     reissue(caught)
     info = fit.diagnostics(
         mode=mode,
