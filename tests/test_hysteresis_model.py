@@ -8,6 +8,7 @@ plateau is on the heating branch, which the temperatures cannot tell.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -87,18 +88,24 @@ def test_the_midline_is_the_truth_within_the_stated_uncertainty(modelled) -> Non
     assert worst < 4.0
 
 
-def test_the_offset_uncertainty_is_carried_into_the_terms(modelled, not_modelled) -> None:
-    """The 80 °C plateau is heating only: its bias leans on h, and its variance carries h's."""
+def test_the_offset_uncertainty_is_carried_into_the_terms(modelled, monkeypatch) -> None:
+    """The 80 °C plateau is heating only: its mid-line bias is its value less h/2, so the
+    cubic's value there gains var(h)/4 times the square of its leverage (≈ 0.97 for the
+    end of five plateaus: 1 − 1/70 with equal weights), and nowhere much else."""
+    from calibfit.fit import hysteresis_model  # the step replaced below
+
     _, cal, _ = modelled
-    hy = cal.fit["hysteresis"]
-    cov_h = np.asarray(hy["h_cov_raw"])
-    p80 = np.vander([80.0 - model.REFERENCE_TEMPERATURE_C], 4, increasing=True)[0]
-    for j in range(3):
-        sl = slice(4 * (9 + j), 4 * (10 + j))
-        var = float(p80 @ np.asarray(cal.covariance)[sl, sl] @ p80)
-        # at least the quarter of var(h_j) the heating-only plateau's shift brings, less a
-        # third for the polynomial's averaging over its neighbours
-        assert var > cov_h[j, j] / 4 / 3
+    monkeypatch.setattr(hysteresis_model, "with_offset_uncertainty",
+                        lambda fit, *_a, **_k: fit)
+    _, bare, _ = _fit()
+    cov_h = np.asarray(cal.fit["hysteresis"]["h_cov_raw"])
+    for t, low, high in ((80.0, 0.8, 1.1), (30.0, -0.05, 0.1)):
+        p = np.vander([t - model.REFERENCE_TEMPERATURE_C], 4, increasing=True)[0]
+        for j in range(3):
+            sl = slice(4 * (9 + j), 4 * (10 + j))
+            added = float(p @ (np.asarray(cal.covariance) - np.asarray(bare.covariance))[sl, sl]
+                          @ p)
+            assert low < added / (cov_h[j, j] / 4) < high, (t, j, added, cov_h[j, j])
 
 
 def test_validate_expects_the_branch_offset(modelled) -> None:
@@ -127,7 +134,20 @@ def test_validate_expects_the_branch_offset(modelled) -> None:
     assert any("models thermal hysteresis" in m for m in res.warnings)
     # the expected RMS now holds the ±h/2 offset: observed over expected near 1
     assert 0.85 < res.reference_rms_mg / res.expected_reference_rms_mg < 1.15
-    assert res.passed
+    assert res.passed and res.to_dict()["hysteresis"]["overall"]["pass"]
+    about = res.to_dict()["hysteresis"]["overall"]
+    assert 0.85 < about["reference_residual_mg_rms"] / about[
+        "expected_reference_residual_mg_rms"] < 1.15
+    # the same unit judged with the offset's sign wrong: off the branches, and it fails
+    fit = dict(cal.fit)
+    fit["hysteresis"] = {**fit["hysteresis"], "h_raw": [-x for x in fit["hysteresis"]["h_raw"]]}
+    wrong = dataclasses.replace(cal, fit=fit)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bad = validate_windows(wrong, windows)
+    assert not bad.passed
+    assert any("off the branches the calibration's hysteresis predicts" in m
+               for m in bad.warnings)
 
 
 def test_off_keeps_the_extra_scatter(not_modelled) -> None:
@@ -164,15 +184,25 @@ def test_nothing_changes_without_hysteresis() -> None:
 
 
 def test_bias_only_soak_offset_is_modelled(tmp_path) -> None:
-    sc = make_scenario("bias-soak", seed=5, unit_seed=5, bias_rw_mg=0.0, hysteresis_mg=3.0,
-                       temperatures=(-20.0, 10.0, 40.0, 70.0, 40.0, 10.0, -20.0))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cal = fit_recordings(sc.recordings, FitOptions(
-            progress=False, mcmc=False, thermal=ThermalOptions(bias_only=True, samples=None)))
-    hy = cal.fit["hysteresis"]
-    assert abs(hy["h_mg"] - 3.0) < 4 * float(np.linalg.norm(hy["h_mg_xyz_std"])), hy
-    assert hy["check_after"]["flagged"] == 0
+    """Base tumble + soak: the tumble's branch cannot be told (its own bias absorbs the
+    shift), so it stays unknown and its ±h/2 is in the uncertainty of B(25 °C)."""
+    for seed in (1, 2, 3, 4, 5):
+        sc = make_scenario("bias-soak", seed=seed, unit_seed=seed, bias_rw_mg=0.0,
+                           hysteresis_mg=3.0,
+                           temperatures=(-20.0, 10.0, 40.0, 70.0, 40.0, 10.0, -20.0))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cal = fit_recordings(sc.recordings, FitOptions(
+                progress=False, mcmc=False, seed=seed,
+                thermal=ThermalOptions(bias_only=True, samples=None)))
+        hy = cal.fit["hysteresis"]
+        assert abs(hy["h_mg"] - 3.0) < 4 * float(np.linalg.norm(hy["h_mg_xyz_std"])), hy
+        assert hy["check_after"]["flagged"] == 0
+        assert "unknown" in [r["branch"] for r in hy["inferred"]]
+        # the mid-line at 25 °C against the truth's (which is the simulated mid-line)
+        b_est, b_true = cal.terms[9:12, 0], sc.truth.terms[9:12, 0]
+        sd = np.sqrt(np.diag(np.asarray(cal.covariance))[[36, 40, 44]])
+        assert np.all(np.abs(b_est - b_true) < 4 * sd), (seed, (b_est - b_true) / sd)
     write_coefficients(cal, tmp_path / "c.json")  # and the coefficient file holds it
     back = read_coefficients(tmp_path / "c.json")
     assert back.fit["hysteresis"]["h_raw"] == pytest.approx(hy["h_raw"])
@@ -196,13 +226,14 @@ def test_first_windows_take_the_branch_their_residuals_favour(modelled) -> None:
     sc, cal, _ = modelled
     windows = collect_windows(sc.recordings)
     h = np.asarray(cal.fit["hysteresis"]["h_raw"])
-    labels, rows = label_windows(windows, np.asarray(cal.terms), h, True)
+    labels, rows, undetermined = label_windows(windows, np.asarray(cal.terms), h, True)
+    assert not undetermined
     assert rows[0]["branch"] == "heating" and rows[0]["delta_chi2"] > 100
     moved = to_midline(windows, labels, h)
     i = int(np.flatnonzero(labels > 0)[0])
     assert np.allclose(moved[i].mean, windows[i].mean - 0.5 * h)
     # flipping h flips the inference
-    flipped, rows2 = label_windows(windows, np.asarray(cal.terms), -h, True)
+    flipped, rows2, _ = label_windows(windows, np.asarray(cal.terms), -h, True)
     changed = flipped != labels
     assert rows2[0]["branch"] == "cooling" and int(changed.sum()) == rows[0]["windows"]
     assert np.array_equal(flipped[changed], -labels[changed])

@@ -256,21 +256,30 @@ def window_residual(
     g = w.g_local
     norm = float(np.linalg.norm(accel))
     u = accel / norm
-    exp_norm = math.sqrt(max(float(u @ cov @ u) + float(u @ mu) ** 2, 0.0)) / MG
+    e_norm = math.sqrt(max(float(u @ cov @ u), 0.0)) / MG  # about the branch's offset
+    exp_norm = math.hypot(e_norm, float(u @ mu) / MG)
     if w.reference is not None:
-        ref = float(np.linalg.norm(accel - g * np.asarray(w.reference))) / MG
-        exp_ref = math.sqrt(max(float(np.trace(cov)) + float(mu @ mu), 0.0)) / MG
+        d = accel - g * np.asarray(w.reference)
+        ref = float(np.linalg.norm(d)) / MG
+        e_ref = math.sqrt(max(float(np.trace(cov)), 0.0)) / MG
+        exp_ref = math.hypot(e_ref, float(np.linalg.norm(mu)) / MG)
+        b_ref = float(np.linalg.norm(d - mu)) / MG
     else:
-        ref = exp_ref = float("nan")
+        ref = exp_ref = e_ref = b_ref = float("nan")
     temp = w.temperature_c
     lo_hi = None if math.isnan(temp) else [temp - w.temperature_span_c / 2,
                                             temp + w.temperature_span_c / 2]
+    modelled = branch is not None
     return WindowResidual(
         recording=w.recording, source=w.source, start=w.start, stop=w.stop, label=w.label,
         n=w.n, temperature_c=temp, temperature_span_c=w.temperature_span_c, accel=accel,
         norm_mg=(norm - g) / MG, reference_mg=ref, expected_norm_mg=exp_norm,
         expected_reference_mg=exp_ref, per_sample=per_sample,
         extrapolated=cal.extrapolated(lo_hi), branch=branch,
+        branch_norm_mg=(norm - g - float(u @ mu)) / MG if modelled else math.nan,
+        branch_reference_mg=b_ref if modelled else math.nan,
+        expected_branch_norm_mg=e_norm if modelled else math.nan,
+        expected_branch_reference_mg=e_ref if modelled else math.nan,
     )
 
 
@@ -377,10 +386,17 @@ def relative_to_level(rows: Sequence[WindowResidual],
         known = (levels or {}).get(key)
         level = known if known is not None else float(np.mean([rows[i].norm_mg for i in idx]))
         shrink = 1.0 if known is not None else math.sqrt(max(1.0 - 1.0 / len(idx), 0.0))
+        # about the branch offsets (modelled hysteresis) the level is that of the mid-line
+        b_level = known if known is not None else float(np.mean(
+            [rows[i].branch_norm_mg for i in idx]))
         for i in idx:
             out[i] = replace(rows[i], norm_mg=rows[i].norm_mg - level,
                              expected_norm_mg=rows[i].expected_norm_mg * shrink,
-                             reference_mg=float("nan"), expected_reference_mg=float("nan"))
+                             reference_mg=float("nan"), expected_reference_mg=float("nan"),
+                             branch_norm_mg=rows[i].branch_norm_mg - b_level,
+                             expected_branch_norm_mg=rows[i].expected_branch_norm_mg * shrink,
+                             branch_reference_mg=float("nan"),
+                             expected_branch_reference_mg=float("nan"))
     return out
 
 

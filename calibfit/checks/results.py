@@ -58,9 +58,14 @@ class WindowResidual:
     extrapolated : bool
         The window's temperature lies outside the fitted range.
     branch : float or None
-        ``+½`` heating, ``−½`` cooling when the calibration modelled thermal
-        hysteresis (the expected residuals then include the branch's
-        offset, :mod:`calibfit.checks.branches`); None otherwise.
+        ``+½`` heating, ``−½`` cooling, 0 unknown, when the calibration
+        modelled thermal hysteresis (the expected residuals then include the
+        branch's offset ``μ``, :mod:`calibfit.checks.branches`); None otherwise.
+    branch_norm_mg, branch_reference_mg : float
+        The residuals about ``μ``: ``|Ā| − g − u·μ`` and ``|Ā − g·r − μ|``
+        (NaN without modelled hysteresis or reference).
+    expected_branch_norm_mg, expected_branch_reference_mg : float
+        Their expected spread (the expected residuals without ``μ``).
     """
 
     recording: str
@@ -79,6 +84,10 @@ class WindowResidual:
     per_sample: bool
     extrapolated: bool
     branch: float | None = None
+    branch_norm_mg: float = math.nan
+    branch_reference_mg: float = math.nan
+    expected_branch_norm_mg: float = math.nan
+    expected_branch_reference_mg: float = math.nan
 
     @property
     def has_reference(self) -> bool:
@@ -102,9 +111,13 @@ class WindowResidual:
             "expected_reference_mg": num(self.expected_reference_mg),
             "per_sample": self.per_sample,
             "extrapolated": self.extrapolated,
-            **({} if self.branch is None else
-               {"branch": "heating" if self.branch > 0 else
-                "cooling" if self.branch < 0 else None}),
+            **({} if self.branch is None else {
+                "branch": ("heating" if self.branch > 0 else
+                           "cooling" if self.branch < 0 else "unknown"),
+                "branch_norm_residual_mg": num(self.branch_norm_mg),
+                "branch_reference_residual_mg": num(self.branch_reference_mg),
+                "expected_branch_norm_mg": num(self.expected_branch_norm_mg),
+                "expected_branch_reference_mg": num(self.expected_branch_reference_mg)}),
         }
 
 
@@ -233,6 +246,9 @@ class ValidationResult:
         :mod:`calibfit.checks.sensors`).
     dip_residual_deg : mapping or None
         A magnetometer's RMS dip residual per recording name (``''``: overall).
+    hysteresis : mapping or None
+        :func:`calibfit.checks.branches.branch_summary` when the calibration
+        modelled thermal hysteresis (``validate --json``'s ``hysteresis``).
     """
 
     windows: tuple[WindowResidual, ...]
@@ -251,6 +267,7 @@ class ValidationResult:
     poses: int = 0
     sensor: str = "accelerometer"
     dip_residual_deg: Mapping[str, float] | None = None
+    hysteresis: Mapping[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The ``validate --json`` object (contract sections 3 and 5, plus extra keys)."""
@@ -282,6 +299,7 @@ class ValidationResult:
             "temperatures": [t.to_dict() for t in self.temperatures],
             "windows": [w.to_dict() for w in self.windows],
             "warnings": list(self.warnings),
+            **({} if self.hysteresis is None else {"hysteresis": dict(self.hysteresis)}),
         }
 
 

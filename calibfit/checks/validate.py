@@ -35,7 +35,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from calibfit.checks.branches import held_out_branches
+from calibfit.checks.branches import branch_summary, held_out_branches
 from calibfit.checks.residuals import (
     align_to_reference,
     distinct_poses,
@@ -163,9 +163,22 @@ def validate_windows(
         warn(f"the calibration models thermal hysteresis (fit.hysteresis: branches {h_mg:.3g} "
              f"mg apart): {int(np.sum(labels > 0))} held-out windows on the heating branch are "
              f"expected {h_mg / 2:.3g} mg to one side of gravity, {int(np.sum(labels < 0))} on "
-             "the cooling branch to the other (the windows before the first temperature turn "
-             "take the branch their residuals favour)", CalibfitWarning)
+             f"the cooling branch to the other, {int(np.sum(labels == 0))} of unknown branch "
+             "±that (the windows before the first temperature turn take the branch their "
+             "residuals favour, when they tell one)", CalibfitWarning)
     rec_rows, temp_rows = summarise(cal, rows, limits, temperature_tolerance_c, windows)
+    branch_info = branch_summary(rows, limits) if labels is not None else None
+    if branch_info is not None:
+        failed = {name for name, b in branch_info["recordings"].items() if not b["pass"]}
+        rec_rows = tuple(replace(r, passed=False) if r.name in failed else r
+                         for r in rec_rows)
+        for name in sorted(failed):
+            b = branch_info["recordings"][name]
+            warn(f"recording '{name}': the held-out windows are off the branches the "
+                 f"calibration's hysteresis predicts ({b['norm_residual_mg_rms']:.3g} mg "
+                 f"RMS about the branch offsets, limit {b['norm_limit_mg']:.3g} mg): a "
+                 "unit on the other branch, a hysteresis that changed, or another unit",
+                 CalibfitWarning)
     for r in rec_rows:
         label = f"{r.source}: recording '{r.name}'" if r.source else f"recording '{r.name}'"
         if r.extrapolated and r.temperature_c is not None and cal.valid_temperature_c:
@@ -186,13 +199,14 @@ def validate_windows(
     lim_n = limits.norm_limit(e_norm)
     lim_r = limits.reference_limit(e_ref) if math.isfinite(e_ref) else float("nan")
     passed = all(r.passed for r in rec_rows) and norm <= lim_n and (
-        math.isnan(ref) or ref <= lim_r)
+        math.isnan(ref) or ref <= lim_r) and (branch_info is None
+                                               or branch_info["overall"]["pass"])
     return for_sensor(cal, ValidationResult(
         windows=tuple(rows), recordings=rec_rows, temperatures=temp_rows, norm_rms_mg=norm,
         reference_rms_mg=ref, expected_norm_rms_mg=e_norm, expected_reference_rms_mg=e_ref,
         norm_limit_mg=lim_n, reference_limit_mg=lim_r, limits=limits, passed=bool(passed),
         warnings=tuple(notes), reference_alignment=alignment,
-        poses=distinct_poses(rows, [w.reference for w in windows]),
+        poses=distinct_poses(rows, [w.reference for w in windows]), hysteresis=branch_info,
     ), windows)
 
 

@@ -58,6 +58,7 @@ __all__ = [
     "model_branches",
     "models_branches",
     "pooled_offset",
+    "run_sensitivity",
     "term_sensitivity",
     "to_midline",
     "window_chi2",
@@ -66,6 +67,7 @@ __all__ = [
 
 _F = NDArray[np.float64]
 _NT = model.N_TERMS
+_DECIDES = 3.841458820694124  # χ²₀.₉₅(1): the residuals tell a branch when Δχ² is above it
 
 
 @dataclass(frozen=True)
@@ -206,12 +208,17 @@ def label_windows(windows: Sequence[StaticWindow], terms: _F, h: _F, known: bool
     Returns
     -------
     labels : ndarray, shape (W,)
-        0 only for windows without a temperature.
+        0 for windows without a temperature, and for the first windows of a
+        chain whose residuals do not tell the branch (Δχ² below
+        χ²₀.₉₅(1) = 3.84: e.g. a base tumble whose own bias absorbs the shift).
     inferred : list of dict
-        Per such chain: recording, source, windows, branch, Δχ² between the choices.
+        Per such chain: recording, source, windows, branch ('heating',
+        'cooling' or 'unknown'), Δχ² between the choices.
+    undetermined : list of ndarray of int
+        The windows of the chains left 'unknown'.
     """
     labels, unknown = branch_runs(windows, width_c)
-    rows = []
+    rows, undetermined = [], []
     for run in unknown:
         first = windows[run[0]]
         pool = ([i for i, w in enumerate(windows) if (w.source, w.recording)
@@ -222,12 +229,15 @@ def label_windows(windows: Sequence[StaticWindow], terms: _F, h: _F, known: bool
             b[np.isin(pool, run)] = s
             chi[s] = window_chi2([windows[i] for i in pool], terms, b[:, None] * h, known,
                                  about_mean=relative)
-        s = 0.5 if chi[0.5] <= chi[-0.5] else -0.5
+        delta = abs(chi[0.5] - chi[-0.5])
+        s = 0.0 if delta < _DECIDES else 0.5 if chi[0.5] < chi[-0.5] else -0.5
         labels[run] = s
+        if s == 0.0:
+            undetermined.append(run)
         rows.append({"recording": first.recording, "source": first.source,
-                     "windows": len(run), "branch": "heating" if s > 0 else "cooling",
-                     "delta_chi2": abs(chi[0.5] - chi[-0.5])})
-    return labels, rows
+                     "windows": len(run), "delta_chi2": delta,
+                     "branch": "heating" if s > 0 else "cooling" if s < 0 else "unknown"})
+    return labels, rows, undetermined
 
 
 def to_midline(windows: Sequence[StaticWindow], labels: _F, h: _F) -> tuple[StaticWindow, ...]:
@@ -250,8 +260,8 @@ def term_sensitivity(refit: Callable[[tuple[StaticWindow, ...]], ThermalFit],
     return G
 
 
-def with_offset_uncertainty(fit: ThermalFit, G: _F, cov_h: _F,
-                            rng: np.random.Generator) -> ThermalFit:
+def with_offset_uncertainty(fit: ThermalFit, G: _F, cov_h: _F, rng: np.random.Generator,
+                            unknown: Sequence[_F] = ()) -> ThermalFit:
     """``fit`` with the uncertainty of ``h`` carried into its covariance, samples and band.
 
     Parameters
@@ -262,20 +272,31 @@ def with_offset_uncertainty(fit: ThermalFit, G: _F, cov_h: _F,
         :func:`term_sensitivity`.
     cov_h : ndarray, shape (3, 3)
     rng : numpy.random.Generator
-        Draws ``η`` for the samples.
+        Draws ``η ~ N(0, Σ_h)``, one per sample row (the same for every
+        coefficient, as ``h`` is), and the branch signs below.
+    unknown : sequence of ndarray, shape (48,)
+        For each chain of windows whose branch is unknown, ``g = ∂terms/∂t``
+        for its windows moved by ``t·h``: they sit at ``t = ±½`` from the
+        mid-line, so ``g·gᵀ/4`` joins the covariance and ``±g/2`` (a sign
+        drawn per row) the samples.
 
     Returns
     -------
     ThermalFit
     """
     covariance = np.asarray(fit.covariance) + G @ cov_h @ G.T
+    for g in unknown:
+        covariance = covariance + np.outer(g, g) / 4.0
     std = np.sqrt(np.clip(np.diag(covariance), 0, None)).reshape(fit.terms.shape)
+    rows = max((p.samples.shape[0] for p in fit.posteriors.values()), default=0)
+    shift = rng.multivariate_normal(np.zeros(3), cov_h, size=rows) @ G.T  # (rows, 48)
+    for g in unknown:
+        shift = shift + rng.choice([-0.5, 0.5], size=(rows, 1)) * g
     posteriors = {}
     for name, p in fit.posteriors.items():
         c, k = model.COEFF_NAMES.index(name), p.n_terms
         samples = np.array(p.samples, dtype=float)
-        eta = rng.multivariate_normal(np.zeros(3), cov_h, size=samples.shape[0])
-        samples[:, :k] += eta @ G[c * _NT : c * _NT + k].T
+        samples[:, :k] += shift[: samples.shape[0], c * _NT : c * _NT + k]
         posteriors[name] = replace(p, samples=samples)
     band = fit.band
     if band.get("temperature_c"):
@@ -287,12 +308,29 @@ def with_offset_uncertainty(fit: ThermalFit, G: _F, cov_h: _F,
                 continue
             if name in posteriors:
                 p = posteriors[name]
-                draws[name] = p.samples[:, : p.n_terms] @ pg[:, : p.n_terms].T
+                curve = p.samples[:, : p.n_terms] @ pg[:, : p.n_terms].T
+                if "scatter" in p.names:  # the predictive band, as stage 2 draws it
+                    curve = curve + rng.standard_normal(curve.shape) * p.samples[:, -1:]
+                draws[name] = curve
             else:
                 sl = slice(c * _NT, (c + 1) * _NT)
                 draws[name] = laplace_draws(pg, fit.terms[c], covariance[sl, sl])
         band = band_of(grid, draws)
     return replace(fit, covariance=covariance, std=std, posteriors=posteriors, band=band)
+
+
+def run_sensitivity(refit: Callable[[tuple[StaticWindow, ...]], ThermalFit],
+                    windows: Sequence[StaticWindow], labels: _F, h: _F, run: NDArray[np.int64]
+                    ) -> _F:
+    """``g = ∂terms/∂t`` (48,) for the windows of ``run`` moved by ``t·h`` (one σ-free step).
+
+    The fit is linear in the window means up to its discrete choices, so a
+    step of ``t = 0.1`` (a tenth of the branch offset) is taken.
+    """
+    base = refit(to_midline(windows, labels, h)).terms.ravel()
+    moved = np.array(labels, dtype=float)
+    moved[run] = 0.1
+    return (refit(to_midline(windows, moved, h)).terms.ravel() - base) / 0.1
 
 
 def models_branches(check: BranchCheck, mode: str, sensor: str) -> bool:
@@ -342,8 +380,8 @@ def model_branches(
     """
     h, cov, consistency = pooled_offset(check.found)
     relative = bool(fit.extra.get("soak", {}).get("relative", False))
-    labels, inferred = label_windows(windows, fit.terms, h, fit.frame == "reference",
-                                     relative=relative)
+    labels, inferred, undetermined = label_windows(windows, fit.terms, h,
+                                                   fit.frame == "reference", relative=relative)
     bm = BranchModel(h, cov, labels, inferred, consistency)
     info = bm.to_dict(fit.terms)
     finding = check.finding or (f"{where}thermal-model check: the heating and cooling "
@@ -354,7 +392,11 @@ def model_branches(
             "holds (fit.hysteresis); validate expects that offset on held-out windows")
     for row in inferred:
         note += (f"; the {row['windows']} windows before the first temperature turn of "
-                 f"'{row['recording']}' took the {row['branch']} branch from their residuals")
+                 f"'{row['recording']}' " + (
+                     f"took the {row['branch']} branch from their residuals"
+                     if row["branch"] != "unknown" else
+                     "cannot be placed on a branch from their residuals: their ±h/2 is "
+                     "carried in the uncertainty"))
     p = consistency["p_value"]
     if p is not None and p < p_warn:
         note += (f"; the offset differs between temperatures (χ²/dof = "
@@ -365,4 +407,6 @@ def model_branches(
         warnings.warn(note, FitQualityWarning, stacklevel=2)
     with recorded_warnings(passed_on=False):  # finite differences: the fit's warnings again
         G = term_sensitivity(deterministic, windows, labels, h, cov)
-    return with_offset_uncertainty(midline, G, cov, rng), after, bm, caught
+        unknown = [run_sensitivity(deterministic, windows, labels, h, run)
+                   for run in undetermined]
+    return with_offset_uncertainty(midline, G, cov, rng, unknown), after, bm, caught
