@@ -8,6 +8,7 @@ pipeline, the held-out options and the cross-validation all call it.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
@@ -26,7 +27,7 @@ from calibfit.fit.tumble import TumbleFit, fit_tumble
 from calibfit.io.coefficients import read_coefficients
 from calibfit.windows.static import StaticWindow
 
-__all__ = ["SCALE_SIGMAS", "calibration_from_tumble", "fit_windows"]
+__all__ = ["SCALE_SIGMAS", "calibration_from_tumble", "fit_windows", "noise_pooling"]
 
 
 def _temperature_range(windows: Sequence[StaticWindow]) -> tuple[float, float] | None:
@@ -108,7 +109,43 @@ def fit_windows(
     -------
     Calibration
     """
-    prov = dict(provenance or {})
+    cal = _fit(windows, sensor, options, dict(provenance or {}), n_recordings)
+    pooling = noise_pooling(windows)
+    return cal if pooling is None else dataclasses.replace(
+        cal, fit={**cal.fit, "noise_pooling": pooling})
+
+
+def noise_pooling(windows: Sequence[StaticWindow]) -> dict[str, Any] | None:
+    """``fit.noise_pooling``: per recording, how many windows share its pooled noise covariance.
+
+    Parameters
+    ----------
+    windows : sequence of StaticWindow
+
+    Returns
+    -------
+    dict or None
+        None when no window was tested (pooling off).
+    """
+    recs: dict[str, dict[str, Any]] = {}
+    for w in windows:
+        if w.pool is None:
+            continue
+        row = recs.setdefault(w.recording, {**w.pool.to_dict(), "windows_fitted": 0,
+                                            "pooled_fitted": 0})
+        row["windows_fitted"] += 1
+        row["pooled_fitted"] += int(w.pooled)
+    if not recs:
+        return None
+    return {"rule": "windows whose sample covariances are consistent with one covariance "
+                    "(Box's M and the largest single-window likelihood ratio, both at alpha) "
+                    "use the recording's pooled covariance; the others their own",
+            "recordings": recs}
+
+
+def _fit(windows: Sequence[StaticWindow], sensor: RecordingHeader, options: FitOptions,
+         prov: dict[str, Any], n_recordings: int) -> Calibration:
+    """:func:`fit_windows` without the pooling diagnostics."""
     way = soak.route(windows, options.thermal, sensor.raw_units)
     if way == "soak":
         return _soak_calibration(windows, sensor, options, prov)
@@ -178,6 +215,7 @@ def _window_row(i: int, w: StaticWindow, fit: TumbleFit) -> dict[str, Any]:
         "label": w.label,
         "n": w.n,
         "temperature_c": None if np.isnan(w.temperature_c) else w.temperature_c,
+        "noise": "pooled" if w.pooled else "own",
         "norm_residual_mg": float(fit.norm_residual_mg[i]),
         "reference_residual_mg": (
             None if fit.reference_residual_mg is None else float(fit.reference_residual_mg[i])

@@ -87,7 +87,8 @@ def source_windows(
     else:
         summaries, n_sat = labelled_summaries(source, opts, buffer_samples=buffer_samples,
                                               progress=progress)
-    found = build_windows(summaries, hdr, opts.n_batches, ResolutionSteps(source))
+    found = build_windows(summaries, hdr, opts.n_batches, ResolutionSteps(source),
+                          opts.noise_pooling)
     if not drop_saturated or not n_sat:
         return found
     kept = tuple(w for w, s in zip(found, summaries, strict=True) if not s.saturated)

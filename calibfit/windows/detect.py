@@ -231,7 +231,8 @@ def _sweep(source: RecordingSource, det: DetectorOptions, w: int, noise: NoiseEs
     for tau in sorted(float(t) for t in det.sweep_thresholds or DEFAULT_SWEEP):
         pieces = Pieces(source, wopts, min_raw_s=det.min_duration_s)
         static_pass(source, w, noise, tau, det.drift_sigma, pieces)
-        wins = build_windows(pieces.finish(), hdr, wopts.n_batches, ResolutionSteps(source))
+        wins = build_windows(pieces.finish(), hdr, wopts.n_batches, ResolutionSteps(source),
+                             wopts.noise_pooling)
         chi2_dof, rms = score(wins)
         points.append(SweepPoint(tau, len(wins), chi2_dof, rms))
     best = min(points, key=lambda p: (p.chi2_per_dof, -p.threshold))

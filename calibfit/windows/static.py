@@ -29,6 +29,7 @@ from calibfit.core.options import WindowOptions
 from calibfit.core.recording import Recording, RecordingHeader, saturated_samples
 from calibfit.io.chunks import MemorySource, RecordingSource
 from calibfit.windows.inflation import inflation_factors
+from calibfit.windows.pooling import PoolTest, pool_noise
 from calibfit.windows.summary import (
     BUFFER_SAMPLES,
     WindowSummary,
@@ -89,6 +90,13 @@ class StaticWindow:
         The recording's fixed offset.
     scale_sign : ndarray, shape (3,)
         The recording's scale signs.
+    pooled : bool
+        ``cov_mean`` uses the recording's pooled per-sample covariance
+        (``pool.pooled_cov``) instead of ``sample_cov``: the windows' noise is
+        consistent with one covariance (:mod:`calibfit.windows.pooling`).
+    pool : PoolTest or None
+        The recording's pooling decision (shared by its windows); None when
+        pooling was off.
     """
 
     recording: str
@@ -109,6 +117,8 @@ class StaticWindow:
     g_local: float
     b_d: NDArray[np.float64]
     scale_sign: NDArray[np.float64]
+    pooled: bool = False
+    pool: PoolTest | None = None
 
     @property
     def duration_s(self) -> float:
@@ -200,8 +210,13 @@ class ResolutionSteps:
 
 
 def build_windows(summaries: Sequence[WindowSummary], header: RecordingHeader, n_batches: int,
-                  steps: ResolutionSteps) -> tuple[StaticWindow, ...]:
+                  steps: ResolutionSteps, pool: bool = True) -> tuple[StaticWindow, ...]:
     """Static windows from their summaries: the recording's pooled inflation applied.
+
+    With ``pool`` the windows whose per-sample covariances are consistent
+    with one covariance use the pooled one (:func:`calibfit.windows.pooling.pool_noise`;
+    saturated windows and windows with an axis below the resolution keep
+    their own): ``cov_mean = inflation · S_p / n``.
 
     Parameters
     ----------
@@ -211,6 +226,8 @@ def build_windows(summaries: Sequence[WindowSummary], header: RecordingHeader, n
     n_batches : int
     steps : ResolutionSteps
         For axes that never moved in a window.
+    pool : bool
+        Pool the per-sample covariances when the windows agree.
 
     Returns
     -------
@@ -218,10 +235,18 @@ def build_windows(summaries: Sequence[WindowSummary], header: RecordingHeader, n
         One per summary, in the same order.
     """
     factors = inflation_factors([s.ratio for s in summaries], n_batches)
+    test: PoolTest | None = None
+    shared = np.zeros(len(summaries), dtype=bool)
+    if pool and summaries:
+        shared, test = pool_noise(
+            [s.sample_cov for s in summaries],
+            [(s.n - 1) / f for s, f in zip(summaries, factors, strict=True)],
+            [not (s.saturated or bool(np.any(s.flat))) for s in summaries])
     out = []
-    for s, inflation in zip(summaries, factors, strict=True):
+    for s, inflation, pooled in zip(summaries, factors, shared, strict=True):
         sc = np.array(s.sample_cov)
-        cov_mean = sc * inflation / s.n
+        noise = test.pooled_cov if pooled and test is not None else sc
+        cov_mean = noise * inflation / s.n
         for j in np.flatnonzero(s.flat):
             q2 = steps.step(int(j)) ** 2 / 12.0
             sc[j, :] = sc[:, j] = cov_mean[j, :] = cov_mean[:, j] = 0.0  # rounding residue
@@ -237,7 +262,7 @@ def build_windows(summaries: Sequence[WindowSummary], header: RecordingHeader, n
             inflation=float(inflation), temperature_c=s.temperature_c,
             temperature_span_c=s.temperature_span_c, t_start=s.t_start, t_stop=s.t_stop,
             reference=ref, g_local=header.g_local, b_d=np.array(header.b_d),
-            scale_sign=np.array(header.scale_sign)))
+            scale_sign=np.array(header.scale_sign), pooled=bool(pooled), pool=test))
     return tuple(out)
 
 
@@ -291,4 +316,5 @@ def window_stats(
             temp = None if rec.temperature is None else rec.temperature[idx]
         summaries.append(summarise_samples(label, a, b, time, raw, temp,
                                            saturated_samples(raw, hdr), opts.n_batches, bound))
-    return build_windows(summaries, hdr, opts.n_batches, ResolutionSteps(source))
+    return build_windows(summaries, hdr, opts.n_batches, ResolutionSteps(source),
+                         opts.noise_pooling)

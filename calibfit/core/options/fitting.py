@@ -75,6 +75,10 @@ class WindowOptions:
     detector : dict
         Options passed to :func:`calibfit.windows.detect.detect_static`
         (recipes: ``[windows.detector]``; the recipe checks the names).
+    noise_pooling : bool
+        Give the windows of a recording one pooled noise covariance when
+        their sample covariances are consistent with one
+        (:mod:`calibfit.windows.pooling`).
     """
 
     trim_s: float = field(default=0.2, metadata=opt(
@@ -91,6 +95,10 @@ class WindowOptions:
         help="detect static windows from the data even when pose labels exist"))
     detector: dict[str, object] = field(default_factory=dict, metadata=opt(
         conv=Table(), key="windows.detector"))
+    noise_pooling: bool = field(default=True, metadata=opt(
+        conv=Switch(on=False), flag="--no-noise-pooling", key="windows.noise_pooling",
+        help="weight every window by its own noise covariance, even when the windows of a "
+             "recording are consistent with one shared covariance"))
 
 
 @dataclass(frozen=True)
