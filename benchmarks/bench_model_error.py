@@ -244,7 +244,7 @@ def main(argv: list[str] | None = None) -> None:
               f"{r['validate']:>9.1%} {r['validate_chi2']:>6.1%} "
               f"{r['rms_ours'] / r['rms_expected']:>7.3f} "
               f"{r['rms_ours']:>11.4g} {r['rms_unweighted']:>10.4g} "
-              f"{r['rms_ours'] / r['rms_unweighted']:>6.3f} {r['better_units']:>6.0%} "
+              f"{r['rms_ours'] / r['rms_unweighted']:>6.4f} {r['better_units']:>6.0%} "
               f"{r['seconds']:>6.2f}", flush=True)
     print("coef 95 %: coverage of the 95 % intervals of the coefficients (C(T) at the groups "
           "for thermal fits); valid 95 %: of validate's expectation on held-out holds; "
