@@ -134,8 +134,9 @@ def pool_noise(covs: Sequence[NDArray[np.float64]], dofs: Sequence[float],
     c = np.array(covs, dtype=float).reshape(W, 3, 3)
     nu = np.asarray(dofs, dtype=float)
     ok = np.asarray(eligible, dtype=bool) & (nu > 4)  # ρᵢ > 0 and a Wishart with ν > p
-    for i in np.flatnonzero(ok):
-        ok[i] = bool(np.all(np.linalg.eigvalsh(c[i]) > 0))
+    ok &= np.all(np.isfinite(c), axis=(1, 2)) & np.isfinite(nu)
+    if ok.any():
+        ok[ok] = np.all(np.linalg.eigvalsh(c[ok]) > 0, axis=1)
     cand = np.flatnonzero(ok)
     keep = ok.copy()
     none = PoolTest(len(cand), 0, 0.0, 0, 1.0, 1.0, alpha, None)
