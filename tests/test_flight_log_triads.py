@@ -6,7 +6,9 @@ float32, written once as contract HDF5 and once as each log format
 (``data_synth.flightlog_out``). A log must read back the HDF5 numbers
 exactly (ULog and ``GYR`` store float32; ArduPilot's ``MAG`` stores whole
 milligauss, so there the bound is half a milligauss, 0.05 µT), and the same
-numbers must give the same fit (float64 rounding: 1e-9 relative). The real
+numbers must give the same fit (float64 rounding: 1e-9 relative; the
+hand-tumble gyroscope fit, whose site differs by the log's GPS fix, to 1e-6
+of a standard deviation). The real
 PX4 log of ``../shared/real_data/px4_ulog`` (skipped when absent) checks
 topics, device ids and units.
 """
@@ -126,14 +128,23 @@ def test_magnetometer_fit_from_a_log_is_the_hdf5_fit(unit) -> None:
 
 
 def test_hand_tumble_gyroscope_fit_from_a_log_is_the_hdf5_fit(unit) -> None:
-    """The log's gyroscope paired with its accelerometer stream: the HDF5 fit to 1e-9."""
+    """The log's gyroscope paired with its accelerometer stream: the HDF5 fit.
+
+    The samples and windows are the same; the site comes from the log's GPS
+    fix (latitude 48.0 against the HDF5's 47.99999999999781), so the two
+    iterative fits end within their convergence of each other: 1e-6 of a
+    standard deviation (measured 3e-8 σ, 2.7e-9 relative on M_XZ, with the
+    windows' pooled noise covariance; 2e-9 σ, 1.6e-10 relative with their own).
+    """
     opts = FitOptions(sensor="gyroscope", mcmc=False, progress=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         a = fit_files([unit["paths"]["h5"]], opts)
         b = fit_files([unit["paths"]["bin"]], opts)
     assert b.sensor_type == "gyroscope" and b.frame == "accelerometer"
-    np.testing.assert_allclose(b.terms, a.terms, rtol=1e-9, atol=1e-12)
+    sd = np.asarray(a.std)
+    np.testing.assert_array_equal(b.terms[sd == 0], a.terms[sd == 0])
+    assert np.all(np.abs(b.terms - a.terms)[sd > 0] <= 1e-6 * sd[sd > 0])
 
 
 def test_cli_magnetometer_fit_needs_the_field(unit, tmp_path, capsys) -> None:

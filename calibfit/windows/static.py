@@ -11,8 +11,11 @@ mean: the sample covariance divided by the number of samples, inflated by
 the correlation of the noise when the data show any (estimated by batch
 means, detrended, pooled over all windows of the recording, bias-corrected by a
 Richardson extrapolation over two batch sizes; see
-:func:`calibfit.windows.inflation.inflation_factors`). This module holds the
-window type and the step from per-window summaries to windows.
+:func:`calibfit.windows.inflation.inflation_factors`). When the windows'
+sample covariances are consistent with one covariance, each window uses the
+recording's pooled per-sample covariance instead of its own
+(:mod:`calibfit.windows.pooling`). This module holds the window type and the
+step from per-window summaries to windows.
 """
 
 from __future__ import annotations
