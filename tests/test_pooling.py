@@ -136,7 +136,7 @@ def test_pooling_off_and_too_few_windows() -> None:
 
 
 def test_fit_records_the_pooling(tmp_path, capsys) -> None:
-    from calibfit.cli import main  # imported here: the CLI is what is tested
+    from calibfit.cli import main  # reason: the CLI entry point, as a user runs it
     rec = tmp_path / "rig.h5"
     assert main(["synth", "--scenario", "rig18", "--seed", "3", "-o", str(rec)]) == 0
     out = tmp_path / "c.json"
@@ -150,3 +150,11 @@ def test_fit_records_the_pooling(tmp_path, capsys) -> None:
     fit = json.loads(off.read_text())["fit"]
     assert "noise_pooling" not in fit and all(w["noise"] == "own" for w in fit["windows"])
     capsys.readouterr()
+
+
+def test_recipe_key() -> None:
+    from calibfit.app.recipe.schema import RecipeError, validate_schema  # reason: recipes only
+    doc = {"inputs": {"fit": ["a.h5"]}, "outputs": {"coefficients": "c.json"}}
+    validate_schema({**doc, "windows": {"noise_pooling": False}}, "r.toml")
+    with pytest.raises(RecipeError, match=r"windows\.noise_pooling.*expected boolean"):
+        validate_schema({**doc, "windows": {"noise_pooling": 3}}, "r.toml")
