@@ -14,9 +14,12 @@ residual without).
 - mpu6050_tomisuarez2: eleven hand poses, unknown orientation, χ²/dof 0.39:
   the χ² test passes, the scatter stays off (auto) and nothing changes. With
   ten windows per fold (one degree of freedom) no test can see model error;
-  calibfit's noise weights predict the held-out pose within 6 % of the
-  unweighted fit (1.30 against 1.23 mg RMS). The χ²/dof of 8.6 quoted in
-  issue 14 for "one of them" is not this session as calibfit finds it.
+  with 4 of the 11 windows on the recording's pooled noise covariance
+  (``fit.noise_pooling``) calibfit predicts the held-out pose better than
+  the unweighted fit (1.15 against 1.23 mg RMS; 1.30 with every window on
+  its own covariance), and validate's expectation of it is conservative
+  (observed over expected 0.65). The χ²/dof of 8.6 quoted in issue 14 for
+  "one of them" is not this session as calibfit finds it.
 """
 
 from __future__ import annotations
@@ -98,7 +101,7 @@ def test_mpu6050_held_out_expectation_is_honest(real_data_dir: Path) -> None:
     """Leave one window out: validate's expected norm residual against the observed one.
 
     Eleven folds: the observed RMS over the expected has a sampling spread of about
-    1/√22 ≈ 0.21, so 0.37–1.64 is ±3 of it about 1 (measured 0.71: the pooled noise
+    1/√22 ≈ 0.21, so 0.37–1.64 is ±3 of it about 1 (measured 0.65: the pooled noise
     factor overstates the still period's error, as ``calibfit noise`` shows).
     """
     from calibfit.app.pipeline import FitOptions, fit_windows  # the defaults, as `fit`
