@@ -288,7 +288,8 @@ def test_gyroscope_dataset(cli, tmp_path: Path) -> None:
     x = rec["axes"]["x"]
     assert "ramp" in x["fit"]["terms"] and x["ramp_raw_per_s"] is None  # white noise: no drift
     status, _, err = cli("noise", path, "--sensor", "magnetometer")
-    assert status == 2 and "no recording has a 'mag' dataset" in err and str(path) in err
+    # read as every verb reads the triad: the recording without 'mag' is named
+    assert status == 2 and "field 'mag': dataset is missing" in err and str(path) in err
 
 
 def test_bad_input(cli, tmp_path: Path) -> None:
@@ -317,3 +318,13 @@ def test_synth_default_has_no_flicker() -> None:
     assert not np.array_equal(a.recordings[0].raw, c.recordings[0].raw)
     assert c.truth.fit["noise_terms_raw"]["bias_instability_raw"][0] == pytest.approx(
         0.05 * 9.80665e-3 * abs(c.truth.terms[6, 0]))
+
+
+def test_a_flight_log_gyroscope_is_read_as_every_verb_reads_it(cli, real_data_dir: Path) -> None:
+    """``noise`` reads a triad through the shared reader: a PX4 log's gyroscope stream too."""
+    log = real_data_dir / "px4_ulog" / "sample_px4_events.ulg"
+    status, out, err = cli("noise", log, "--sensor", "gyroscope", "--json", "--bootstrap", "10")
+    assert status == 0, err
+    (name, rec), = json.loads(out)["recordings"].items()
+    assert name.endswith("sensor_gyro.0") and rec["sensor"] == "gyroscope"
+    assert rec["axes"]["x"]["units"] == "rad/s" and rec["stretch"]["n_samples"] > 0

@@ -17,7 +17,7 @@ from calibfit.core.noise_model import TERMS
 from calibfit.core.options import NoiseOptions
 from calibfit.core.options.table import as_record
 from calibfit.io.noise_file import write_noise_file
-from calibfit.io.triad import read_triads
+from calibfit.io.readers import read_recordings
 from calibfit.windows.noise_report import noise_document
 from calibfit.windows.noise_terms import DEFAULT_TERMS
 from calibfit.windows.soak import RecordingNoise, characterise
@@ -37,7 +37,9 @@ def noise_files(paths: Sequence[str | os.PathLike[str]], options: NoiseOptions |
     Parameters
     ----------
     paths : sequence of path
-        Recording files (HDF5 or CSV; gyroscope and magnetometer: HDF5).
+        Recording files, read as every verb reads them
+        (:func:`calibfit.io.readers.read_recordings`: HDF5, CSV, flight logs;
+        the ``sensor``'s triad as ``raw``, every recording must have it).
     options : NoiseOptions, optional
 
     Returns
@@ -49,7 +51,7 @@ def noise_files(paths: Sequence[str | os.PathLike[str]], options: NoiseOptions |
     opts = options or NoiseOptions()
     terms = fitted_terms(opts)
     out = []
-    for i, rec in enumerate(read_triads(paths, opts.sensor)):
+    for i, rec in enumerate(read_recordings(paths, sensor=opts.sensor)):
         rng = np.random.default_rng([opts.seed, i])
         out.append(characterise(rec, opts.windows, stretch=opts.stretch, sensor=opts.sensor,
                                 n_boot=opts.bootstrap, rng=rng, terms=terms))
