@@ -495,3 +495,13 @@ def test_px4_republish_band_matches_a_slow_ramp(tmp_path):
             worst = max(worst, float(np.max(np.linalg.norm(out - a, axis=1))) / MG)
     assert res.loss.worst_mg > 0.05  # ≈ the bias change over 1 °C at the ends of the range
     assert 0.98 * res.loss.worst_mg <= worst <= 1.01 * res.loss.worst_mg
+
+
+@pytest.mark.parametrize("fmt", ["px4", "ardupilot"])
+def test_compass_scale_that_would_not_be_positive_is_refused(tmp_path, fmt):
+    """A nominal scale of the wrong sign makes every diagonal soft-iron term negative."""
+    with pytest.raises(CalibfitError, match="diagonal soft-iron term would not be positive"):
+        kw = {"device_id": DEV} if fmt == "px4" else {}
+        export_calibration(mag_cal(41), fmt, tmp_path / f"out.{fmt}",
+                           ExportOptions(nominal_scale=-6.842, **kw))
+    assert not (tmp_path / f"out.{fmt}").exists()

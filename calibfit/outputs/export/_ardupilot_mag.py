@@ -23,11 +23,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.calibration import Calibration
-from calibfit.core.errors import CalibfitError
 from calibfit.core.firmware import ardupilot as fw
 from calibfit.outputs.export import _common as c
 from calibfit.outputs.export._ardupilot_imu import instance
-from calibfit.outputs.export._loss import Loss, compute_loss, soft_iron, soft_iron_dropped
+from calibfit.outputs.export._loss import Loss, compass_soft_iron, compute_loss, soft_iron_dropped
 
 __all__ = ["MILLIGAUSS_PER_UT", "loss", "render"]
 
@@ -43,10 +42,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     n = instance(opts)
     ofs, dia, odi, scale = fw.compass_names(n)
     t = float(opts.temperature_c)
-    _, sym, b = soft_iron(cal, k, t)
-    if np.any(np.diag(sym) <= 0):
-        raise CalibfitError("a diagonal soft-iron term would not be positive: the sign of "
-                            "--nominal-scale or of a driver axis disagrees with S", field="S")
+    sym, b = compass_soft_iron(cal, k, t)
     notes: list[str] = []
     o = -MILLIGAUSS_PER_UT * b
     if np.any(np.abs(o) > 1500):

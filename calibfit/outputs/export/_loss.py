@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from calibfit.core import model
 from calibfit.core.calibration import Calibration
+from calibfit.core.errors import CalibfitError
 from calibfit.outputs.export._common import MG, sensor_of
 
 __all__ = ["PROBES", "Correct", "Loss", "Probe", "compute_loss", "loss_temperatures", "probe_for",
@@ -290,6 +291,23 @@ def soft_iron(cal: Calibration, k: float, t: float) -> tuple[NDArray[np.float64]
     M, S, B = model.unpack(cal.values_at(t))
     C = M @ np.diag(-k / S)
     return C, (C + C.T) / 2, B / k
+
+
+def compass_soft_iron(cal: Calibration, k: float, t: float
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(sym(C), B/k)`` of :func:`soft_iron` for a compass parameter file, checked.
+
+    Raises
+    ------
+    CalibfitError
+        A diagonal soft-iron term that would not be positive (PX4's and
+        ArduPilot's compass scales must be).
+    """
+    _, sym, b = soft_iron(cal, k, t)
+    if np.any(np.diag(sym) <= 0):
+        raise CalibfitError("a diagonal soft-iron term would not be positive: the sign of "
+                            "--nominal-scale or of a driver axis disagrees with S", field="S")
+    return sym, b
 
 
 def soft_iron_dropped(cal: Calibration, k: float, t: float) -> tuple[str, ...]:

@@ -22,14 +22,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibfit.core.calibration import Calibration
-from calibfit.core.errors import CalibfitError
 from calibfit.core.firmware import px4 as fw
 from calibfit.outputs.export import _common as c
 from calibfit.outputs.export._loss import (
     Correct,
     Loss,
+    compass_soft_iron,
     compute_loss,
-    soft_iron,
     soft_iron_dropped,
 )
 from calibfit.outputs.export._px4_common import (
@@ -56,10 +55,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
     dev = device_id(cal, opts)
     pre = f"CAL_MAG{n}"
     t = float(opts.temperature_c)
-    _, sym, b = soft_iron(cal, k, t)
-    if np.any(np.diag(sym) <= 0):
-        raise CalibfitError("a diagonal soft-iron term would not be positive: the sign of "
-                            "--nominal-scale or of a driver axis disagrees with S", field="S")
+    sym, b = compass_soft_iron(cal, k, t)
     notes: list[str] = []
     info: list[str] = []
     f32 = np.float32
