@@ -94,6 +94,11 @@ _SPECS: Final = {
 }
 
 
+def _equation(sensor: str) -> str:
+    """What PX4 does with the file's parameters, for the header (``ACC`` or a gyroscope)."""
+    return ("a = (x - TC_offset(T) - CAL_OFF) * CAL_SCALE" if sensor == "ACC"
+            else "w = x - TC_offset(T) - CAL_OFF")
+
 def _vec(v: NDArray[np.float64]) -> str:
     return "(" + ", ".join(f"{x:.4g}" for x in v) + ")"
 
@@ -175,8 +180,7 @@ def render(cal: Calibration, opts: c.ExportOptions) -> tuple[str, list[str], tup
                      f"{enable} is left as the vehicle has it")
     elif cal.is_thermal:
         info.append(f"no bias temperature terms: no {tcn} block written")
-    equation = ("a = (x - TC_offset(T) - CAL_OFF) * CAL_SCALE" if sp.sensor == "ACC"
-                else "w = x - TC_offset(T) - CAL_OFF")
+    equation = _equation(sp.sensor)
     text = text_of(cal, f"calibfit export --format px4 ({sp.label}; QGroundControl parameter "
                    "file)", [
         f"equation: {equation}, x = (raw - B_D)/k in {sp.unit}",
@@ -245,8 +249,7 @@ def _render_relative(cal: Calibration, opts: c.ExportOptions
             "them anywhere within 1 °C"]
     if dev is not None:
         info.append(f"device id {dev.unsigned} (from {dev.source}) written as {dev.signed}")
-    equation = ("a = (x - TC_offset(T) - CAL_OFF) * CAL_SCALE" if sp.sensor == "ACC"
-                else "w = x - TC_offset(T) - CAL_OFF")
+    equation = _equation(sp.sensor)
     text = text_of(cal, f"calibfit export --format px4 ({sp.label} thermal block; "
                    "QGroundControl parameter file)", [
         f"equation: {equation}, x = (raw - B_D)/k in {sp.unit}; CAL_* are the vehicle's own",
